@@ -19,7 +19,16 @@ from se3ds_gym.kinematics import (
     integrate_pose,
     integrate_quat_world,
 )
-from se3ds_gym.metrics import dtw_distance, dtw_path, quat_angle_error, quat_error, quat_error_dtw
+from se3ds_gym.metrics import (
+    dtw_distance,
+    dtw_path,
+    final_pos_error,
+    final_quat_error,
+    quat_angle_error,
+    quat_error,
+    quat_error_dtw,
+    time_to_converge,
+)
 from se3ds_gym.preprocessing import (
     align_attractors,
     finite_difference_twist,
@@ -76,6 +85,8 @@ __all__ = [
     "angular_velocity_world",
     "dtw_distance",
     "dtw_path",
+    "final_pos_error",
+    "final_quat_error",
     "finite_difference_twist",
     "integrate_pose",
     "integrate_quat_world",
@@ -108,6 +119,7 @@ __all__ = [
     "s3_tangent_basis",
     "save_demos_hdf5",
     "smooth_savgol",
+    "time_to_converge",
     "trim_stationary",
     "with_velocities",
 ]

@@ -7,6 +7,10 @@
   rotation angle, rad); ``q`` and ``-q`` score the same.
 - :func:`quat_error_dtw`: the same angle averaged along the DTW alignment path of the positions,
   which does not penalise a reproduction that follows the path at a different speed.
+- :func:`final_pos_error`, :func:`final_quat_error`: distance of a trajectory's last pose to an
+  attractor (position unit; rad, with the quaternion error's ``arccos(|q_att . q|)``).
+- :func:`time_to_converge`: the first time from which a trajectory stays within tolerances of
+  the attractor.
 
 Pure functions; DTW runs in a numba kernel (about 3 ms for 1000 x 1000 here).
 """
@@ -18,7 +22,16 @@ import numpy as np
 
 from se3ds_gym.validation import check_array, check_quat_wxyz
 
-__all__ = ["dtw_distance", "dtw_path", "quat_angle_error", "quat_error", "quat_error_dtw"]
+__all__ = [
+    "dtw_distance",
+    "dtw_path",
+    "final_pos_error",
+    "final_quat_error",
+    "quat_angle_error",
+    "quat_error",
+    "quat_error_dtw",
+    "time_to_converge",
+]
 
 
 @numba.njit(cache=True)
@@ -146,3 +159,85 @@ def quat_error_dtw(pos_ref, q_ref, pos, q):
     if q_ref.shape[0] != np.shape(pos_ref)[0] or q.shape[0] != np.shape(pos)[0]:
         raise ValueError("quat_error_dtw: each orientation sequence must match its positions")
     return float(np.mean(quat_angle_error(q_ref[path[:, 0]], q[path[:, 1]])))
+
+
+def final_pos_error(pos, pos_att) -> float:
+    """Distance ``|pos[-1] - pos_att|`` of a trajectory's last position to the attractor.
+
+    Parameters
+    ----------
+    pos : array_like, shape (N, 3)
+        Positions (any unit; the result is in the same unit).
+    pos_att : array_like, shape (3,)
+        Attractor position, same unit and frame.
+    """
+    pos = _check_traj(pos, "pos")
+    pos_att = check_array(pos_att, "pos_att", (pos.shape[1],))
+    return float(np.linalg.norm(pos[-1] - pos_att))
+
+
+def final_quat_error(quat, quat_att) -> float:
+    """``arccos(|quat_att . quat[-1]|)`` (rad) of a trajectory's last orientation.
+
+    Parameters
+    ----------
+    quat : array_like, shape (N, 4)
+        Orientations wxyz.
+    quat_att : array_like, shape (4,)
+        Attractor orientation wxyz (either sign).
+    """
+    quat = check_quat_wxyz(quat, "quat")
+    if quat.ndim != 2 or quat.shape[0] == 0:
+        raise ValueError(f"quat: expected shape (N, 4) with N >= 1, got {quat.shape}")
+    q_att = check_quat_wxyz(check_array(quat_att, "quat_att", (4,)), "quat_att")
+    return float(quat_angle_error(q_att, quat[-1]))
+
+
+def time_to_converge(t, pos, quat, pos_att, quat_att, *, pos_tol: float, quat_tol: float):
+    """First time from which the trajectory stays within tolerance of the attractor.
+
+    Sample ``k`` is converged when ``|pos[k] - pos_att| <= pos_tol`` and
+    ``arccos(|quat_att . quat[k]|) <= quat_tol``. The result is ``t[k] - t[0]`` for the
+    smallest ``k`` such that every sample from ``k`` on is converged, or NaN when the last
+    sample is not (the trajectory has not converged within its duration).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times in s.
+    pos : array_like, shape (N, 3)
+        Positions.
+    quat : array_like, shape (N, 4)
+        Orientations wxyz.
+    pos_att : array_like, shape (3,)
+        Attractor position (unit of ``pos``).
+    quat_att : array_like, shape (4,)
+        Attractor orientation wxyz.
+    pos_tol : float
+        Position tolerance (unit of ``pos``, >= 0).
+    quat_tol : float
+        Orientation tolerance in rad (>= 0), on the half-angle ``arccos(|q_att . q|)``.
+
+    Returns
+    -------
+    float
+        Time in s, or NaN.
+    """
+    t = check_array(t, "t", (None,))
+    pos = check_array(pos, "pos", (t.shape[0], 3))
+    quat = check_quat_wxyz(check_array(quat, "quat", (t.shape[0], 4)), "quat")
+    pos_att = check_array(pos_att, "pos_att", (3,))
+    q_att = check_quat_wxyz(check_array(quat_att, "quat_att", (4,)), "quat_att")
+    if t.shape[0] == 0:
+        raise ValueError("t: expected at least one sample, got shape (0,)")
+    for name, tol in (("pos_tol", pos_tol), ("quat_tol", quat_tol)):
+        if not (np.isfinite(tol) and tol >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {tol}")
+    ok = (np.linalg.norm(pos - pos_att, axis=1) <= pos_tol) & (
+        quat_angle_error(q_att, quat) <= quat_tol
+    )
+    if not ok[-1]:
+        return float("nan")
+    bad = np.flatnonzero(~ok)
+    k = 0 if bad.size == 0 else int(bad[-1]) + 1
+    return float(t[k] - t[0])
