@@ -52,7 +52,7 @@ from se3ds_gym.quaternion import (
     rotvec_from_quat,
 )
 from se3ds_gym.robotasks9 import ROBOTASKS9_TASKS, load_robotasks9, robotasks9_tasks
-from se3ds_gym.rollout import PosePolicy, Rollout, rollout
+from se3ds_gym.rollout import Displacement, PosePolicy, Rollout, rollout
 from se3ds_gym.s3 import (
     FrechetMeanResult,
     s3_distance,
@@ -72,6 +72,7 @@ __all__ = [
     "DataFormatError",
     "Demonstration",
     "DemonstrationWarning",
+    "Displacement",
     "FrechetMeanResult",
     "ModelFileError",
     "NotFittedError",

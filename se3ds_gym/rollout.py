@@ -8,9 +8,10 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from se3ds_gym.kinematics import integrate_pose
-from se3ds_gym.validation import check_pose_batch
+from se3ds_gym.quaternion import quat_multiply
+from se3ds_gym.validation import check_array, check_pose_batch, check_quat_wxyz
 
-__all__ = ["PosePolicy", "Rollout", "rollout"]
+__all__ = ["Displacement", "PosePolicy", "Rollout", "rollout"]
 
 
 @runtime_checkable
@@ -45,7 +46,57 @@ class Rollout:
     ang_vel: np.ndarray
 
 
-def rollout(policy: PosePolicy, pos0, quat0, *, dt: float, n_steps: int) -> Rollout:
+@dataclass(frozen=True)
+class Displacement:
+    """An instantaneous push of the state during a rollout, one per batch member.
+
+    Before sample ``step[b]`` is recorded and predicted, member ``b``'s state is moved to
+    ``p + pos[b]``, ``quat_world[b] * q`` (a world-frame rotation). The recorded trajectory
+    therefore shows the jump between samples ``step[b] - 1`` and ``step[b]``.
+
+    Attributes
+    ----------
+    step : array_like of int, shape (B,)
+        Sample index of the push, ``0 <= step < n_steps`` (0 displaces the start pose).
+    pos : array_like, shape (B, 3)
+        Position offset, world frame, unit of the positions.
+    quat_world : array_like, shape (B, 4)
+        Rotation offset wxyz, applied by left multiplication (world frame).
+    """
+
+    step: np.ndarray
+    pos: np.ndarray
+    quat_world: np.ndarray
+
+    def checked(self, batch: int, n_steps: int) -> Displacement:
+        """Validated float64/int64 copy for a batch of ``batch`` members and ``n_steps``."""
+        step = np.asarray(self.step)
+        if step.shape != (batch,) or not np.issubdtype(step.dtype, np.integer):
+            raise ValueError(
+                f"displacement.step: expected {batch} integers, got {step.dtype} {step.shape}"
+            )
+        if np.any(step < 0) or np.any(step >= n_steps):
+            raise ValueError(
+                f"displacement.step: expected values in [0, {n_steps - 1}], got "
+                f"{step.min()}..{step.max()}"
+            )
+        pos = check_array(self.pos, "displacement.pos", (batch, 3))
+        quat = check_quat_wxyz(
+            check_array(self.quat_world, "displacement.quat_world", (batch, 4)),
+            "displacement.quat_world",
+        )
+        return Displacement(step.astype(np.int64), pos, quat)
+
+
+def rollout(
+    policy: PosePolicy,
+    pos0,
+    quat0,
+    *,
+    dt: float,
+    n_steps: int,
+    displacement: Displacement | None = None,
+) -> Rollout:
     """Integrate ``policy``'s twist from one or a batch of start poses.
 
     ``p[k+1] = p[k] + v dt``, ``q[k+1] = exp(omega dt) q[k]``
@@ -61,6 +112,9 @@ def rollout(policy: PosePolicy, pos0, quat0, *, dt: float, n_steps: int) -> Roll
         Time step in s (> 0).
     n_steps : int
         Number of samples returned, including the start (>= 1).
+    displacement : Displacement, optional
+        A push of each member's state at a given sample (the ``perturbed`` scenario). A single
+        start pose counts as a batch of one.
     """
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a finite number > 0, got {dt}")
@@ -68,11 +122,19 @@ def rollout(policy: PosePolicy, pos0, quat0, *, dt: float, n_steps: int) -> Roll
         raise ValueError(f"n_steps must be an integer >= 1, got {n_steps}")
     p, q, _ = check_pose_batch(pos0, quat0, pos_name="pos0", quat_name="quat0")
     b = p.shape[0]
+    if displacement is not None:
+        displacement = displacement.checked(b, n_steps)
     pos = np.empty((b, n_steps, 3))
     quat = np.empty((b, n_steps, 4))
     lin = np.empty((b, n_steps, 3))
     ang = np.empty((b, n_steps, 3))
     for k in range(n_steps):
+        if displacement is not None:
+            hit = displacement.step == k
+            if np.any(hit):
+                p, q = p.copy(), q.copy()
+                p[hit] += displacement.pos[hit]
+                q[hit] = quat_multiply(displacement.quat_world[hit], q[hit])
         pos[:, k], quat[:, k] = p, q
         v, w = policy.predict(p, q)
         lin[:, k], ang[:, k] = v, w
