@@ -1,0 +1,106 @@
+"""The evaluation harness: the paper's scenarios, metrics per episode, tables and figures.
+
+One harness scores every policy the same way (:func:`evaluate_offline`, :func:`evaluate_sim`);
+:func:`run_comparison` fits a set of policies on the same demos and evaluates them all;
+:func:`write_report` writes the tables and figures. The command line is ``se3ds-eval``
+(:mod:`se3ds_gym.evaluation.cli`).
+"""
+
+from se3ds_gym.evaluation.compare import (
+    TaskSource,
+    check_env_ids,
+    check_modes,
+    check_output_dir,
+    env_sources,
+    registered_env_ids,
+    robotasks9_sources,
+    run_comparison,
+)
+from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
+from se3ds_gym.evaluation.harness import (
+    CommandedPush,
+    Tolerances,
+    evaluate_offline,
+    evaluate_sim,
+    fit_policy,
+    run_sim_episode,
+    score_episode,
+    task_attractor,
+)
+from se3ds_gym.evaluation.references import DataReference, data_references
+from se3ds_gym.evaluation.registry import (
+    POLICY_REGISTRY,
+    PolicySpec,
+    check_policies,
+    parse_param_overrides,
+    register_policy,
+    resolve_policy,
+)
+from se3ds_gym.evaluation.report import format_summary_table, write_report
+from se3ds_gym.evaluation.results import (
+    EPISODE_METRICS,
+    MODES,
+    Comparison,
+    EpisodeResult,
+    FitResult,
+    SummaryRow,
+    TaskScore,
+    Trajectory,
+    summarize,
+    task_scores,
+)
+from se3ds_gym.evaluation.scenarios import (
+    SCENARIOS,
+    ScenarioConfig,
+    ScenarioStart,
+    check_scenarios,
+    scenario_start,
+    spatial_extent,
+)
+
+__all__ = [
+    "EPISODE_METRICS",
+    "MODES",
+    "POLICY_REGISTRY",
+    "SCENARIOS",
+    "CommandedPush",
+    "Comparison",
+    "DataReference",
+    "EpisodeResult",
+    "EvaluationError",
+    "FitResult",
+    "PolicySpec",
+    "ScenarioConfig",
+    "ScenarioStart",
+    "SummaryRow",
+    "TaskScore",
+    "TaskSource",
+    "Tolerances",
+    "Trajectory",
+    "UnknownNameError",
+    "check_env_ids",
+    "check_modes",
+    "check_output_dir",
+    "check_policies",
+    "check_scenarios",
+    "data_references",
+    "env_sources",
+    "evaluate_offline",
+    "evaluate_sim",
+    "fit_policy",
+    "format_summary_table",
+    "parse_param_overrides",
+    "register_policy",
+    "registered_env_ids",
+    "resolve_policy",
+    "robotasks9_sources",
+    "run_comparison",
+    "run_sim_episode",
+    "scenario_start",
+    "score_episode",
+    "spatial_extent",
+    "summarize",
+    "task_attractor",
+    "task_scores",
+    "write_report",
+]

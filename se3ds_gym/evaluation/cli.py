@@ -1,0 +1,180 @@
+"""``se3ds-eval``: compare policies on the same demos and scenarios, write a report.
+
+Examples::
+
+    # The main job: both shipped sim datasets, offline and in simulation.
+    se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 --out results/main
+
+    # RoboTasks9 (all tasks in the folder, or --tasks openbox,pouring), offline.
+    se3ds-eval --robotasks9 ../shared/data/robotasks9 --out results/robotasks9
+
+Every name, folder, env id and the output folder are checked before the first fit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+
+from se3ds_gym.evaluation.compare import (
+    check_modes,
+    check_output_dir,
+    env_sources,
+    registered_env_ids,
+    robotasks9_sources,
+    run_comparison,
+)
+from se3ds_gym.evaluation.errors import EvaluationError
+from se3ds_gym.evaluation.harness import CommandedPush, Tolerances
+from se3ds_gym.evaluation.registry import (
+    POLICY_REGISTRY,
+    check_policies,
+    parse_param_overrides,
+)
+from se3ds_gym.evaluation.report import format_summary_table, write_report
+from se3ds_gym.evaluation.scenarios import SCENARIOS, ScenarioConfig, check_scenarios
+
+__all__ = ["build_parser", "main"]
+
+
+def _csv(s: str) -> list[str]:
+    return [x.strip() for x in s.split(",") if x.strip()]
+
+
+def _ints(s: str) -> list[int]:
+    try:
+        return [int(x) for x in _csv(s)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="se3ds-eval",
+        description="Fit policies on the same demonstrations, reproduce them in the paper's "
+        "scenarios (offline and in simulation) and write results.csv, results.json, report.md "
+        "and PNG figures into --out.",
+    )
+    src = p.add_argument_group("data")
+    src.add_argument("--robotasks9", metavar="DIR", help="a RoboTasks9 folder (<task>.npy files)")
+    src.add_argument("--tasks", type=_csv, default=None, metavar="A,B",
+                     help="RoboTasks9 tasks to use (default: every task in the folder)")
+    src.add_argument("--sample-rate-hz", type=float, default=100.0,
+                     help="time base given to the untimed RoboTasks9 samples")
+    src.add_argument("--env", action="append", default=[], metavar="ID[=HDF5]",
+                     help="a registered env id, with its shipped demos or the given HDF5 file "
+                     "(repeatable)")
+    ev = p.add_argument_group("evaluation")
+    ev.add_argument("--policies", type=_csv, default=["se3-lpvds", "node"], metavar="A,B",
+                    help="registered names or module:Class strings (default: se3-lpvds,node)")
+    ev.add_argument("--param", action="append", default=[], metavar="POLICY.KEY=VALUE",
+                    help="constructor argument of a policy, e.g. node.max_iter=500 (repeatable)")
+    ev.add_argument("--scenarios", type=_csv, default=list(SCENARIOS), metavar="A,B",
+                    help=f"subset of {','.join(SCENARIOS)} (default: all)")
+    ev.add_argument("--seeds", type=_ints, default=[0], metavar="0,1",
+                    help="scenario seeds (default: 0)")
+    ev.add_argument("--modes", type=_csv, default=None, metavar="offline,sim",
+                    help="default: offline,sim with --env, offline otherwise")
+    ev.add_argument("--sim-demos", type=int, default=None, metavar="N",
+                    help="in simulation, reproduce only the first N demos of each task")
+    ev.add_argument("--pos-offset", type=float, default=ScenarioConfig.pos_offset_fraction,
+                    help="offset as a fraction of the demos' spatial extent")
+    ev.add_argument("--angle-offset", type=float, default=ScenarioConfig.angle_offset_deg,
+                    help="rotation offset in degrees")
+    ev.add_argument("--perturb-at", type=float, default=ScenarioConfig.perturb_at_fraction,
+                    help="push at this fraction of the rollout")
+    ev.add_argument("--push-duration", type=float, default=0.3, metavar="S",
+                    help="duration of the commanded push in simulation (s)")
+    ev.add_argument("--cost-sizes", type=_ints, default=[], metavar="300,1000",
+                    help="also fit every policy on the first task's demos resampled to these "
+                    "total sample counts (cost against data size)")
+    ev.add_argument("--torch-threads", type=int, default=None, metavar="N",
+                    help="torch intra-op threads (torch's default otherwise)")
+    out = p.add_argument_group("output")
+    out.add_argument("--out", metavar="DIR", help="output folder (created)")
+    out.add_argument("--no-progress", action="store_true", help="no progress bar")
+    out.add_argument("--list-policies", action="store_true", help="list policies and exit")
+    out.add_argument("--list-envs", action="store_true", help="list registered envs and exit")
+    return p
+
+
+def _prepare(args):
+    """Every check that can fail, before any long work."""
+    if not args.robotasks9 and not args.env:
+        raise EvaluationError("nothing to evaluate: give --robotasks9 DIR and/or --env ID")
+    if not args.out:
+        raise EvaluationError("--out DIR is required")
+    specs = check_policies(args.policies, parse_param_overrides(args.param))
+    scenarios = check_scenarios(args.scenarios)
+    modes = check_modes(args.modes or (["offline", "sim"] if args.env else ["offline"]))
+    if "sim" in modes and not args.env:
+        raise EvaluationError("mode 'sim' needs --env (RoboTasks9 is evaluated offline only)")
+    config = ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at)
+    push = CommandedPush(args.push_duration)
+    out = check_output_dir(args.out)
+    sources = []
+    if args.robotasks9:
+        sources += robotasks9_sources(
+            args.robotasks9, args.tasks, sample_rate_hz=args.sample_rate_hz
+        )
+    elif args.tasks:
+        raise EvaluationError("--tasks selects RoboTasks9 tasks; give --robotasks9 DIR too")
+    if args.env:
+        ids, files = [], []
+        for item in args.env:
+            env_id, _, file = item.partition("=")
+            ids.append(env_id)
+            files.append(file or None)
+        sources += env_sources(ids, files)
+    names = [s.name for s in sources]
+    if len(set(names)) != len(names):
+        raise EvaluationError(f"two data sources have the same task name: {names}")
+    return specs, scenarios, modes, config, push, out, sources
+
+
+def main(argv=None) -> int:
+    """Run the eval script; returns the exit status (2 for bad input)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.list_policies:
+        for name, spec in POLICY_REGISTRY.items():
+            print(f"{name:18s} {spec.target:28s} {spec.description}")
+        return 0
+    if args.list_envs:
+        print("\n".join(registered_env_ids()) or "(no se3ds-gym env registered)")
+        return 0
+    try:
+        specs, scenarios, modes, config, push, out, sources = _prepare(args)
+    except (EvaluationError, ValueError) as exc:
+        print(f"se3ds-eval: error: {exc}", file=sys.stderr)
+        return 2
+    if args.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
+    command = "se3ds-eval " + shlex.join(sys.argv[1:] if argv is None else list(argv))
+    t0 = time.perf_counter()
+    comparison = run_comparison(
+        sources,
+        specs,
+        scenarios=scenarios,
+        seeds=args.seeds,
+        modes=modes,
+        config=config,
+        tolerances=Tolerances(),
+        sim_demos=args.sim_demos,
+        push=push,
+        cost_sizes=args.cost_sizes,
+        progress=not args.no_progress,
+    )
+    elapsed = time.perf_counter() - t0
+    paths = write_report(comparison, out, command=command, elapsed_s=elapsed)
+    print(format_summary_table(comparison.summary()))
+    print(f"\nwrote {len(paths)} files to {out} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

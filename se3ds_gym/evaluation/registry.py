@@ -1,0 +1,192 @@
+"""The registry of policies the eval script can compare.
+
+An entry names an estimator class by a lazy import string (``"module:Class"``) and the
+hyperparameters it is built with, so adding a policy is one entry and the registry can be
+imported without importing torch or cvxpy. Any ``"module:Class"`` string is accepted wherever a
+registered name is, for policies that live outside this package.
+
+A policy class must follow the scikit-learn estimator contract of the project:
+``Class(**params)``, ``fit(demos) -> self``, ``predict(pos, quat) -> (lin_vel, ang_vel)`` (world
+frame, position unit/s and rad/s, batched) and an ``n_params_`` attribute after ``fit``; an
+optional ``gamma(pos, quat) -> (B, K)`` (mixing weights) is plotted when present.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
+
+__all__ = [
+    "POLICY_REGISTRY",
+    "PolicySpec",
+    "check_policies",
+    "parse_param_overrides",
+    "register_policy",
+    "resolve_policy",
+]
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """How to build one policy.
+
+    Attributes
+    ----------
+    name : str
+        Name in tables and file names.
+    target : str
+        ``"module:Class"`` of the estimator.
+    params : mapping
+        Keyword arguments of the constructor.
+    description : str
+        One line for ``--list-policies``.
+    """
+
+    name: str
+    target: str
+    params: Mapping = field(default_factory=dict)
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if ":" not in self.target:
+            raise ValueError(f"PolicySpec.target must be 'module:Class', got {self.target!r}")
+        object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
+
+    def load_class(self):
+        """Import and return the estimator class (raises :class:`EvaluationError` if absent)."""
+        module, _, attr = self.target.partition(":")
+        try:
+            mod = importlib.import_module(module)
+        except ImportError as exc:
+            raise EvaluationError(
+                f"policy {self.name!r}: cannot import module {module!r} ({exc})"
+            ) from None
+        try:
+            return getattr(mod, attr)
+        except AttributeError:
+            raise EvaluationError(
+                f"policy {self.name!r}: module {module!r} has no attribute {attr!r} "
+                "(not implemented yet?)"
+            ) from None
+
+    def with_params(self, **overrides) -> PolicySpec:
+        """A copy with some constructor arguments replaced."""
+        return PolicySpec(self.name, self.target, {**self.params, **overrides}, self.description)
+
+    def make(self):
+        """A new, unfitted estimator."""
+        return self.load_class()(**self.params)
+
+
+_REGISTRY: dict[str, PolicySpec] = {}
+
+#: Read-only view of the registered policies, by name.
+POLICY_REGISTRY: Mapping[str, PolicySpec] = MappingProxyType(_REGISTRY)
+
+
+def register_policy(
+    name: str, target: str, params: Mapping | None = None, description: str = ""
+) -> PolicySpec:
+    """Register (or replace) a policy under ``name`` and return its spec."""
+    spec = PolicySpec(name, target, params or {}, description)
+    _REGISTRY[name] = spec
+    return spec
+
+
+register_policy(
+    "se3-lpvds",
+    "policies:SE3LPVDS",
+    description="SE(3) LPV-DS: one mixture gating position and orientation (the paper's method)",
+)
+register_policy(
+    "decoupled-se3ds",
+    "policies:DecoupledSE3DS",
+    description="LPV-DS on position and Quaternion-DS on orientation, independent mixtures",
+)
+register_policy(
+    "node",
+    "baselines:NODEPolicy",
+    description="neural-ODE baseline (torch), trained on trajectory windows",
+)
+
+
+def resolve_policy(name: str) -> PolicySpec:
+    """The spec of a registered name, or of a ``"module:Class"`` string."""
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    if ":" in name:
+        return PolicySpec(name.rsplit(":", 1)[1], name)
+    raise UnknownNameError(
+        f"unknown policy {name!r}; registered policies: {', '.join(_REGISTRY)} "
+        "(or give 'module:Class')"
+    )
+
+
+def parse_param_overrides(items: Sequence[str]) -> dict[str, dict]:
+    """Parse ``"policy.key=value"`` strings into ``{policy: {key: value}}``.
+
+    ``value`` is read as JSON when it parses (numbers, booleans, lists, quoted strings) and
+    kept as a string otherwise.
+    """
+    out: dict[str, dict] = {}
+    for item in items:
+        lhs, eq, value = item.partition("=")
+        policy, dot, key = lhs.partition(".")
+        if not (eq and dot and policy and key):
+            raise EvaluationError(
+                f"bad parameter override {item!r}; expected POLICY.KEY=VALUE, "
+                "e.g. node.max_iter=500"
+            )
+        try:
+            val = json.loads(value)
+        except json.JSONDecodeError:
+            val = value
+        out.setdefault(policy, {})[key] = val
+    return out
+
+
+def check_policies(
+    names: Sequence[str], overrides: Mapping[str, Mapping] | None = None
+) -> list[PolicySpec]:
+    """Resolve policy names, apply overrides and check each class can be built.
+
+    Raises
+    ------
+    UnknownNameError
+        An unknown name (the message lists the registered ones), a duplicate, or an override
+        for a policy that is not selected.
+    EvaluationError
+        A policy whose class cannot be imported, or whose constructor rejects the parameters.
+    """
+    names = list(names)
+    if not names:
+        raise UnknownNameError(f"no policy given; registered policies: {', '.join(_REGISTRY)}")
+    specs = [resolve_policy(n) for n in names]
+    seen = [s.name for s in specs]
+    dup = sorted({n for n in seen if seen.count(n) > 1})
+    if dup:
+        raise UnknownNameError(f"policy name(s) given twice: {', '.join(dup)}")
+    overrides = dict(overrides or {})
+    unknown = sorted(set(overrides) - set(seen))
+    if unknown:
+        raise UnknownNameError(
+            f"parameter override(s) for policies not selected: {', '.join(unknown)}; "
+            f"selected: {', '.join(seen)}"
+        )
+    out = []
+    for s in specs:
+        s = s.with_params(**overrides.get(s.name, {}))
+        cls = s.load_class()
+        try:
+            cls(**s.params)
+        except TypeError as exc:
+            raise EvaluationError(
+                f"policy {s.name!r}: bad parameters {dict(s.params)} ({exc})"
+            ) from None
+        out.append(s)
+    return out

@@ -1,0 +1,276 @@
+"""Write a comparison to an output folder: ``results.csv``, ``results.json``, ``report.md``,
+``trajectories.npz`` and the PNG figures in ``figures/``."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from se3ds_gym.evaluation.figures import write_figures
+from se3ds_gym.evaluation.references import DataReference, data_references
+from se3ds_gym.evaluation.results import Comparison, SummaryRow, TaskScore
+
+__all__ = ["format_summary_table", "write_report"]
+
+#: The paper's figures (approx., from the authors' plotting script; METHOD.md), RoboTasks9, cm.
+PAPER_REFERENCE = (
+    ("initial", 700, 900, 0.03, 0.045),
+    ("unmodeled", 900, 1150, 0.05, 0.07),
+    ("perturbed", 950, 1400, 0.085, 0.13),
+)
+
+
+def _f(x, spec=".4g") -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float) and math.isnan(x):
+        return "n/a"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf"
+    return format(x, spec)
+
+
+def _md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(" --- " for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def format_summary_table(rows: Sequence[SummaryRow]) -> str:
+    """The paper's table in Markdown (one block per position unit and mode)."""
+    blocks = []
+    keys = list(dict.fromkeys((r.pos_unit, r.mode) for r in rows))
+    for unit, mode in keys:
+        rs = [r for r in rows if r.pos_unit == unit and r.mode == mode]
+        sim = mode == "sim"
+        head = [
+            "scenario", "policy", "tasks", f"DTW mean ({unit})", "DTW median", "DTW Q1 / Q3",
+            "quat err mean (rad)", "quat err median", "quat err Q1 / Q3",
+            "quat err on DTW path", "converged", "diverged",
+        ]
+        if sim:
+            head.append("success")
+        head += ["fit time (s)", "params"]
+        body = []
+        for r in rs:
+            row = [
+                r.scenario, r.policy, str(r.n_tasks), _f(r.dtw_mean), _f(r.dtw_median),
+                f"{_f(r.dtw_q1)} / {_f(r.dtw_q3)}", _f(r.quat_error_mean, ".3f"),
+                _f(r.quat_error_median, ".3f"),
+                f"{_f(r.quat_error_q1, '.3f')} / {_f(r.quat_error_q3, '.3f')}",
+                _f(r.quat_error_dtw_median, ".3f"), f"{r.converged_fraction:.0%}",
+                f"{r.n_diverged}/{r.n_episodes}",
+            ]
+            if sim:
+                row.append("-" if r.success_rate is None else f"{r.success_rate:.0%}")
+            row += [_f(r.fit_time_s, ".3g"), _f(r.n_params, ".0f")]
+            body.append(row)
+        blocks.append(f"**{mode}** (positions in {unit})\n\n" + _md_table(head, body))
+    return "\n\n".join(blocks)
+
+
+def _task_table(scores: Sequence[TaskScore], units: dict) -> str:
+    sim = any(s.mode == "sim" for s in scores)
+    head = [
+        "task", "mode", "scenario", "policy", "DTW", "quat err", "quat err DTW path",
+        "final pos err", "final quat err", "t converge (s)", "converged", "diverged",
+    ]
+    if sim:
+        head.append("success")
+    body = []
+    for s in scores:
+        row = [
+            s.task, s.mode, s.scenario, s.policy, f"{_f(s.dtw)} {units[s.task]}",
+            _f(s.quat_error, ".3f"), _f(s.quat_error_dtw, ".3f"),
+            f"{_f(s.final_pos_error, '.3g')} {units[s.task]}", _f(s.final_quat_error, ".3f"),
+            _f(s.time_to_converge, ".3g"), f"{s.converged_fraction:.0%}",
+            f"{s.n_diverged}/{s.n_episodes}",
+        ]
+        if sim:
+            row.append("-" if s.success_rate is None else f"{s.success_rate:.0%}")
+        body.append(row)
+    return _md_table(head, body)
+
+
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return None if not math.isfinite(x) else x
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        if not rows:
+            return
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def write_report(
+    comparison: Comparison,
+    out_dir,
+    *,
+    command: str | None = None,
+    elapsed_s: float | None = None,
+    references: bool = True,
+) -> dict[str, Path]:
+    """Write every output file of a comparison into ``out_dir`` (created if needed).
+
+    Files: ``results.csv`` (one row per episode), ``results.json`` (configuration, fits, task
+    scores, the summary table, data references and every episode; non-finite numbers as
+    ``null``), ``report.md``, ``trajectories.npz`` (every reproduction, keyed
+    ``<policy>/<task>/<mode>/<scenario>/seed<s>/demo<i>/{t,pos,quat}``) and ``figures/*.png``.
+
+    Returns
+    -------
+    dict of str to Path
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures"
+    rows = comparison.summary()
+    scores = comparison.task_scores()
+    refs: list[DataReference] = []
+    if references:
+        for task, demos in comparison.demos.items():
+            refs += data_references(task, demos)
+    units = {t: d[0].pos_unit for t, d in comparison.demos.items()}
+
+    paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md",
+             "trajectories": out / "trajectories.npz"}
+    _write_csv(paths["csv"], [e.row() for e in comparison.episodes])
+    doc = {
+        "config": comparison.config,
+        "command": command,
+        "elapsed_s": elapsed_s,
+        "summary": [r.row() for r in rows],
+        "task_scores": [s.row() for s in scores],
+        "fits": [f.row() for f in comparison.fits],
+        "data_references": [r.row() for r in refs],
+        "episodes": [e.row() for e in comparison.episodes],
+    }
+    paths["json"].write_text(json.dumps(_json_safe(doc), indent=1))
+    arrays = {}
+    for e in comparison.episodes:
+        key = f"{e.policy}/{e.task}/{e.mode}/{e.scenario}/seed{e.seed}/demo{e.demo}"
+        arrays[f"{key}/t"] = e.trajectory.t
+        arrays[f"{key}/pos"] = e.trajectory.pos
+        arrays[f"{key}/quat"] = e.trajectory.quat
+    np.savez_compressed(paths["trajectories"], **arrays)
+    figures = write_figures(comparison, fig_dir)
+    paths.update({f"figure: {k}": v for k, v in figures.items()})
+
+    cfg = comparison.config
+    md = ["# se3ds-gym evaluation report", ""]
+    if command:
+        md += [f"Command: `{command}`", ""]
+    if elapsed_s is not None:
+        md += [f"Wall-clock time: {elapsed_s:.1f} s", ""]
+    sc = cfg.get("scenario_config", {})
+    md += [
+        "Setup: every policy is fitted on all demos of a task and reproduces each demo from "
+        "the scenario's start; each reproduction is compared with the demo it started from. "
+        f"Scenarios: {', '.join(cfg.get('scenarios', []))}; seeds {cfg.get('seeds')}; modes "
+        f"{', '.join(cfg.get('modes', []))}. `unmodeled` starts "
+        f"{sc.get('pos_offset_fraction', 0):.0%} of the demos' spatial extent and "
+        f"{sc.get('angle_offset_deg', 0):g} degrees (random direction and axis, seeded) away "
+        f"from the demo's first pose; `perturbed` pushes the state by an offset of the same "
+        f"size at {sc.get('perturb_at_fraction', 0):.0%} of the rollout.",
+        "",
+    ]
+    if cfg.get("push"):
+        md += [
+            f"In simulation the push is `{cfg['push']['kind']}`: the policy's action is "
+            f"replaced by the twist that moves the hand by the offset in "
+            f"{cfg['push']['duration_s']:g} s (longer if the action bounds require it).",
+            "",
+        ]
+    md += ["Tasks:", ""]
+    md += [
+        f"- {s['task']}: {s['n_demos']} demos from `{s['origin']}`"
+        + (f", simulated by `{s['env_id']}`" if s["env_id"] else "")
+        for s in cfg.get("sources", [])
+    ]
+    md += ["", "Policies:", ""]
+    md += [
+        f"- {p['name']}: `{p['target']}` {json.dumps(p['params']) if p['params'] else ''}"
+        for p in cfg.get("policies", [])
+    ]
+    md += [
+        "",
+        "## The paper's table",
+        "",
+        "Per mode, scenario and policy: statistics across tasks of the task scores (a task's "
+        "DTW score is the mean over its episodes, its quaternion-error score the median, as the "
+        "RoboTasks9 authors define them). DTW is on positions, in the data's unit, not divided "
+        "by length; the quaternion error is `arccos(|q_ref . q|)` (half the rotation angle) "
+        "averaged over time-aligned samples; 'on DTW path' averages it along the positions' "
+        "DTW alignment instead. Converged: the episode ends within "
+        f"{cfg.get('tolerances', {}).get('pos_fraction', 0):.0%} of the extent and "
+        f"{cfg.get('tolerances', {}).get('quat_rad', 0):g} rad of the task's attractor and "
+        "stays there. Diverged: left the finite numbers or went further than "
+        f"{cfg.get('tolerances', {}).get('diverge_factor', 0):g} extents from the attractor. "
+        "Fit time and parameters are means over the tasks' fits.",
+        "",
+        format_summary_table(rows) if rows else "(no episodes)",
+        "",
+    ]
+    if any(r.pos_unit == "cm" for r in rows):
+        md += [
+            "For orientation, the paper's RoboTasks9 figures (nine tasks; approx., read from "
+            "the authors' plotting script; their sampling and alignment are not known):",
+            "",
+            _md_table(
+                ["scenario", "SE(3) LPV-DS DTW", "NODE DTW", "SE(3) LPV-DS quat err",
+                 "NODE quat err"],
+                [[s, str(a), str(b), str(c), str(d)] for s, a, b, c, d in PAPER_REFERENCE],
+            ),
+            "",
+        ]
+    if refs:
+        md += [
+            "## Reference points from the data",
+            "",
+            "No learning: the best single demo (medoid) and the time-wise mean trajectory used "
+            "as the reproduction of every demo of the task, scored like the `initial` "
+            "scenario.",
+            "",
+            _md_table(
+                ["task", "reference", "DTW", "quat err"],
+                [[r.task, r.reference, f"{_f(r.dtw)} {r.pos_unit}", _f(r.quat_error, ".3f")]
+                 for r in refs],
+            ),
+            "",
+        ]
+    md += ["## Per task", "", _task_table(scores, units) if scores else "(none)", ""]
+    md += [
+        "## Fits",
+        "",
+        _md_table(
+            ["task", "policy", "demos", "samples", "fit time (s)", "params", "kind"],
+            [[f.task, f.policy, str(f.n_demos), str(f.n_samples), _f(f.fit_time_s, ".3g"),
+              str(f.n_params), "sweep" if f.sweep else "evaluated"] for f in comparison.fits],
+        ),
+        "",
+        "## Figures",
+        "",
+    ]
+    for title, p in figures.items():
+        md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", ""]
+    paths["report"].write_text("\n".join(md))
+    return paths

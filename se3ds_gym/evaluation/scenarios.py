@@ -1,0 +1,194 @@
+"""The paper's three evaluation scenarios, as seeded start poses and pushes per demonstration.
+
+- ``initial``: start at each demo's first pose.
+- ``unmodeled``: start away from the demonstrated starts: the demo's first pose displaced by a
+  position offset of ``pos_offset_fraction`` times the demos' spatial extent (random direction)
+  and a rotation of ``angle_offset_deg`` about a random axis (world frame).
+- ``perturbed``: start at the demo's first pose; at ``perturb_at_fraction`` of the rollout the
+  state is displaced by an offset of the same kind.
+
+Offsets are drawn from ``numpy.random.default_rng([seed, crc32(task), scenario, demo])``: they
+depend only on the seed, the task name, the scenario and the demo's index, so every policy (and
+the offline and simulated runs) sees the same start poses and pushes, and evaluating a subset
+of the demos does not change the others' offsets.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.evaluation.errors import UnknownNameError
+from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
+
+__all__ = [
+    "SCENARIOS",
+    "ScenarioConfig",
+    "ScenarioStart",
+    "check_scenarios",
+    "scenario_start",
+    "spatial_extent",
+]
+
+#: The scenario names, in the paper's order.
+SCENARIOS = ("initial", "unmodeled", "perturbed")
+
+
+def check_scenarios(names: Sequence[str]) -> tuple[str, ...]:
+    """Validate scenario names (in the given order, duplicates removed)."""
+    names = tuple(dict.fromkeys(names))
+    if not names:
+        raise UnknownNameError(f"no scenario given; valid scenarios: {', '.join(SCENARIOS)}")
+    bad = [n for n in names if n not in SCENARIOS]
+    if bad:
+        raise UnknownNameError(
+            f"unknown scenario(s) {', '.join(map(repr, bad))}; valid scenarios: "
+            f"{', '.join(SCENARIOS)}"
+        )
+    return names
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Sizes of the scenario offsets.
+
+    Attributes
+    ----------
+    pos_offset_fraction : float
+        Position offset as a fraction of :func:`spatial_extent` of the task's demos (>= 0).
+    angle_offset_deg : float
+        Rotation offset in degrees (the full rotation angle, in [0, 180]).
+    perturb_at_fraction : float
+        Where the ``perturbed`` push happens, as a fraction of the rollout, in (0, 1): at sample
+        ``round(perturb_at_fraction * (n - 1))`` of an ``n``-sample rollout.
+    """
+
+    pos_offset_fraction: float = 0.2
+    angle_offset_deg: float = 20.0
+    perturb_at_fraction: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.pos_offset_fraction) and self.pos_offset_fraction >= 0):
+            raise ValueError(
+                f"pos_offset_fraction must be a finite number >= 0, got {self.pos_offset_fraction}"
+            )
+        if not 0.0 <= self.angle_offset_deg <= 180.0:
+            raise ValueError(f"angle_offset_deg must be in [0, 180], got {self.angle_offset_deg}")
+        if not 0.0 < self.perturb_at_fraction < 1.0:
+            raise ValueError(
+                f"perturb_at_fraction must be in (0, 1), got {self.perturb_at_fraction}"
+            )
+
+    def perturb_step(self, n_samples: int) -> int:
+        """Sample index of the push in an ``n_samples`` rollout (at least 1)."""
+        return max(1, round(self.perturb_at_fraction * (n_samples - 1)))
+
+
+def spatial_extent(demos: Sequence[Demonstration]) -> float:
+    """Diagonal of the axis-aligned bounding box of all demos' positions (position unit)."""
+    pos = np.concatenate([d.pos for d in demos])
+    return float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+
+
+@dataclass(frozen=True)
+class ScenarioStart:
+    """The set-up of one scenario for one demo.
+
+    Attributes
+    ----------
+    scenario : str
+    seed : int
+    demo : int
+        Index of the demo in the task's list.
+    pos0 : ndarray, shape (3,)
+        Start position (demo unit, demo frame).
+    quat0 : ndarray, shape (4,)
+        Start orientation wxyz.
+    perturb_step : int or None
+        Sample index of the push (``perturbed`` only).
+    perturb_pos : ndarray, shape (3,), or None
+        Position offset of the push.
+    perturb_quat : ndarray, shape (4,), or None
+        World-frame rotation of the push (``q <- perturb_quat * q``), wxyz.
+    """
+
+    scenario: str
+    seed: int
+    demo: int
+    pos0: np.ndarray
+    quat0: np.ndarray
+    perturb_step: int | None = None
+    perturb_pos: np.ndarray | None = None
+    perturb_quat: np.ndarray | None = None
+
+
+def _offset(rng: np.random.Generator, length: float, angle_rad: float):
+    d = rng.normal(size=3)
+    d /= np.linalg.norm(d)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    return length * d, quat_from_rotvec(angle_rad * axis)
+
+
+def scenario_start(
+    demos: Sequence[Demonstration],
+    demo: int,
+    scenario: str,
+    *,
+    seed: int,
+    task: str,
+    config: ScenarioConfig | None = None,
+    n_samples: int | None = None,
+    extent: float | None = None,
+) -> ScenarioStart:
+    """The start pose and push of ``scenario`` for ``demos[demo]``.
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration
+        All demos of the task (their spatial extent sizes the position offsets).
+    demo : int
+        Index of the demo whose first pose is the reference.
+    scenario : {"initial", "unmodeled", "perturbed"}
+    seed : int
+        Non-negative seed.
+    task : str
+        Task name (enters the seed).
+    config : ScenarioConfig, optional
+        Offset sizes (default ``ScenarioConfig()``).
+    n_samples : int, optional
+        Rollout length, to place the push (default: the demo's number of samples).
+    extent : float, optional
+        Precomputed :func:`spatial_extent` of ``demos``.
+    """
+    check_scenarios([scenario])
+    config = ScenarioConfig() if config is None else config
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    d = demos[demo]
+    n = d.n_samples if n_samples is None else int(n_samples)
+    if scenario == "initial":
+        return ScenarioStart(scenario, int(seed), demo, d.pos[0].copy(), d.quat[0].copy())
+    rng = np.random.default_rng(
+        [int(seed), zlib.crc32(task.encode()), SCENARIOS.index(scenario), int(demo)]
+    )
+    length = config.pos_offset_fraction * (spatial_extent(demos) if extent is None else extent)
+    dpos, dquat = _offset(rng, length, np.deg2rad(config.angle_offset_deg))
+    if scenario == "unmodeled":
+        return ScenarioStart(
+            scenario, int(seed), demo, d.pos[0] + dpos, quat_multiply(dquat, d.quat[0])
+        )
+    return ScenarioStart(
+        scenario,
+        int(seed),
+        demo,
+        d.pos[0].copy(),
+        d.quat[0].copy(),
+        perturb_step=config.perturb_step(n),
+        perturb_pos=dpos,
+        perturb_quat=dquat,
+    )
