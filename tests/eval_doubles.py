@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import ClassVar
+
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
 from se3ds_gym import NotFittedError
+from se3ds_gym.kinematics import integrate_pose
 from se3ds_gym.preprocessing import finite_difference_twist
 from se3ds_gym.quaternion import quat_conjugate, quat_multiply, rotvec_from_quat
 from se3ds_gym.validation import check_demos, check_pose_batch
@@ -69,3 +74,120 @@ class ExplodingDS(LinearPoseDS):
     def predict(self, pos, quat):
         v, w = super().predict(pos, quat)
         return -50.0 * v, w
+
+
+class NaNBeyond(LinearPoseDS):
+    """Returns a NaN twist where coordinate ``axis`` exceeds ``limit`` (a policy that breaks
+    down somewhere)."""
+
+    def __init__(self, *, limit: float = np.inf, axis: int = 0, min_gain: float = 1e-3):
+        super().__init__(min_gain=min_gain)
+        self.limit = limit
+        self.axis = axis
+
+    def predict(self, pos, quat):
+        v, w = super().predict(pos, quat)
+        bad = np.atleast_2d(pos)[:, self.axis] > self.limit
+        if np.ndim(v) == 1:
+            return (np.full(3, np.nan), w) if bad[0] else (v, w)
+        v = v.copy()
+        v[bad] = np.nan
+        return v, w
+
+
+class ReplayPolicy:
+    """Replays one demo: at the state nearest to demo sample i (by position) it returns the
+    forward-difference twist to sample i + 1, so a rollout from the demo's start with the
+    demo's time step reproduces it exactly (integrate_pose inverts the forward difference)."""
+
+    def __init__(self, demo=None):
+        self.demo = demo
+
+    def fit(self, demos):
+        d = self.demo if self.demo is not None else demos[0]
+        self.pos_ = d.pos
+        self.twist_ = finite_difference_twist(d.t, d.pos, d.quat)
+        self.n_params_ = int(self.twist_.size)
+        return self
+
+    def predict(self, pos, quat):
+        p, _, single = check_pose_batch(pos, quat)
+        i = np.argmin(np.sum((p[:, None] - self.pos_[None]) ** 2, axis=-1), axis=1)
+        tw = self.twist_[i]
+        return (tw[0, :3], tw[0, 3:]) if single else (tw[:, :3], tw[:, 3:])
+
+
+def synthetic_demos(n_demos=3, n_samples=40, dt=0.05, unit="m", seed=0):
+    """Demos of a known stable system: positions and orientations decaying to a goal."""
+    from se3ds_gym import Demonstration
+    from se3ds_gym.quaternion import quat_from_rotvec
+
+    rng = np.random.default_rng(seed)
+    t = dt * np.arange(n_samples)
+    goal_p = np.array([0.5, 0.0, 0.3])
+    goal_r = np.array([0.0, 0.0, 0.3])
+    demos = []
+    for i in range(n_demos):
+        p0 = goal_p + np.array([-0.3, 0.2, 0.2]) + 0.02 * rng.normal(size=3)
+        r0 = goal_r + np.array([0.4, -0.2, 0.1]) + 0.02 * rng.normal(size=3)
+        s = np.exp(-1.5 * t)[:, None]
+        # Positions: a curved path (x decays faster than y, z) so the nearest-sample replay
+        # is unambiguous.
+        pos = goal_p + (p0 - goal_p) * np.concatenate([s**2, s, s], axis=1)
+        quat = quat_from_rotvec(goal_r + (r0 - goal_r) * s)
+        demos.append(Demonstration(t=t, pos=pos, quat=quat, pos_unit=unit, frame="world",
+                                   name=f"synthetic/{i}"))
+    return demos
+
+
+class KinematicPoseEnv(gym.Env):
+    """A stand-in for the se3ds-gym envs: the commanded twist is integrated exactly.
+
+    Dict observation ``eef_pos`` (3,) m and ``eef_quat`` (4,) wxyz; action ``[v, omega]``
+    world frame, bounded by ``max_lin`` (m/s) and ``max_ang`` (rad/s); ``reset(options=
+    {"eef_pos", "eef_quat"})``; ``dt`` control period in s; ``info["is_success"]`` when within
+    ``goal_tol`` of ``goal_pos``.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": []}
+
+    def __init__(self, dt=0.05, max_lin=1.0, max_ang=2.0, goal_pos=(0.5, 0.0, 0.3),
+                 goal_tol=0.02):
+        self.dt = dt
+        self.goal_pos = np.asarray(goal_pos, dtype=np.float64)
+        self.goal_tol = goal_tol
+        self.observation_space = spaces.Dict(
+            {
+                "eef_pos": spaces.Box(-np.inf, np.inf, (3,), np.float64),
+                "eef_quat": spaces.Box(-1.0, 1.0, (4,), np.float64),
+            }
+        )
+        hi = np.array([max_lin] * 3 + [max_ang] * 3)
+        self.action_space = spaces.Box(-hi, hi, dtype=np.float64)
+
+    def _obs(self):
+        return {"eef_pos": self.pos.copy(), "eef_quat": self.quat.copy()}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        options = options or {}
+        self.pos = np.asarray(options.get("eef_pos", self.goal_pos), dtype=np.float64)
+        q = np.asarray(options.get("eef_quat", [1.0, 0, 0, 0]), dtype=np.float64)
+        self.quat = q / np.linalg.norm(q)
+        return self._obs(), {"is_success": False}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        self.pos, self.quat = integrate_pose(self.pos, self.quat, a[:3], a[3:], self.dt)
+        ok = bool(np.linalg.norm(self.pos - self.goal_pos) < self.goal_tol)
+        return self._obs(), 0.0, False, False, {"is_success": ok}
+
+
+class CountingDS(LinearPoseDS):
+    """Counts calls to ``fit`` (class-wide), to check that bad input fails before any fit."""
+
+    n_fits = 0
+
+    def fit(self, demos):
+        type(self).n_fits += 1
+        return super().fit(demos)

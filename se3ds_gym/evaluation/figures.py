@@ -37,7 +37,7 @@ def _policies(episodes) -> list[str]:
 
 
 def _save(fig: Figure, path: Path) -> Path:
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    fig.savefig(path, dpi=100)
     return path
 
 
@@ -160,7 +160,7 @@ def plot_cost(comparison: Comparison, path) -> Path:
         ax.grid(alpha=0.3, which="both")
     ax_t.legend(fontsize=8)
     fig.suptitle("cost against data size", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(wspace=0.25, hspace=0.3)
     return _save(fig, Path(path))
 
 
@@ -266,7 +266,7 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
         f"{task} ({mode}): demos (grey), reproductions (colour, triangle = start, black = push)",
         fontsize=11,
     )
-    fig.tight_layout()
+    fig.subplots_adjust(wspace=0.25, hspace=0.3)
     return _save(fig, Path(path))
 
 
@@ -314,7 +314,7 @@ def plot_gamma(comparison: Comparison, task: str, mode: str, path, *, demo: int 
         axg.grid(alpha=0.3)
         axg.legend(fontsize=7, ncol=max(1, math.ceil(g.shape[1] / 6)))
     fig.suptitle(f"{task} ({mode}), demo {demo}: mixing weights under a push", fontsize=11)
-    fig.tight_layout()
+    fig.subplots_adjust(wspace=0.25, hspace=0.3)
     return _save(fig, Path(path))
 
 
