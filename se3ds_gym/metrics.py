@@ -151,13 +151,39 @@ def quat_error(q_ref, q):
     return float(np.mean(quat_angle_error(q_ref, q)))
 
 
-def quat_error_dtw(pos_ref, q_ref, pos, q):
-    """Mean quaternion error (rad) along the DTW alignment path of the positions."""
+def quat_error_dtw(pos_ref, q_ref, pos, q, *, path=None):
+    """Mean quaternion error (rad) along the DTW alignment path of the positions.
+
+    Parameters
+    ----------
+    pos_ref : array_like, shape (N, 3)
+    q_ref : array_like, shape (N, 4)
+        Reference positions and orientations (wxyz).
+    pos : array_like, shape (M, 3)
+    q : array_like, shape (M, 4)
+        Reproduction.
+    path : array_like of int, shape (L, 2), optional
+        The alignment of :func:`dtw_path` (``pos_ref``, ``pos``) if already computed.
+    """
     q_ref = check_quat_wxyz(q_ref, "q_ref")
     q = check_quat_wxyz(q, "q")
-    _, path = dtw_path(pos_ref, pos)
     if q_ref.shape[0] != np.shape(pos_ref)[0] or q.shape[0] != np.shape(pos)[0]:
         raise ValueError("quat_error_dtw: each orientation sequence must match its positions")
+    if path is None:
+        _, path = dtw_path(pos_ref, pos)
+    else:
+        path = np.asarray(path)
+        n, m = q_ref.shape[0], q.shape[0]
+        if (
+            path.ndim != 2
+            or path.shape[1] != 2
+            or not np.issubdtype(path.dtype, np.integer)
+            or tuple(path[0]) != (0, 0)
+            or tuple(path[-1]) != (n - 1, m - 1)
+        ):
+            raise ValueError(
+                f"path: expected integer index pairs (L, 2) from (0, 0) to ({n - 1}, {m - 1})"
+            )
     return float(np.mean(quat_angle_error(q_ref[path[:, 0]], q[path[:, 1]])))
 
 

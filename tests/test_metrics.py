@@ -191,3 +191,14 @@ def test_time_to_converge_bad_input():
         time_to_converge(t, pos, quat, np.zeros(3), quat[0], pos_tol=-1.0, quat_tol=0.1)
     with pytest.raises(ValueError, match=r"pos: expected shape \(3, 3\)"):
         time_to_converge(t, pos[:2], quat, np.zeros(3), quat[0], pos_tol=1.0, quat_tol=0.1)
+
+
+def test_quat_error_dtw_with_a_precomputed_path(rng):
+    pos_ref, pos = rng.normal(size=(30, 3)), rng.normal(size=(25, 3))
+    q_ref = quat_from_rotvec(rng.normal(size=(30, 3)))
+    q = quat_from_rotvec(rng.normal(size=(25, 3)))
+    _, path = dtw_path(pos_ref, pos)
+    want = quat_error_dtw(pos_ref, q_ref, pos, q)
+    assert quat_error_dtw(pos_ref, q_ref, pos, q, path=path) == want
+    with pytest.raises(ValueError, match=r"path: expected integer index pairs"):
+        quat_error_dtw(pos_ref, q_ref, pos, q, path=path[1:])
