@@ -8,6 +8,9 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
+# The eval script's outputs, and the RoboTasks9 folder of `make eval-robotasks9`.
+RESULTS ?= results
+ROBOTASKS9 ?= ../shared/data/robotasks9
 
 .PHONY: install test lint eval eval-robotasks9 bench clean
 
@@ -22,6 +25,16 @@ install: $(VENV)/.installed
 
 test: install
 	$(PY) -m pytest
+
+# The main job: both policies on the shipped sim datasets, three scenarios, offline and in sim.
+eval: install
+	$(VENV)/bin/se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
+		--policies se3-lpvds,node --out $(RESULTS)/main
+
+# The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
+eval-robotasks9: install
+	$(VENV)/bin/se3ds-eval --robotasks9 $(ROBOTASKS9) --policies se3-lpvds,node \
+		--cost-sizes 300,1000,3000,9000 --out $(RESULTS)/robotasks9
 
 lint: install
 	$(VENV)/bin/ruff check .

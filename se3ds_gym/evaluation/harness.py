@@ -28,7 +28,7 @@ from se3ds_gym.evaluation.scenarios import (
     spatial_extent,
 )
 from se3ds_gym.metrics import (
-    dtw_distance,
+    dtw_path,
     final_pos_error,
     final_quat_error,
     quat_error,
@@ -172,10 +172,11 @@ def score_episode(
         }
     n = min(len(traj.t), demo.n_samples)
     far = float(np.max(np.linalg.norm(traj.pos - attractor[0], axis=1)))
+    dtw, path = dtw_path(demo.pos, traj.pos)
     return {
-        "dtw": dtw_distance(demo.pos, traj.pos),
+        "dtw": dtw,
         "quat_error": quat_error(demo.quat[:n], traj.quat[:n]),
-        "quat_error_dtw": quat_error_dtw(demo.pos, demo.quat, traj.pos, traj.quat),
+        "quat_error_dtw": quat_error_dtw(demo.pos, demo.quat, traj.pos, traj.quat, path=path),
         "final_pos_error": final_pos_error(traj.pos, attractor[0]),
         "final_quat_error": final_quat_error(traj.quat, attractor[1]),
         "time_to_converge": time_to_converge(
