@@ -246,7 +246,7 @@ def run_comparison(
         return n * len(scenarios) * len(seeds) if ("sim" in modes and src.env_id) else 0
 
     total = len(policies) * (
-        sum(1 + ("offline" in modes) * len(scenarios) + n_sim(s) for s in sources)
+        sum(1 + ("offline" in modes) + n_sim(s) for s in sources)
         + len(cost_sizes)
     )
     from tqdm.auto import tqdm
@@ -285,14 +285,14 @@ def run_comparison(
                     result.fits.append(fit)
                     bar.update()
                     if "offline" in modes:
-                        for sc in scenarios:
-                            bar.set_description(f"{src.name}: {spec.name} offline {sc}")
-                            result.episodes += evaluate_offline(
-                                policy, src.demos, policy_name=spec.name, task=src.name,
-                                scenarios=[sc], seeds=seeds, config=config,
-                                tolerances=tolerances,
-                            )
-                            bar.update()
+                        # All scenarios and seeds in one batched rollout.
+                        bar.set_description(f"{src.name}: {spec.name} offline")
+                        result.episodes += evaluate_offline(
+                            policy, src.demos, policy_name=spec.name, task=src.name,
+                            scenarios=scenarios, seeds=seeds, config=config,
+                            tolerances=tolerances,
+                        )
+                        bar.update()
                     if "sim" in modes and src.env_id:
                         if env is None:
                             import gymnasium as gym
