@@ -140,8 +140,8 @@ def test_registry_entries_and_import_strings():
         check_policies([LIN], {"LinearPoseDS": {"bogus": 1}})
     (s,) = check_policies([LIN], {"LinearPoseDS": {"min_gain": 0.5}})
     assert s.make().min_gain == 0.5
-    assert parse_param_overrides(["node.max_iter=300", "node.preset=fast", "a.b=[1, 2]"]) == {
-        "node": {"max_iter": 300, "preset": "fast"}, "a": {"b": [1, 2]}}
+    assert parse_param_overrides(["node.n_iter=300", "node.preset=fast", "a.b=[1, 2]"]) == {
+        "node": {"n_iter": 300, "preset": "fast"}, "a": {"b": [1, 2]}}
 
 
 def test_list_policies(capsys):

@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--policies", type=_csv, default=["se3-lpvds", "node"], metavar="A,B",
                     help="registered names or module:Class strings (default: se3-lpvds,node)")
     ev.add_argument("--param", action="append", default=[], metavar="POLICY.KEY=VALUE",
-                    help="constructor argument of a policy, e.g. node.max_iter=500 (repeatable)")
+                    help="constructor argument of a policy, e.g. node.n_iter=500 (repeatable)")
     ev.add_argument("--scenarios", type=_csv, default=list(SCENARIOS), metavar="A,B",
                     help=f"subset of {','.join(SCENARIOS)} (default: all)")
     ev.add_argument("--seeds", type=_ints, default=[0], metavar="0,1",

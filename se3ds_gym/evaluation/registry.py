@@ -140,7 +140,7 @@ def parse_param_overrides(items: Sequence[str]) -> dict[str, dict]:
         if not (eq and dot and policy and key):
             raise EvaluationError(
                 f"bad parameter override {item!r}; expected POLICY.KEY=VALUE, "
-                "e.g. node.max_iter=500"
+                "e.g. node.n_iter=500"
             )
         try:
             val = json.loads(value)
