@@ -19,6 +19,7 @@ from se3ds_gym.evaluation.results import Comparison, EpisodeResult, SummaryRow
 from se3ds_gym.evaluation.scenarios import SCENARIOS
 
 __all__ = [
+    "CAPTIONS",
     "plot_boxplots",
     "plot_cost",
     "plot_gamma",
@@ -318,29 +319,49 @@ def plot_gamma(comparison: Comparison, task: str, mode: str, path, *, demo: int 
     return _save(fig, Path(path))
 
 
-def write_figures(comparison: Comparison, folder) -> dict[str, Path]:
-    """All figures of a comparison into ``folder``; returns ``{title: path}``."""
+#: One-line captions of the figures, by kind (used in report.md).
+CAPTIONS = {
+    "table": "The paper's table as an image (the same numbers as the Markdown table above).",
+    "box": "Fig. 4 bottom: per scenario and policy, the distribution over tasks of the task "
+    "scores (boxes: quartiles; whiskers: extremes; dots: tasks). Lower is better.",
+    "cost": "Fig. 4 top: fit time and parameter count against the number of training samples "
+    "(filled: the evaluated fits, one per task; open and joined: the cost sweep).",
+    "task": "Top: the task's demos (grey) and each policy's reproductions (colour; triangle: "
+    "start, black segment: the push) per scenario, first seed; diverged reproductions are not "
+    "drawn. Bottom: quaternion components (line style) of demo 0 (grey) and of each policy's "
+    "reproduction of it against time.",
+    "gamma": "Fig. 3: the perturbed reproduction of demo 0 coloured by the dominant mixture "
+    "component, and the mixing weights gamma_k(t) along it; the dotted line is the push.",
+}
+
+
+def write_figures(comparison: Comparison, folder) -> dict[str, tuple[Path, str]]:
+    """All figures of a comparison into ``folder``; returns ``{title: (path, caption)}``."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    out: dict[str, Path] = {}
+    out: dict[str, tuple[Path, str]] = {}
     rows = comparison.summary()
     if rows:
-        out["The paper's table"] = plot_summary_table(rows, folder / "table.png")
+        out["The paper's table"] = (
+            plot_summary_table(rows, folder / "table.png"), CAPTIONS["table"])
     by_mode_unit = defaultdict(set)
     for e in comparison.episodes:
         by_mode_unit[(e.mode, e.pos_unit)].add(e.task)
     for (mode, unit), _tasks in sorted(by_mode_unit.items()):
-        out[f"Task scores, {mode} ({unit})"] = plot_boxplots(
-            comparison, mode, unit, folder / f"box_{mode}_{unit}.png"
+        out[f"Task scores, {mode} ({unit})"] = (
+            plot_boxplots(comparison, mode, unit, folder / f"box_{mode}_{unit}.png"),
+            CAPTIONS["box"],
         )
     if comparison.fits:
-        out["Cost against data size"] = plot_cost(comparison, folder / "cost.png")
+        out["Cost against data size"] = (plot_cost(comparison, folder / "cost.png"),
+                                          CAPTIONS["cost"])
     for task in comparison.demos:
         for mode in dict.fromkeys(e.mode for e in comparison.episodes if e.task == task):
-            out[f"{task} ({mode}): reproductions"] = plot_task(
-                comparison, task, mode, folder / f"task_{task}_{mode}.png"
+            out[f"{task} ({mode}): reproductions"] = (
+                plot_task(comparison, task, mode, folder / f"task_{task}_{mode}.png"),
+                CAPTIONS["task"],
             )
             g = plot_gamma(comparison, task, mode, folder / f"gamma_{task}_{mode}.png")
             if g is not None:
-                out[f"{task} ({mode}): mixing weights under a push"] = g
+                out[f"{task} ({mode}): mixing weights under a push"] = (g, CAPTIONS["gamma"])
     return out

@@ -173,7 +173,7 @@ def write_report(
         arrays[f"{key}/quat"] = e.trajectory.quat
     np.savez_compressed(paths["trajectories"], **arrays)
     figures = write_figures(comparison, fig_dir)
-    paths.update({f"figure: {k}": v for k, v in figures.items()})
+    paths.update({f"figure: {k}": v for k, (v, _) in figures.items()})
 
     cfg = comparison.config
     md = ["# se3ds-gym evaluation report", ""]
@@ -270,7 +270,8 @@ def write_report(
         "## Figures",
         "",
     ]
-    for title, p in figures.items():
-        md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", ""]
+    for title, (p, caption) in figures.items():
+        md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", "",
+               caption, ""]
     paths["report"].write_text("\n".join(md))
     return paths
