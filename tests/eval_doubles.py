@@ -140,20 +140,26 @@ def synthetic_demos(n_demos=3, n_samples=40, dt=0.05, unit="m", seed=0):
     return demos
 
 
+class FakeUnreachableError(ValueError):
+    """Raised by :class:`KinematicPoseEnv` for start poses it declares unreachable."""
+
+
 class KinematicPoseEnv(gym.Env):
     """A stand-in for the se3ds-gym envs: the commanded twist is integrated exactly.
 
     Dict observation ``eef_pos`` (3,) m and ``eef_quat`` (4,) wxyz; action ``[v, omega]``
     world frame, bounded by ``max_lin`` (m/s) and ``max_ang`` (rad/s); ``reset(options=
     {"eef_pos", "eef_quat"})``; ``dt`` control period in s; ``info["is_success"]`` when within
-    ``goal_tol`` of ``goal_pos``.
+    ``goal_tol`` of ``goal_pos`` (and then ``terminated``); ``reset`` raises
+    :class:`FakeUnreachableError` for starts above ``unreachable_above_z``.
     """
 
     metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, dt=0.05, max_lin=1.0, max_ang=2.0, goal_pos=(0.5, 0.0, 0.3),
-                 goal_tol=0.02):
+                 goal_tol=0.02, unreachable_above_z=np.inf):
         self.dt = dt
+        self.unreachable_above_z = unreachable_above_z
         self.goal_pos = np.asarray(goal_pos, dtype=np.float64)
         self.goal_tol = goal_tol
         self.observation_space = spaces.Dict(
@@ -172,6 +178,8 @@ class KinematicPoseEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         self.pos = np.asarray(options.get("eef_pos", self.goal_pos), dtype=np.float64)
+        if self.pos[2] > self.unreachable_above_z:
+            raise FakeUnreachableError(f"start z = {self.pos[2]:.3f} m is out of reach")
         q = np.asarray(options.get("eef_quat", [1.0, 0, 0, 0]), dtype=np.float64)
         self.quat = q / np.linalg.norm(q)
         return self._obs(), {"is_success": False}
@@ -180,7 +188,8 @@ class KinematicPoseEnv(gym.Env):
         a = np.asarray(action, dtype=np.float64)
         self.pos, self.quat = integrate_pose(self.pos, self.quat, a[:3], a[3:], self.dt)
         ok = bool(np.linalg.norm(self.pos - self.goal_pos) < self.goal_tol)
-        return self._obs(), 0.0, False, False, {"is_success": ok}
+        # Like the se3ds-gym envs: terminated on success.
+        return self._obs(), float(ok), ok, False, {"is_success": ok}
 
 
 class CountingDS(LinearPoseDS):

@@ -33,8 +33,9 @@ COUNT = "eval_doubles:CountingDS"
 
 @pytest.fixture(scope="module")
 def fake_env():
+    # A registered step limit shorter than the demos (40 samples), like the real envs'.
     gym.register(ENV_ID, entry_point="eval_doubles:KinematicPoseEnv",
-                 kwargs={"dt": 0.05})
+                 kwargs={"dt": 0.05}, max_episode_steps=10)
     yield ENV_ID
     del gym.registry[ENV_ID]
 
@@ -184,6 +185,9 @@ def test_end_to_end_env_offline_and_sim(dataset, fake_env, tmp_path, capsys):
     rows, doc = _check_outputs(out, 2 * 3 * 2 * (3 + 2), {"offline", "sim"})
     assert "**sim**" in stdout and "success" in stdout
     assert {r["success"] for r in rows if r["mode"] == "sim"} <= {"True", "False"}
+    with np.load(out / "trajectories.npz") as z:
+        assert z[f"LinearPoseDS/{doc['config']['sources'][0]['task']}/sim/initial/seed0/demo0/t"
+                 ].shape == (40,)
     assert len([f for f in doc["fits"] if f["sweep"]]) == 4
     assert doc["config"]["push"]["kind"] == "commanded"
     # The same command gives the same numbers.

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from eval_doubles import (
     ExplodingDS,
+    FakeUnreachableError,
     KinematicPoseEnv,
     LinearPoseDS,
     NaNBeyond,
@@ -153,7 +154,7 @@ def _ep(task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, succ
         policy=policy, task=task, mode="offline", scenario=scenario, seed=seed, demo=demo,
         pos_unit="cm", dtw=dtw, quat_error=q, quat_error_dtw=q, final_pos_error=1.0,
         final_quat_error=0.1, time_to_converge=2.0, diverged=diverged, success=success,
-        perturb_step=None, n_clipped=0,
+        perturb_step=None, n_clipped=0, start_attempt=0,
         trajectory=Trajectory(t, np.zeros((1, 3)), np.array([[1.0, 0, 0, 0]])),
     )
 
@@ -241,3 +242,36 @@ def test_sim_nan_action_ends_the_episode_as_diverged(demos):
     (e,) = evaluate_sim(pol, KinematicPoseEnv(), demos, policy_name="n", task="t",
                         scenarios=["initial"], demo_indices=[0])
     assert e.diverged and math.isinf(e.dtw) and len(e.trajectory.t) < 40
+
+
+def test_sim_runs_past_termination_and_reports_success():
+    long = synthetic_demos(n_demos=1, n_samples=300)
+    pol = LinearPoseDS().fit(long)
+    (e,) = evaluate_sim(pol, KinematicPoseEnv(goal_tol=0.05), long, policy_name="l",
+                        task="t", scenarios=["initial"])
+    assert e.success is True
+    assert len(e.trajectory.t) == 300  # not cut at the first success
+
+
+def test_sim_redraws_unreachable_starts(demos, linear):
+    # Starts more than 2 cm above the demos' highest start are out of reach.
+    z_max = max(d.pos[0, 2] for d in demos) + 0.02
+    env = KinematicPoseEnv(unreachable_above_z=z_max)
+    eps = evaluate_sim(linear, env, demos, policy_name="l", task="t", scenarios=["unmodeled"],
+                       seeds=range(4), unreachable=(FakeUnreachableError,))
+    redrawn = [e for e in eps if e.start_attempt > 0]
+    assert redrawn, "the offsets of this test should hit the unreachable region"
+    ext = spatial_extent(demos)
+    for e in eps:
+        assert e.trajectory.pos[0, 2] <= z_max
+        assert np.linalg.norm(e.trajectory.pos[0] - demos[e.demo].pos[0]) == pytest.approx(
+            0.2 * ext)
+    # Offline keeps the first draw.
+    off = evaluate_offline(linear, demos, policy_name="l", task="t", scenarios=["unmodeled"],
+                           seeds=range(4))
+    assert all(e.start_attempt == 0 for e in off)
+    # An unreachable demo start is an error, not a redraw.
+    env = KinematicPoseEnv(unreachable_above_z=-10.0)
+    with pytest.raises(FakeUnreachableError):
+        evaluate_sim(linear, env, demos, policy_name="l", task="t", scenarios=["initial"],
+                     unreachable=(FakeUnreachableError,))

@@ -297,7 +297,11 @@ def run_comparison(
                         if env is None:
                             import gymnasium as gym
 
-                            env = gym.make(src.env_id)
+                            # The registered step limit may be shorter than a demo.
+                            env = gym.make(
+                                src.env_id,
+                                max_episode_steps=max(d.n_samples for d in src.demos),
+                            )
                         bar.set_description(f"{src.name}: {spec.name} sim")
                         k = len(src.demos) if sim_demos is None else min(sim_demos, len(src.demos))
                         result.episodes += evaluate_sim(

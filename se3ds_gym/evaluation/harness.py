@@ -324,7 +324,7 @@ def evaluate_offline(
         out.append(
             _episode(
                 policy_name, task, "offline", s, d, trajs[j], scores,
-                success=None, n_clipped=0, gamma=_gamma(policy, trajs[j]),
+                success=None, n_clipped=0, gamma=_gamma(policy, trajs[j]), start_attempt=0,
             )
         )
     return out
@@ -364,6 +364,14 @@ class CommandedPush:
         return np.tile(twist / (n * dt), (n, 1))
 
 
+def _default_unreachable() -> tuple[type[BaseException], ...]:
+    try:
+        from se3ds_gym.envs import UnreachablePoseError
+    except (ImportError, AttributeError):
+        return ()
+    return (UnreachablePoseError,)
+
+
 def _env_seed(seed: int, task: str, demo: int) -> int:
     import zlib
 
@@ -388,12 +396,17 @@ def run_sim_episode(
 ):
     """One closed-loop episode of ``n_samples`` observations (``n_samples - 1`` steps).
 
+    The episode runs for the demo's duration even when the env reports ``terminated`` (the
+    se3ds-gym envs terminate on task success, while their demos go on to the end pose), so
+    that the executed path is compared with the whole demo; it stops early only when the env
+    truncates or the policy returns a non-finite twist.
+
     Returns
     -------
     traj : Trajectory
         The executed end-effector path (observations, the env's frame and unit).
     success : bool or None
-        ``info["is_success"]`` after the last step.
+        Whether ``info["is_success"]`` was true at some step (None if the env does not say).
     n_clipped : int
         Steps whose action had to be clipped to the action space.
     """
@@ -406,6 +419,8 @@ def run_sim_episode(
     pos = np.full((n_samples, 3), np.nan)
     quat = np.full((n_samples, 4), np.nan)
     pos[0], quat[0] = _obs_pose(obs)
+    reported = "is_success" in info
+    success = bool(info.get("is_success", False))
     pushes: dict[int, np.ndarray] = {}
     if start.perturb_step is not None:
         if push is None:
@@ -425,15 +440,16 @@ def run_sim_episode(
             break
         clipped = np.clip(action, low, high)
         n_clipped += int(np.any(clipped != action))
-        obs, _, terminated, truncated, info = env.step(clipped.astype(env.action_space.dtype))
+        obs, _, _terminated, truncated, info = env.step(clipped.astype(env.action_space.dtype))
         pos[k + 1], quat[k + 1] = _obs_pose(obs)
         k_last = k + 1
-        if terminated or truncated:
+        reported = reported or "is_success" in info
+        success = success or bool(info.get("is_success", False))
+        if truncated:
             break
     t = dt * np.arange(k_last + 1)
     traj = Trajectory(t, pos[: k_last + 1], quat[: k_last + 1])
-    success = info.get("is_success")
-    return traj, (None if success is None else bool(success)), n_clipped
+    return traj, (success if reported else None), n_clipped
 
 
 def evaluate_sim(
@@ -450,8 +466,14 @@ def evaluate_sim(
     demo_indices: Sequence[int] | None = None,
     push: CommandedPush | None = None,
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    unreachable: tuple[type[BaseException], ...] | None = None,
+    max_attempts: int = 10,
 ) -> list[EpisodeResult]:
     """Closed-loop reproductions of demos in a simulated env, scored like the offline ones.
+
+    A start pose the env cannot reach (``reset`` raises one of ``unreachable``) is replaced by
+    another offset of the same size (``scenario_start(..., attempt=k)``), up to
+    ``max_attempts`` draws; ``EpisodeResult.start_attempt`` records which draw was used.
 
     Parameters
     ----------
@@ -466,6 +488,11 @@ def evaluate_sim(
         How the ``perturbed`` scenario pushes the hand (default ``CommandedPush()``).
     on_episode : callable, optional
         Called with each result as it is produced (progress reporting).
+    unreachable : tuple of exception types, optional
+        What ``reset`` raises for an unreachable start pose (default: the se3ds-gym envs'
+        ``UnreachablePoseError``).
+    max_attempts : int
+        Start-pose draws per episode before giving up (raises the last error).
 
     Other parameters are those of :func:`evaluate_offline`.
     """
@@ -481,23 +508,33 @@ def evaluate_sim(
                 f"{task}: demo {i} is sampled every {_demo_dt(demos[i]):.6g} s but the env's "
                 f"control period is {dt:.6g} s; resample the demos to the env's period"
             )
+    if unreachable is None:
+        unreachable = _default_unreachable()
     extent = spatial_extent(demos)
     att = task_attractor(demos)
     out = []
     for scenario in scenarios:
         for seed in seeds:
             for i in idx:
-                s = scenario_start(
-                    demos, i, scenario, seed=seed, task=task, config=config, extent=extent
-                )
-                traj, success, n_clipped = run_sim_episode(
-                    policy, env, s, demos[i].n_samples,
-                    env_seed=_env_seed(seed, task, i), push=push,
-                )
+                for attempt in range(max_attempts):
+                    s = scenario_start(
+                        demos, i, scenario, seed=seed, task=task, config=config,
+                        extent=extent, attempt=attempt,
+                    )
+                    try:
+                        traj, success, n_clipped = run_sim_episode(
+                            policy, env, s, demos[i].n_samples,
+                            env_seed=_env_seed(seed, task, i), push=push,
+                        )
+                        break
+                    except unreachable:
+                        if scenario == "initial" or attempt + 1 == max_attempts:
+                            raise
                 scores = score_episode(traj, demos[i], att, extent=extent, tolerances=tol)
                 e = _episode(
                     policy_name, task, "sim", s, demos[i], traj, scores,
                     success=success, n_clipped=n_clipped, gamma=_gamma(policy, traj),
+                    start_attempt=attempt,
                 )
                 out.append(e)
                 if on_episode is not None:

@@ -93,11 +93,14 @@ class EpisodeResult:
     diverged : bool
         The trajectory left the finite numbers (its metrics are ``inf`` / NaN).
     success : bool or None
-        Task success reported by the env at the end of the episode (sim only).
+        Whether the env reported task success at some step of the episode (sim only).
     perturb_step : int or None
         Sample index of the push (``perturbed`` only).
     n_clipped : int
         Steps whose action was clipped to the env's action space (sim only; 0 offline).
+    start_attempt : int
+        Which draw of the scenario's offset was used (> 0 only in simulation, when the first
+        start poses could not be reached).
     trajectory : Trajectory
     gamma : ndarray, shape (N, K), or None
         The policy's mixing weights along the trajectory, for policies that expose ``gamma``.
@@ -120,6 +123,7 @@ class EpisodeResult:
     success: bool | None
     perturb_step: int | None
     n_clipped: int
+    start_attempt: int
     trajectory: Trajectory = field(repr=False)
     gamma: np.ndarray | None = field(default=None, repr=False)
 

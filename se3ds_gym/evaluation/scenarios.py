@@ -144,6 +144,7 @@ def scenario_start(
     config: ScenarioConfig | None = None,
     n_samples: int | None = None,
     extent: float | None = None,
+    attempt: int = 0,
 ) -> ScenarioStart:
     """The start pose and push of ``scenario`` for ``demos[demo]``.
 
@@ -164,6 +165,9 @@ def scenario_start(
         Rollout length, to place the push (default: the demo's number of samples).
     extent : float, optional
         Precomputed :func:`spatial_extent` of ``demos``.
+    attempt : int
+        0 for the scenario's offset; ``k > 0`` draws another offset of the same size (used in
+        simulation when the first start pose cannot be reached).
     """
     check_scenarios([scenario])
     config = ScenarioConfig() if config is None else config
@@ -173,9 +177,8 @@ def scenario_start(
     n = d.n_samples if n_samples is None else int(n_samples)
     if scenario == "initial":
         return ScenarioStart(scenario, int(seed), demo, d.pos[0].copy(), d.quat[0].copy())
-    rng = np.random.default_rng(
-        [int(seed), zlib.crc32(task.encode()), SCENARIOS.index(scenario), int(demo)]
-    )
+    key = [int(seed), zlib.crc32(task.encode()), SCENARIOS.index(scenario), int(demo)]
+    rng = np.random.default_rng(key if attempt == 0 else [*key, int(attempt)])
     length = config.pos_offset_fraction * (spatial_extent(demos) if extent is None else extent)
     dpos, dquat = _offset(rng, length, np.deg2rad(config.angle_offset_deg))
     if scenario == "unmodeled":
