@@ -197,7 +197,9 @@ def write_report(
         md += [
             f"In simulation the push is `{cfg['push']['kind']}`: the policy's action is "
             f"replaced by the twist that moves the hand by the offset in "
-            f"{cfg['push']['duration_s']:g} s (longer if the action bounds require it).",
+            f"{cfg['push']['duration_s']:g} s (longer if the action bounds require it). "
+            "Simulated episodes last as long as their demo even after the env reports success; "
+            "'success' counts episodes in which the env reported it at some step.",
             "",
         ]
     md += ["Tasks:", ""]
