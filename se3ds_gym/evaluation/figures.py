@@ -29,6 +29,14 @@ __all__ = [
 ]
 
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
+
+
+def _component_colours(k: int) -> list:
+    """Distinct colours for ``k`` mixture components (tab10, or tab20 beyond 10)."""
+    from matplotlib import colormaps
+
+    cmap = colormaps["tab10" if k <= 10 else "tab20"]
+    return [cmap(i % cmap.N) for i in range(k)]
 _HATCHES = ("", "//", "..", "xx", "\\\\", "oo")
 _QUAT_STYLES = ("-", "--", ":", "-.")
 
@@ -225,7 +233,7 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
                 ax.scatter(*p[0], color=col, s=10, marker="^")
                 if e.perturb_step is not None and e.perturb_step < len(p):
                     k = e.perturb_step
-                    ax.plot(*p[k - 1 : k + 1].T, color="k", lw=2.0)
+                    ax.plot(*p[k - 1 : k + 1].T, color="red", lw=2.0)
         ax.scatter(*demos[0].pos[-1], color="k", marker="*", s=60)
         _set_box(ax, box)
         ax.set_title(f"{sc}" + (f" ({n_div} diverged, not drawn)" if n_div else ""), fontsize=10)
@@ -264,7 +272,7 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
                 fontsize=7, ncol=2,
             )
     fig.suptitle(
-        f"{task} ({mode}): demos (grey), reproductions (colour, triangle = start, black = push)",
+        f"{task} ({mode}): demos (grey), reproductions (colour, triangle = start, red = push)",
         fontsize=11,
     )
     fig.subplots_adjust(wspace=0.25, hspace=0.3)
@@ -289,24 +297,26 @@ def plot_gamma(comparison: Comparison, task: str, mode: str, path, *, demo: int 
     fig = Figure(figsize=(11, 3.8 * len(eps)))
     for r, e in enumerate(eps):
         g = e.gamma
+        colours = _component_colours(g.shape[1])
         k_max = np.argmax(g, axis=1)
-        ax = fig.add_subplot(len(eps), 2, 2 * r + 1, projection="3d")
-        ax.plot(*ref.pos.T, color="0.6", lw=1.5)
+        # computed_zorder=False: draw in call order, so the push stays visible on top.
+        ax = fig.add_subplot(len(eps), 2, 2 * r + 1, projection="3d", computed_zorder=False)
+        ax.plot(*ref.pos.T, color="0.6", lw=2.0, label=f"demo {demo}")
         box = _demo_box(comparison.demos[task])
         p = _in_box(e.trajectory.pos, box)
-        cmap = [_COLOURS[k % len(_COLOURS)] for k in k_max]
-        ax.scatter(*p.T, c=cmap, s=3)
+        ax.plot(*p.T, color="0.2", lw=0.6)
+        ax.scatter(*p[::5].T, c=[colours[k] for k in k_max[::5]], s=6, depthshade=False)
         if e.perturb_step is not None:
             k = e.perturb_step
-            ax.plot(*p[k - 1 : k + 1].T, color="k", lw=2.0)
+            ax.plot(*p[k - 1 : k + 1].T, color="red", lw=3, marker="o", ms=4, label="push")
+        ax.legend(fontsize=7, loc="upper left")
         _set_box(ax, box)
         ax.set_title(f"{e.policy}: perturbed reproduction (colour = argmax gamma)", fontsize=9)
         ax.tick_params(labelsize=7)
         axg = fig.add_subplot(len(eps), 2, 2 * r + 2)
         t = e.trajectory.t
         for k in range(g.shape[1]):
-            axg.plot(t, g[:, k], color=_COLOURS[k % len(_COLOURS)],
-                     ls="-" if k < len(_COLOURS) else "--", label=f"k={k}")
+            axg.plot(t, g[:, k], color=colours[k], label=f"k={k}")
         if e.perturb_step is not None:
             axg.axvline(t[e.perturb_step], color="k", ls=":", label="push")
         axg.set_xlabel("t (s)")
@@ -327,11 +337,12 @@ CAPTIONS = {
     "cost": "Fig. 4 top: fit time and parameter count against the number of training samples "
     "(filled: the evaluated fits, one per task; open and joined: the cost sweep).",
     "task": "Top: the task's demos (grey) and each policy's reproductions (colour; triangle: "
-    "start, black segment: the push) per scenario, first seed; diverged reproductions are not "
+    "start, red segment: the push) per scenario, first seed; diverged reproductions are not "
     "drawn. Bottom: quaternion components (line style) of demo 0 (grey) and of each policy's "
     "reproduction of it against time.",
-    "gamma": "Fig. 3: the perturbed reproduction of demo 0 coloured by the dominant mixture "
-    "component, and the mixing weights gamma_k(t) along it; the dotted line is the push.",
+    "gamma": "Fig. 3: the perturbed reproduction of demo 0 (dark line, dots coloured by the "
+    "dominant mixture component; red: the push) and the mixing weights gamma_k(t) along it; "
+    "the dotted line marks the push.",
 }
 
 
