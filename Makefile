@@ -26,10 +26,11 @@ install: $(VENV)/.installed
 test: install
 	$(PY) -m pytest
 
-# The main job: both policies on the shipped sim datasets, three scenarios, offline and in sim.
+# The main job: both policies on the shipped sim datasets, three scenarios, offline and in sim,
+# within 10 minutes on 2 cores: NODE gets 500 training iterations per task (~2 min each here).
 eval: install
 	$(VENV)/bin/se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
-		--policies se3-lpvds,node --out $(RESULTS)/main
+		--policies se3-lpvds,node --param node.n_iter=500 --out $(RESULTS)/main
 
 # The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
 eval-robotasks9: install

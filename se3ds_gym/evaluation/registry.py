@@ -111,6 +111,8 @@ register_policy(
 register_policy(
     "node",
     "baselines:NODEPolicy",
+    # The eval script shows its own progress bar; NODE's would interleave with it.
+    {"progress": False},
     description="neural-ODE baseline (torch), trained on trajectory windows",
 )
 
