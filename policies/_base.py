@@ -1,0 +1,493 @@
+"""The shared estimator behind LPVDS, QuaternionDS and SE3LPVDS: a mixture-gated LPV system.
+
+A model has a position block, an orientation block, or both. The mixture (``policies._mixture``)
+is fitted on the blocks the model has, and the same ``gamma_k`` gates each system it has::
+
+    v     = sum_k gamma_k(p, q) A^p_k (p - p*)                  (demo units / s, world frame)
+    xdot  = sum_k gamma_k(p, q) A^q_k x,   x = chart(q)          (1/s, see policies._chart)
+    omega = R(q*) J_l(2x) (2 xdot)                               (rad/s, world frame)
+
+Fitting (``fit``):
+
+1. Velocity targets. Each demonstration is smoothed (Savitzky-Golay, cubic, a window of
+   ``smoothing_window`` s, positions per axis and orientations in a tangent space, see
+   :func:`se3ds_gym.smooth_savgol`) and differentiated forward (the last sample of a demo gets
+   zero velocity: demonstrations end at rest). Smoothing matters for orientation: RoboTasks9
+   orientations are held for several samples and then jump, so raw finite differences are
+   mostly noise.
+2. Attractor: the mean of the (smoothed) end positions and the Frechet mean of the end
+   orientations. With ``align_attractor`` every demo is brought to end exactly there by a
+   correction that grows linearly from zero at its first sample
+   (:func:`se3ds_gym.align_attractors` with ``ramp=True``). Without it, demos that end at rest
+   a little away from the mean orientation (up to 0.1 rad in RoboTasks9) teach the systems
+   near the attractor to stand still, and the approach to ``q*`` slows to the margin rate.
+3. The mixture, with K chosen by BIC (``policies._mixture``).
+4. ``P`` (learned or the identity, per block) and the systems ``A_k`` (``policies._sdp``), with the
+   margin ``A_k^T P + P A_k <= -2 r P``, ``r = stability_margin / T`` (``T`` the mean demo
+   duration).
+"""
+
+from __future__ import annotations
+
+import numbers
+from pathlib import Path
+
+import cvxpy as cp
+import numpy as np
+from sklearn.base import BaseEstimator
+
+from policies import _kernels
+from policies._chart import chart, chart_velocity
+from policies._mixture import Mixture, candidate_components, fit_mixture
+from policies._sdp import learn_lyapunov, solve_linear_systems
+from se3ds_gym.errors import ModelFileError, NotFittedError
+from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.preprocessing import align_attractors, smooth_savgol
+from se3ds_gym.quaternion import matrix_from_quat
+from se3ds_gym.s3 import s3_frechet_mean, s3_tangent_basis
+from se3ds_gym.validation import QUAT_NORM_TOL, check_demos, check_pose_batch
+
+__all__ = ["GatedLPVDS"]
+
+LYAPUNOV_OPTIONS = ("learned", "identity")
+#: Largest condition number allowed for a learned P.
+MAX_CONDITION = 100.0
+#: Subsample sizes that keep the clustering and the P program independent of N.
+MAX_CLUSTER_SAMPLES = 1000
+MAX_LYAPUNOV_SAMPLES = 1000
+FILE_VERSION = 1
+#: Stability margin (in 1 / mean demo duration) of the background component's systems: fast
+#: enough that far-away states return within a few demo durations.
+BACKGROUND_MARGIN = 1.0
+
+
+def _check_positive(name, value, *, allow_zero=False):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    if value < 0 or (value == 0 and not allow_zero):
+        op = ">=" if allow_zero else ">"
+        raise ValueError(f"{name}: expected a number {op} 0, got {value!r}")
+    return float(value)
+
+
+def _check_option(name, value, options):
+    if value not in options:
+        raise ValueError(f'Invalid {name} "{value}". Must be one of {list(options)}')
+    return value
+
+
+def _check_solver(solver):
+    installed = cp.installed_solvers()
+    if not isinstance(solver, str) or solver.upper() not in installed:
+        raise ValueError(f'Invalid solver "{solver}". Must be one of {installed}')
+    return solver.upper()
+
+
+def _smoothed(demo, window_s):
+    if window_s == 0:
+        return demo
+    dt = float(np.median(demo.dt))
+    w = round(window_s / dt)
+    w = min(w, demo.n_samples if demo.n_samples % 2 else demo.n_samples - 1)
+    if w % 2 == 0:
+        w -= 1
+    if w <= 3:
+        return demo
+    return smooth_savgol(demo, window_length=w, polyorder=3)
+
+
+class GatedLPVDS(BaseEstimator):
+    """Base class; use :class:`policies.LPVDS`, :class:`policies.QuaternionDS` or
+    :class:`policies.SE3LPVDS`."""
+
+    _HAS_POS = True
+    _HAS_QUAT = True
+
+    # ------------------------------------------------------------------ hyperparameters
+    def _hyper(self) -> dict:
+        """Validated hyperparameters (never written back onto the estimator)."""
+        h = {
+            "n_components": candidate_components(self.n_components),
+            "covariance_floor": _check_positive("covariance_floor", self.covariance_floor),
+            "stability_margin": _check_positive("stability_margin", self.stability_margin),
+            "ridge": _check_positive("ridge", self.ridge, allow_zero=True),
+            "smoothing_window": _check_positive(
+                "smoothing_window", self.smoothing_window, allow_zero=True
+            ),
+            "solver": _check_solver(self.solver),
+            "background_weight": _check_positive(
+                "background_weight", self.background_weight, allow_zero=True
+            ),
+            "random_state": self.random_state,
+            "align_attractor": self.align_attractor,
+        }
+        if not isinstance(self.align_attractor, (bool, np.bool_)):
+            raise ValueError(f"align_attractor: expected a bool, got {self.align_attractor!r}")
+        if self.random_state is not None and not isinstance(self.random_state, numbers.Integral):
+            raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
+        h["orientation_weight"] = 1.0
+        if self._HAS_POS and self._HAS_QUAT:
+            h["orientation_weight"] = _check_positive("orientation_weight", self.orientation_weight)
+        if self._HAS_POS:
+            h["position_lyapunov"] = _check_option(
+                "position_lyapunov", self.position_lyapunov, LYAPUNOV_OPTIONS
+            )
+        if self._HAS_QUAT:
+            h["orientation_lyapunov"] = _check_option(
+                "orientation_lyapunov", self.orientation_lyapunov, LYAPUNOV_OPTIONS
+            )
+        return h
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, demos, y=None):
+        """Fit the mixture and the stable linear systems to demonstrations.
+
+        Parameters
+        ----------
+        demos : sequence of se3ds_gym.Demonstration
+            One or more demonstrations in one position unit and one frame. Their twists, if
+            any, are not used (velocities are estimated from the smoothed poses).
+        y : None
+            Ignored (scikit-learn convention).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ValueError
+            Empty input, mixed units or frames, invalid hyperparameters, or more components than
+            the data supports.
+        se3ds_gym.SolverError
+            A convex program did not reach an optimal, certified solution (``.status`` holds
+            the solver status).
+        """
+        demos = check_demos(demos)
+        h = self._hyper()
+        sm = [_smoothed(d, h["smoothing_window"]) for d in demos]
+        if h["align_attractor"]:
+            sm = align_attractors(sm, ramp=True)
+        pos = np.concatenate([d.pos for d in sm])
+        lin_t = []
+        for d in sm:
+            v = np.zeros((d.n_samples, 3))
+            v[:-1] = np.diff(d.pos, axis=0) / d.dt[:, None]
+            lin_t.append(v)
+        lin_t = np.concatenate(lin_t)
+        ends = np.stack([d.quat[-1] for d in sm])
+        ends = np.where((ends @ ends[0] < 0.0)[:, None], -ends, ends)
+        q_att = s3_frechet_mean(ends).mean
+        p_att = np.mean([d.pos[-1] for d in sm], axis=0)
+        quat = np.concatenate([d.quat for d in sm])
+        time_scale = float(np.mean([d.duration for d in sm]))
+        margin = h["stability_margin"]
+        if h["background_weight"] >= 1.0:
+            raise ValueError(
+                f"background_weight: expected a number in [0, 1), got {h['background_weight']!r}"
+            )
+
+        mixture, info = fit_mixture(
+            pos if self._HAS_POS else None,
+            quat if self._HAS_QUAT else None,
+            q_att if self._HAS_QUAT else None,
+            n_components=h["n_components"],
+            orientation_weight=h["orientation_weight"],
+            covariance_floor=h["covariance_floor"],
+            random_state=h["random_state"],
+            max_samples=MAX_CLUSTER_SAMPLES,
+            background_weight=h["background_weight"],
+        )
+        k = mixture.n_components
+        margins = np.full(k, margin)
+        if h["background_weight"] > 0:
+            margins[-1] = max(margin, BACKGROUND_MARGIN)
+        self.mixture_ = mixture
+        self.attractor_pos_ = p_att
+        self.attractor_quat_ = q_att
+        self.n_components_ = k
+        self.bic_ = dict(zip(info["candidates"], info["bic"], strict=True))
+        self.time_scale_ = time_scale
+        self.dt_ = float(np.median(np.concatenate([d.dt for d in demos])))
+        self.pos_unit_ = demos[0].pos_unit
+        self.frame_ = demos[0].frame
+        self.pos_bounds_ = np.stack([pos.min(axis=0), pos.max(axis=0)])
+        self.A_pos_ = np.zeros((k, 3, 3))
+        self.A_quat_ = np.zeros((k, 3, 3))
+        self.P_pos_ = np.eye(3)
+        self.P_quat_ = np.eye(3)
+        self._build_kernel()
+        gamma = self._gamma_raw(pos, quat)
+        status = {}
+        self.training_mse_ = {}
+        if self._HAS_POS:
+            e = pos - p_att
+            if h["position_lyapunov"] == "learned":
+                self.P_pos_, status["position_lyapunov"], _ = learn_lyapunov(
+                    e,
+                    lin_t,
+                    max_condition=MAX_CONDITION,
+                    max_samples=MAX_LYAPUNOV_SAMPLES,
+                    solver=h["solver"],
+                    what="position Lyapunov matrix",
+                )
+            sol = solve_linear_systems(
+                gamma,
+                e,
+                lin_t,
+                self.P_pos_,
+                margin=margins,
+                ridge=h["ridge"],
+                time_scale=time_scale,
+                solver=h["solver"],
+                what="position systems",
+            )
+            self.A_pos_ = sol.a
+            status["position_systems"] = sol.status
+            self.training_mse_["position"] = sol.objective
+        if self._HAS_QUAT:
+            x = chart(q_att, quat)
+            xd = np.concatenate([chart_velocity(q_att, d.quat, d.t) for d in sm])
+            if h["orientation_lyapunov"] == "learned":
+                self.P_quat_, status["orientation_lyapunov"], _ = learn_lyapunov(
+                    x,
+                    xd,
+                    max_condition=MAX_CONDITION,
+                    max_samples=MAX_LYAPUNOV_SAMPLES,
+                    solver=h["solver"],
+                    what="orientation Lyapunov matrix",
+                )
+            sol = solve_linear_systems(
+                gamma,
+                x,
+                xd,
+                self.P_quat_,
+                margin=margins,
+                ridge=h["ridge"],
+                time_scale=time_scale,
+                solver=h["solver"],
+                what="orientation systems",
+            )
+            self.A_quat_ = sol.a
+            status["orientation_systems"] = sol.status
+            self.training_mse_["orientation"] = sol.objective
+        self.solver_status_ = status
+        self.n_params_ = self._count_params()
+        self._build_kernel()
+        return self
+
+    def _count_params(self) -> int:
+        n = self.mixture_.n_params
+        k = self.n_components_
+        if self._HAS_POS:
+            n += 3 + 9 * k + (6 if self._lyapunov_learned("position") else 0)
+        if self._HAS_QUAT:
+            n += 3 + 9 * k + (6 if self._lyapunov_learned("orientation") else 0)
+        return n
+
+    def _lyapunov_learned(self, block: str) -> bool:
+        p = self.P_pos_ if block == "position" else self.P_quat_
+        return not np.array_equal(p, np.eye(3))
+
+    # ------------------------------------------------------------------ evaluation
+    def _build_kernel(self) -> None:
+        arrays = self.mixture_.kernel_arrays()
+        arrays.update(
+            has_pos=bool(self._HAS_POS),
+            has_quat=bool(self._HAS_QUAT),
+            a_pos=np.ascontiguousarray(self.A_pos_),
+            p_att=np.ascontiguousarray(self.attractor_pos_),
+            a_quat=np.ascontiguousarray(self.A_quat_),
+            q_att=np.ascontiguousarray(self.attractor_quat_),
+            basis_att=np.ascontiguousarray(s3_tangent_basis(self.attractor_quat_)),
+            r_att=np.ascontiguousarray(matrix_from_quat(self.attractor_quat_)),
+        )
+        self._kernel = arrays
+
+    def _gamma_raw(self, pos, quat):
+        _, _, g = _kernels.evaluate(
+            self._kernel, np.ascontiguousarray(pos), np.ascontiguousarray(quat), want_gamma=True
+        )
+        return g
+
+    @staticmethod
+    def _states(pos, quat):
+        fast = _kernels.fast_states(pos, quat, QUAT_NORM_TOL)
+        if fast is not None:
+            return fast
+        p, q, single = check_pose_batch(pos, quat)
+        return np.ascontiguousarray(p), np.ascontiguousarray(q), single
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "_kernel") or not hasattr(self, "n_params_"):
+            raise NotFittedError(
+                f"This {type(self).__name__} instance is not fitted yet; call fit(demos) first"
+            )
+
+    def predict(self, pos, quat):
+        """World-frame twist commanded at one or a batch of poses.
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,) or (B, 3)
+            Positions in the training demos' unit and frame.
+        quat : array_like, shape (4,) or (B, 4)
+            Orientations, unit quaternions wxyz (``q`` and ``-q`` give the same twist).
+
+        Returns
+        -------
+        lin_vel : ndarray, shape (3,) or (B, 3)
+            Linear velocity, demo unit per second, world frame (zero for
+            :class:`QuaternionDS`, which does not model position).
+        ang_vel : ndarray, shape (3,) or (B, 3)
+            Angular velocity, rad/s, world frame (zero for :class:`LPVDS`, which does not model
+            orientation).
+        """
+        self._check_fitted()
+        p, q, single = self._states(pos, quat)
+        lin, ang, _ = _kernels.evaluate(self._kernel, p, q)
+        if single:
+            return lin[0], ang[0]
+        return lin, ang
+
+    def gamma(self, pos, quat):
+        """Mixing weights of the K components (mirrored pairs summed) at one or a batch of poses.
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,) or (B, 3)
+        quat : array_like, shape (4,) or (B, 4)
+            wxyz.
+
+        Returns
+        -------
+        ndarray, shape (K,) or (B, K)
+            Nonnegative, each row sums to one.
+        """
+        self._check_fitted()
+        p, q, single = self._states(pos, quat)
+        g = self._gamma_raw(p, q)
+        return g[0] if single else g
+
+    # ------------------------------------------------------------------ persistence
+    def _arrays(self) -> dict[str, np.ndarray]:
+        m = self.mixture_
+        out = {
+            "weights": m.weights,
+            "covariances": m.covariances,
+            "attractor_pos": self.attractor_pos_,
+            "attractor_quat": self.attractor_quat_,
+            "pos_bounds": self.pos_bounds_,
+        }
+        if self._HAS_POS:
+            out.update(means_pos=m.means_pos, A_pos=self.A_pos_, P_pos=self.P_pos_)
+        if self._HAS_QUAT:
+            out.update(means_quat=m.means_quat, A_quat=self.A_quat_, P_quat=self.P_quat_)
+        return out
+
+    def _meta(self) -> dict:
+        return {
+            "params": {
+                k: (list(v) if isinstance(v, range | tuple) else v)
+                for k, v in self.get_params().items()
+            },
+            "n_components": int(self.n_components_),
+            "n_params": int(self.n_params_),
+            "time_scale": float(self.time_scale_),
+            "dt": float(self.dt_),
+            "pos_unit": self.pos_unit_,
+            "frame": self.frame_,
+            "solver_status": dict(self.solver_status_),
+            "bic": {str(k): v for k, v in self.bic_.items()},
+            "training_mse": dict(self.training_mse_),
+        }
+
+    def save(self, path) -> Path:
+        """Write the fitted model to a versioned, code-free ``.npz`` model file.
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination; ``.npz`` is appended when missing.
+
+        Returns
+        -------
+        Path
+            The file written.
+        """
+        self._check_fitted()
+        return save_model_file(
+            path,
+            kind=type(self).__name__,
+            version=FILE_VERSION,
+            arrays=self._arrays(),
+            meta=self._meta(),
+        )
+
+    @classmethod
+    def load(cls, path):
+        """Read a model written by :meth:`save` (predictions are identical).
+
+        Raises
+        ------
+        FileNotFoundError
+            No such file.
+        se3ds_gym.ModelFileError
+            Not a model file, another model kind, an unsupported version, or arrays of the wrong
+            shape.
+        """
+        arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
+        return cls._from_arrays(arrays, meta, path)
+
+    @classmethod
+    def _from_arrays(cls, arrays: dict, meta: dict, path):
+        try:
+            k = int(meta["n_components"])
+            params = dict(meta["params"])
+            d = 3 * (cls._HAS_POS + cls._HAS_QUAT)
+            expected = {
+                "weights": (k,),
+                "covariances": (k, d, d),
+                "attractor_pos": (3,),
+                "attractor_quat": (4,),
+                "pos_bounds": (2, 3),
+            }
+            if cls._HAS_POS:
+                expected.update(means_pos=(k, 3), A_pos=(k, 3, 3), P_pos=(3, 3))
+            if cls._HAS_QUAT:
+                expected.update(means_quat=(k, 4), A_quat=(k, 3, 3), P_quat=(3, 3))
+            check_model_arrays(path, arrays, expected)
+            model = cls(**params)
+            weights = arrays["weights"].astype(np.float64)
+            if not np.isclose(np.sum(weights), 1.0) or np.any(weights <= 0):
+                raise ModelFileError(f"{path}: mixture weights must be positive and sum to one")
+            model.mixture_ = Mixture(
+                weights=weights,
+                means_pos=arrays["means_pos"] if cls._HAS_POS else np.zeros((k, 0)),
+                means_quat=arrays["means_quat"] if cls._HAS_QUAT else np.zeros((k, 0)),
+                covariances=arrays["covariances"].astype(np.float64),
+            )
+            model.attractor_pos_ = arrays["attractor_pos"].astype(np.float64)
+            model.attractor_quat_ = arrays["attractor_quat"].astype(np.float64)
+            model.pos_bounds_ = arrays["pos_bounds"].astype(np.float64)
+            model.A_pos_ = arrays["A_pos"] if cls._HAS_POS else np.zeros((k, 3, 3))
+            model.P_pos_ = arrays["P_pos"] if cls._HAS_POS else np.eye(3)
+            model.A_quat_ = arrays["A_quat"] if cls._HAS_QUAT else np.zeros((k, 3, 3))
+            model.P_quat_ = arrays["P_quat"] if cls._HAS_QUAT else np.eye(3)
+            model.n_components_ = k
+            model.n_params_ = int(meta["n_params"])
+            model.time_scale_ = float(meta["time_scale"])
+            model.dt_ = float(meta["dt"])
+            model.pos_unit_ = str(meta["pos_unit"])
+            model.frame_ = str(meta["frame"])
+            model.solver_status_ = dict(meta["solver_status"])
+            model.bic_ = {int(a): float(b) for a, b in meta["bic"].items()}
+            model.training_mse_ = dict(meta["training_mse"])
+            model._build_kernel()
+        except ModelFileError:
+            raise
+        except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
+            raise ModelFileError(
+                f"{path}: inconsistent {cls.__name__} model file ({exc})"
+            ) from None
+        return model

@@ -1,0 +1,362 @@
+"""Compiled evaluation of the gated LPV systems (numba): gamma, the position velocity, the
+chart velocity and the world angular velocity, for one state or a batch.
+
+One kernel serves the three models: ``has_pos`` / ``has_quat`` say which blocks the mixture and
+the systems have. The math is that of :mod:`policies._mixture` (mirrored posterior) and
+:mod:`policies._chart` (chart and left Jacobian); ``tests/test_policy_kernels.py`` checks the
+kernel against independent numpy computations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+__all__ = ["evaluate", "fast_states"]
+
+_PARALLEL_MIN_BATCH = 2048
+
+
+@numba.njit(cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
+def _state(
+    i,
+    pos,
+    quat,
+    has_pos,
+    has_quat,
+    means_pos,
+    frames,
+    precision,
+    log_norm,
+    a_pos,
+    p_att,
+    a_quat,
+    q_att,
+    basis_att,
+    r_att,
+    lin,
+    ang,
+    gam,
+    want_gamma,
+    logs,
+):  # pragma: no cover - compiled
+    k_n = log_norm.shape[0]
+    off = 3 if has_pos else 0
+    q0 = 0.0
+    q1 = 0.0
+    q2 = 0.0
+    q3 = 0.0
+    if has_quat:
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        if q0 * q_att[0] + q1 * q_att[1] + q2 * q_att[2] + q3 * q_att[3] < 0.0:
+            q0, q1, q2, q3 = -q0, -q1, -q2, -q3
+    n_logs = 2 * k_n if has_quat else k_n
+    best = -np.inf
+    for k in range(k_n):
+        lam = precision[k]
+        # Mahalanobis form of z = [dp, alpha y]: a + 2 alpha b + alpha^2 c
+        qa = 0.0
+        if has_pos:
+            d0 = pos[i, 0] - means_pos[k, 0]
+            d1 = pos[i, 1] - means_pos[k, 1]
+            d2 = pos[i, 2] - means_pos[k, 2]
+            qa = (
+                lam[0, 0] * d0 * d0
+                + lam[1, 1] * d1 * d1
+                + lam[2, 2] * d2 * d2
+                + 2.0 * (lam[0, 1] * d0 * d1 + lam[0, 2] * d0 * d2 + lam[1, 2] * d1 * d2)
+            )
+        if has_quat:
+            f = frames[k]
+            c = f[0, 0] * q0 + f[0, 1] * q1 + f[0, 2] * q2 + f[0, 3] * q3
+            y0 = f[1, 0] * q0 + f[1, 1] * q1 + f[1, 2] * q2 + f[1, 3] * q3
+            y1 = f[2, 0] * q0 + f[2, 1] * q1 + f[2, 2] * q2 + f[2, 3] * q3
+            y2 = f[3, 0] * q0 + f[3, 1] * q1 + f[3, 2] * q2 + f[3, 3] * q3
+            s = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+            o = off
+            qc = (
+                lam[o, o] * y0 * y0
+                + lam[o + 1, o + 1] * y1 * y1
+                + lam[o + 2, o + 2] * y2 * y2
+                + 2.0
+                * (lam[o, o + 1] * y0 * y1 + lam[o, o + 2] * y0 * y2 + lam[o + 1, o + 2] * y1 * y2)
+            )
+            qb = 0.0
+            if has_pos:
+                qb = (
+                    d0 * (lam[0, 3] * y0 + lam[0, 4] * y1 + lam[0, 5] * y2)
+                    + d1 * (lam[1, 3] * y0 + lam[1, 4] * y1 + lam[1, 5] * y2)
+                    + d2 * (lam[2, 3] * y0 + lam[2, 4] * y1 + lam[2, 5] * y2)
+                )
+            if s > 1e-12:
+                ang_d = math.atan2(s, c)
+                al = ang_d / s
+                am = -(math.pi - ang_d) / s
+                m = qa + 2.0 * al * qb + al * al * qc
+                mm = qa + 2.0 * am * qb + am * am * qc
+            else:
+                # q at +-mu: zero tangent vector at the near copy; the far copy is at distance pi
+                # (direction undefined; the first basis direction is used, as in s3_log)
+                far = math.pi * math.pi * lam[o, o]
+                if c > 0.0:
+                    m = qa
+                    mm = qa + far
+                else:
+                    m = qa + far
+                    mm = qa
+            v = log_norm[k] - 0.5 * m
+            vm = log_norm[k] - 0.5 * mm
+            logs[i, k] = v
+            logs[i, k_n + k] = vm
+            best = max(best, v, vm)
+        else:
+            v = log_norm[k] - 0.5 * qa
+            logs[i, k] = v
+            best = max(best, v)
+    tot = 0.0
+    for k in range(n_logs):
+        u = logs[i, k] - best
+        # exp(-46) < 1e-20: such terms cannot change a double sum that holds exp(0) = 1
+        e = math.exp(u) if u > -46.0 else 0.0
+        logs[i, k] = e
+        tot += e
+    if has_quat:
+        for k in range(k_n):
+            logs[i, k] = (logs[i, k] + logs[i, k_n + k]) / tot
+    else:
+        for k in range(k_n):
+            logs[i, k] /= tot
+    if want_gamma:
+        for k in range(k_n):
+            gam[i, k] = logs[i, k]
+    if has_pos:
+        e0 = pos[i, 0] - p_att[0]
+        e1 = pos[i, 1] - p_att[1]
+        e2 = pos[i, 2] - p_att[2]
+        for r in range(3):
+            acc = 0.0
+            for k in range(k_n):
+                ak = a_pos[k]
+                acc += logs[i, k] * (ak[r, 0] * e0 + ak[r, 1] * e1 + ak[r, 2] * e2)
+            lin[i, r] = acc
+    else:
+        lin[i, 0], lin[i, 1], lin[i, 2] = 0.0, 0.0, 0.0
+    if has_quat:
+        # chart coordinates of q (already on q_att's hemisphere)
+        c = q_att[0] * q0 + q_att[1] * q1 + q_att[2] * q2 + q_att[3] * q3
+        ba = basis_att
+        y0 = ba[0, 0] * q0 + ba[1, 0] * q1 + ba[2, 0] * q2 + ba[3, 0] * q3
+        y1 = ba[0, 1] * q0 + ba[1, 1] * q1 + ba[2, 1] * q2 + ba[3, 1] * q3
+        y2 = ba[0, 2] * q0 + ba[1, 2] * q1 + ba[2, 2] * q2 + ba[3, 2] * q3
+        s = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        ratio = math.atan2(s, c) / s if s > 1e-12 else 1.0 / max(c, 1e-300)
+        x0, x1, x2 = ratio * y0, ratio * y1, ratio * y2
+        xd0 = 0.0
+        xd1 = 0.0
+        xd2 = 0.0
+        for k in range(k_n):
+            ak = a_quat[k]
+            g = logs[i, k]
+            xd0 += g * (ak[0, 0] * x0 + ak[0, 1] * x1 + ak[0, 2] * x2)
+            xd1 += g * (ak[1, 0] * x0 + ak[1, 1] * x1 + ak[1, 2] * x2)
+            xd2 += g * (ak[2, 0] * x0 + ak[2, 1] * x1 + ak[2, 2] * x2)
+        # w = J_l(r) v with r = 2x, v = 2 xdot
+        r0, r1, r2 = 2.0 * x0, 2.0 * x1, 2.0 * x2
+        v0, v1, v2 = 2.0 * xd0, 2.0 * xd1, 2.0 * xd2
+        th2 = r0 * r0 + r1 * r1 + r2 * r2
+        th = math.sqrt(th2)
+        if th < 1e-4:
+            c1 = 0.5 - th2 / 24.0
+            c2 = 1.0 / 6.0 - th2 / 120.0
+        else:
+            c1 = (1.0 - math.cos(th)) / th2
+            c2 = (th - math.sin(th)) / (th2 * th)
+        k0 = r1 * v2 - r2 * v1
+        k1 = r2 * v0 - r0 * v2
+        k2 = r0 * v1 - r1 * v0
+        kk0 = r1 * k2 - r2 * k1
+        kk1 = r2 * k0 - r0 * k2
+        kk2 = r0 * k1 - r1 * k0
+        w0 = v0 + c1 * k0 + c2 * kk0
+        w1 = v1 + c1 * k1 + c2 * kk1
+        w2 = v2 + c1 * k2 + c2 * kk2
+        for r in range(3):
+            ang[i, r] = r_att[r, 0] * w0 + r_att[r, 1] * w1 + r_att[r, 2] * w2
+    else:
+        ang[i, 0], ang[i, 1], ang[i, 2] = 0.0, 0.0, 0.0
+
+
+@numba.njit(cache=True)
+def _serial(
+    pos,
+    quat,
+    has_pos,
+    has_quat,
+    means_pos,
+    frames,
+    precision,
+    log_norm,
+    a_pos,
+    p_att,
+    a_quat,
+    q_att,
+    basis_att,
+    r_att,
+    lin,
+    ang,
+    gam,
+    want_gamma,
+    logs,
+):  # pragma: no cover - compiled
+    for i in range(pos.shape[0]):
+        _state(
+            i,
+            pos,
+            quat,
+            has_pos,
+            has_quat,
+            means_pos,
+            frames,
+            precision,
+            log_norm,
+            a_pos,
+            p_att,
+            a_quat,
+            q_att,
+            basis_att,
+            r_att,
+            lin,
+            ang,
+            gam,
+            want_gamma,
+            logs,
+        )
+
+
+@numba.njit(cache=True, parallel=True)
+def _parallel(
+    pos,
+    quat,
+    has_pos,
+    has_quat,
+    means_pos,
+    frames,
+    precision,
+    log_norm,
+    a_pos,
+    p_att,
+    a_quat,
+    q_att,
+    basis_att,
+    r_att,
+    lin,
+    ang,
+    gam,
+    want_gamma,
+    logs,
+):  # pragma: no cover - compiled
+    for i in numba.prange(pos.shape[0]):
+        _state(
+            i,
+            pos,
+            quat,
+            has_pos,
+            has_quat,
+            means_pos,
+            frames,
+            precision,
+            log_norm,
+            a_pos,
+            p_att,
+            a_quat,
+            q_att,
+            basis_att,
+            r_att,
+            lin,
+            ang,
+            gam,
+            want_gamma,
+            logs,
+        )
+
+
+@numba.njit(cache=True)
+def _validate(pos, quat, tol):  # pragma: no cover - compiled
+    qn = np.empty_like(quat)
+    for i in range(pos.shape[0]):
+        for j in range(3):
+            if not math.isfinite(pos[i, j]):
+                return False, qn
+        n2 = 0.0
+        for j in range(4):
+            if not math.isfinite(quat[i, j]):
+                return False, qn
+            n2 += quat[i, j] * quat[i, j]
+        n = math.sqrt(n2)
+        if abs(n - 1.0) > tol:
+            return False, qn
+        for j in range(4):
+            qn[i, j] = quat[i, j] / n
+    return True, qn
+
+
+def fast_states(pos, quat, tol: float):
+    """Fast path of :func:`se3ds_gym.validation.check_pose_batch` for float64 ndarrays.
+
+    Returns ``(pos (B, 3), quat (B, 4) normalised, single)`` when the inputs are float64 arrays of
+    shapes ((3,), (4,)) or ((B, 3), (B, 4)), finite, with quaternion norms within ``tol`` of one,
+    and None otherwise (the caller then runs ``check_pose_batch``, which raises the documented
+    error). The checks are the same; only the cost differs (numpy calls on tiny arrays cost
+    several microseconds each).
+    """
+    if type(pos) is not np.ndarray or type(quat) is not np.ndarray:
+        return None
+    if pos.dtype != np.float64 or quat.dtype != np.float64:
+        return None
+    if pos.shape == (3,) and quat.shape == (4,):
+        p2, q2, single = pos.reshape(1, 3), quat.reshape(1, 4), True
+    elif pos.ndim == 2 and pos.shape[1] == 3 and quat.shape == (pos.shape[0], 4):
+        p2, q2, single = pos, quat, False
+    else:
+        return None
+    p2 = np.ascontiguousarray(p2)
+    ok, qn = _validate(p2, np.ascontiguousarray(q2), tol)
+    if not ok:
+        return None
+    return p2, qn, single
+
+
+def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: bool = False):
+    """Twist (and optionally gamma) of a fitted model at a batch of states.
+
+    Parameters
+    ----------
+    arrays : dict
+        The model's kernel arrays (``has_pos``, ``has_quat``, mixture arrays from
+        :meth:`policies._mixture.Mixture.kernel_arrays`, ``a_pos`` (K, 3, 3), ``p_att`` (3,),
+        ``a_quat`` (K, 3, 3), ``q_att`` (4,), ``basis_att`` (4, 3), ``r_att`` (3, 3)).
+    pos : ndarray, shape (B, 3), float64, C-contiguous
+    quat : ndarray, shape (B, 4), unit wxyz, float64, C-contiguous
+
+    Returns
+    -------
+    lin_vel : ndarray, shape (B, 3)
+    ang_vel : ndarray, shape (B, 3)
+    gamma : ndarray, shape (B, K) or None
+    """
+    b = pos.shape[0]
+    k = arrays["log_norm"].shape[0]
+    lin = np.empty((b, 3))
+    ang = np.empty((b, 3))
+    gam = np.empty((b, k) if want_gamma else (1, k))
+    logs = np.empty((b, 2 * k))
+    fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
+    fn(
+        pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
+        arrays["precision"], arrays["log_norm"], arrays["a_pos"], arrays["p_att"],
+        arrays["a_quat"], arrays["q_att"], arrays["basis_att"], arrays["r_att"],
+        lin, ang, gam, want_gamma, logs,
+    )  # fmt: skip
+    return lin, ang, (gam if want_gamma else None)

@@ -1,0 +1,281 @@
+"""The convex programs (cvxpy): the Lyapunov matrix ``P`` and the linear systems ``A_k``.
+
+Linear systems (both the position and the orientation system)
+-------------------------------------------------------------
+With states ``x_i`` (N, d) (``p - p*``, or chart coordinates), targets ``y_i`` (N, d) (velocities)
+and gates ``gamma_ik`` (N, K), the prediction is ``yhat_i = sum_k gamma_ik A_k x_i = W^T z_i`` with
+features ``z_i = gamma_i (x) x_i`` (Kd) and ``W = [A_1^T; ...; A_K^T]`` (Kd x d). The program is::
+
+    minimise   (1/N) sum_i |W^T z_i - y_i|^2  +  rho (tr(G) / Kd) |W|_F^2
+    subject to A_k^T P + P A_k <= -2 r P      for every k
+
+and the objective depends on the data only through ``G = Z^T Z / N`` (Kd x Kd),
+``H = Z^T Y / N`` (Kd x d) and ``tr(Y^T Y) / N``: ``tr(W^T G W) - 2 tr(W^T H) + const``. Its size
+does not depend on N. The LMIs are imposed through an exact change of variables: with
+``P = L L^T``, ``A_k = L^{-T} (-r I - S_k + Omega_k) L^T`` with ``S_k >= 0`` and ``Omega_k`` skew
+describes exactly the matrices with ``A_k^T P + P A_k <= -2 r P`` (then
+``A_k^T P + P A_k = -2 r P - 2 L S_k L^T``), so the program has one 3 x 3 PSD variable per
+component and a quadratic objective in one stacked vector (fast to compile). States are divided by
+their RMS ``s_x`` and time is measured in units of ``T`` (the mean demonstration duration), so the
+variables are ``A_k T`` (dimensionless) and the program is well scaled for any unit or time
+base; ``r T`` is the margin as given by the user. :func:`solve_linear_systems_per_sample` builds
+the same program sample by sample (for the benchmark and the tests only).
+
+Lyapunov matrix
+---------------
+``P`` is learned (when asked) before the systems, from the demonstrated directions: a
+fixed-size, evenly strided subsample of at most ``max_samples`` pairs ``(x_i, y_i)`` with unit
+``xh_i, yh_i`` gives::
+
+    minimise   mean_i max(0, xh_i^T P yh_i)     subject to  I <= P <= kappa I
+
+i.e. the P under which the demonstrations decrease ``V = x^T P x`` most consistently, with a
+bounded condition number. The systems are then fitted with ``P`` fixed.
+
+Both programs check the solver status and raise :class:`se3ds_gym.SolverError` (carrying it)
+unless it is optimal; the systems are further certified a posteriori (every
+``A_k^T P + P A_k + r P`` must be negative definite, i.e. at least half the margin holds) and a
+failed certificate raises too, so an unstable model is never returned.
+"""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+
+from se3ds_gym.errors import SolverError
+
+__all__ = [
+    "LinearSystems",
+    "learn_lyapunov",
+    "moments",
+    "solve_linear_systems",
+    "solve_linear_systems_per_sample",
+]
+
+_OK = ("optimal",)
+
+
+def _solve(problem: cp.Problem, solver: str, what: str) -> str:
+    try:
+        problem.solve(solver=solver)
+    except cp.error.SolverError as exc:
+        raise SolverError(f"{what}: the solver {solver} failed ({exc})", "solver_error") from None
+    status = str(problem.status)
+    if status not in _OK:
+        raise SolverError(f"{what}: no optimal solution", status)
+    return status
+
+
+def moments(gamma: np.ndarray, x: np.ndarray, y: np.ndarray):
+    """Sufficient statistics ``(G (Kd, Kd), H (Kd, d), c)`` of the least-squares objective."""
+    n, d = x.shape
+    k = gamma.shape[1]
+    z = (gamma[:, :, None] * x[:, None, :]).reshape(n, k * d)
+    return z.T @ z / n, z.T @ y / n, float(np.sum(y * y) / n)
+
+
+class LinearSystems:
+    """Solution of the linear-systems program.
+
+    Attributes
+    ----------
+    a : ndarray, shape (K, d, d)
+        ``A_k`` in 1/s.
+    status : str
+        The solver status.
+    max_eig : float
+        Largest eigenvalue of ``(A_k^T P + P A_k) T`` over k (dimensionless; ``<= -r T`` holds).
+    objective : float
+        Mean squared prediction error on the training data (target units squared).
+    """
+
+    def __init__(self, a, status, max_eig, objective):
+        self.a, self.status, self.max_eig, self.objective = a, status, max_eig, objective
+
+
+def _certify(a_n: np.ndarray, p: np.ndarray, margin, what: str) -> float:
+    sym = np.swapaxes(a_n, 1, 2) @ p + p @ a_n
+    margins = np.broadcast_to(np.asarray(margin, dtype=np.float64), (a_n.shape[0],))
+    worst = float(
+        max(np.linalg.eigvalsh(s + m * p).max() for s, m in zip(sym, margins, strict=True))
+    )
+    if not worst < 0.0:
+        raise SolverError(
+            f"{what}: the solution does not certify A_k^T P + P A_k <= -r P (largest eigenvalue "
+            f"of A_k^T P + P A_k + r P is {worst:.3g})",
+            "certificate_failed",
+        )
+    return float(max(np.linalg.eigvalsh(s).max() for s in sym))
+
+
+def _scales(x, y, time_scale):
+    sx = float(np.sqrt(np.mean(np.sum(x * x, axis=1))))
+    sx = sx if sx > 0 else 1.0
+    # normalised states x / sx, normalised targets y T / sx (same unit), variables A T
+    return sx, time_scale / sx
+
+
+def _parametrisation(p: np.ndarray, margins: np.ndarray, k: int):
+    """Affine map ``theta -> vec(W)`` whose image is exactly the feasible set.
+
+    With ``P = L L^T``, ``A = L^{-T} B L^T`` gives ``A^T P + P A = L (B + B^T) L^T``, so
+    ``A^T P + P A <= -2 r P`` iff ``B + B^T <= -2 r I`` iff ``B = -r I - S + Omega`` with
+    ``S >= 0`` (3 x 3) and ``Omega`` skew. Per component ``theta`` holds ``vec(S)`` (d^2, row-major)
+    and the d(d-1)/2 entries of ``Omega``. ``W = [A_1^T; ...]`` is flattened row-major.
+    """
+    d = p.shape[0]
+    ll = np.linalg.cholesky(p)
+    l_it = np.linalg.inv(ll).T  # L^{-T}
+    n_om = d * (d - 1) // 2
+    per = d * d + n_om
+    cols = []
+    for a in range(d):
+        for b in range(d):
+            e = np.zeros((d, d))
+            e[a, b] = -1.0
+            cols.append(l_it @ e @ ll.T)
+    for a in range(d):
+        for b in range(a + 1, d):
+            e = np.zeros((d, d))
+            e[a, b], e[b, a] = 1.0, -1.0
+            cols.append(l_it @ e @ ll.T)
+    # vec of A^T (row-major) for each basis element: (d*d, per)
+    t_blk = np.stack([c.T.reshape(-1) for c in cols], axis=1)
+    t = np.zeros((k * d * d, k * per))
+    w0 = np.zeros(k * d * d)
+    for j in range(k):
+        t[j * d * d : (j + 1) * d * d, j * per : (j + 1) * per] = t_blk
+        w0[j * d * d : (j + 1) * d * d] = (-margins[j] * np.eye(d)).T.reshape(-1)
+    return t, w0, per
+
+
+def solve_linear_systems(
+    gamma,
+    x,
+    y,
+    p,
+    *,
+    margin,
+    ridge: float,
+    time_scale: float,
+    solver: str,
+    what: str = "linear systems",
+) -> LinearSystems:
+    """Fit ``A_k`` (see the module docstring) from moments; ``margin`` is ``r T`` (a float, or
+    one value per component).
+
+    The LMIs are imposed through the exact parametrisation of :func:`_parametrisation`: one
+    3 x 3 PSD variable and one skew matrix per component, so cvxpy's compile time stays small.
+    """
+    d = x.shape[1]
+    k = gamma.shape[1]
+    sx, sy = _scales(x, y, time_scale)
+    g, h, c = moments(gamma, x / sx, y * sy)
+    lam = ridge * float(np.trace(g)) / (k * d)
+    # vec(W) row-major: W[(j, a), b]; tr(W^T G W) = sum_b W[:, b]^T G W[:, b]
+    margins = np.broadcast_to(np.asarray(margin, dtype=np.float64), (k,))
+    t, w0, per = _parametrisation(p, margins, k)
+    # reorder row-major vec(W) (index (j*d + a)*d + b) into column blocks W[:, b]
+    idx = np.arange(k * d * d).reshape(k * d, d)
+    quad = np.zeros((t.shape[1], t.shape[1]))
+    lin = np.zeros(t.shape[1])
+    for b in range(d):
+        tb = t[idx[:, b]]
+        wb = w0[idx[:, b]]
+        gb = g + lam * np.eye(k * d)
+        quad += tb.T @ gb @ tb
+        lin += tb.T @ (gb @ wb - h[:, b])
+    quad = 0.5 * (quad + quad.T)
+    ev, vec = np.linalg.eigh(quad)
+    root = (vec * np.sqrt(np.clip(ev, 0.0, None))).T
+    s_vars = [cp.Variable((d, d), PSD=True) for _ in range(k)]
+    om = cp.Variable(k * (per - d * d)) if per > d * d else None
+    pieces = []
+    n_om = per - d * d
+    for j in range(k):
+        pieces.append(cp.vec(s_vars[j], order="C"))
+        if n_om:
+            pieces.append(om[j * n_om : (j + 1) * n_om])
+    theta = cp.hstack(pieces)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(root @ theta) + 2.0 * lin @ theta))
+    status = _solve(prob, solver, what)
+    # exact feasibility: project each S onto the PSD cone (solver tolerance)
+    th = []
+    for j in range(k):
+        sv = 0.5 * (s_vars[j].value + s_vars[j].value.T)
+        ev_s, vec_s = np.linalg.eigh(sv)
+        th.append(((vec_s * np.clip(ev_s, 0.0, None)) @ vec_s.T).reshape(-1))
+        if n_om:
+            th.append(om.value[j * n_om : (j + 1) * n_om])
+    theta_v = np.concatenate(th)
+    wv = (w0 + t @ theta_v).reshape(k * d, d)
+    a_n = np.stack([wv[j * d : (j + 1) * d, :].T for j in range(k)])
+    max_eig = _certify(a_n, p, margins, what)
+    mse = float(np.trace(wv.T @ g @ wv) - 2.0 * np.sum(h * wv) + c) / sy**2
+    return LinearSystems(a_n / time_scale, status, max_eig, mse)
+
+
+def solve_linear_systems_per_sample(
+    gamma, x, y, p, *, margin: float, ridge: float, time_scale: float, solver: str
+) -> LinearSystems:
+    """The same program built sample by sample (cost grows with N). Benchmarks and tests only."""
+    n, d = x.shape
+    k = gamma.shape[1]
+    sx, sy = _scales(x, y, time_scale)
+    xn, yn = x / sx, y * sy
+    g, _, _ = moments(gamma, xn, yn)
+    lam = ridge * float(np.trace(g)) / (k * d)
+    a = [cp.Variable((d, d)) for _ in range(k)]
+    pred = sum(cp.multiply(gamma[:, [j]], xn @ a[j].T) for j in range(k))
+    obj = cp.sum_squares(pred - yn) / n
+    if lam > 0:
+        obj = obj + lam * sum(cp.sum_squares(aj) for aj in a)
+    cons = []
+    for aj in a:
+        m = aj.T @ p + p @ aj
+        cons.append(0.5 * (m + m.T) + 2.0 * margin * p << 0)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    status = _solve(prob, solver, "linear systems (per sample)")
+    a_n = np.stack([aj.value for aj in a])
+    max_eig = _certify(a_n, p, margin, "linear systems (per sample)")
+    return LinearSystems(a_n / time_scale, status, max_eig, float(prob.value) / sy**2)
+
+
+def learn_lyapunov(
+    x, y, *, max_condition: float, max_samples: int, solver: str, what: str = "Lyapunov matrix"
+) -> tuple[np.ndarray, str, float]:
+    """Learn ``P`` (d, d) from demonstrated pairs (see the module docstring).
+
+    Returns
+    -------
+    p : ndarray, shape (d, d)
+    status : str
+    violation : float
+        Fraction of the (subsampled, moving) pairs with ``x^T P y >= 0``.
+    """
+    nx = np.linalg.norm(x, axis=1)
+    ny = np.linalg.norm(y, axis=1)
+    keep = (nx > 1e-9 * max(nx.max(), 1e-300)) & (ny > 1e-9 * max(ny.max(), 1e-300))
+    d = x.shape[1]
+    if np.count_nonzero(keep) < d:
+        return np.eye(d), "identity (no motion)", 0.0
+    xs = x[keep] / nx[keep, None]
+    ys = y[keep] / ny[keep, None]
+    idx = np.unique(np.linspace(0, xs.shape[0] - 1, min(xs.shape[0], max_samples)).round())
+    xs, ys = xs[idx.astype(int)], ys[idx.astype(int)]
+    p = cp.Variable((d, d), symmetric=True)
+    # c_i = xs_i^T P ys_i = (xs_i (x) ys_i) . vec(P)
+    feat = (xs[:, :, None] * ys[:, None, :]).reshape(xs.shape[0], d * d)
+    c = feat @ cp.vec(p, order="C")
+    eye = np.eye(d)
+    prob = cp.Problem(
+        cp.Minimize(cp.sum(cp.pos(c)) / xs.shape[0]), [p >> eye, p << max_condition * eye]
+    )
+    status = _solve(prob, solver, what)
+    pv = 0.5 * (p.value + p.value.T)
+    # project onto the feasible set exactly (solver tolerance)
+    ev, vec = np.linalg.eigh(pv)
+    pv = (vec * np.clip(ev, 1.0, max_condition)) @ vec.T
+    violation = float(np.mean(np.sum((xs @ pv) * ys, axis=1) >= 0.0))
+    return pv, status, violation

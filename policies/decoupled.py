@@ -1,0 +1,142 @@
+"""A decoupled pose policy: an LPVDS for position and a QuaternionDS for orientation, each with
+its own mixture (the comparison of paper Fig. 3)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from sklearn.base import BaseEstimator, clone
+
+from policies._base import FILE_VERSION
+from policies.lpvds import LPVDS
+from policies.quaternion_ds import QuaternionDS
+from se3ds_gym.errors import ModelFileError, NotFittedError
+from se3ds_gym.model_file import load_model_file, save_model_file
+from se3ds_gym.validation import check_demos
+
+__all__ = ["DecoupledSE3DS"]
+
+
+class DecoupledSE3DS(BaseEstimator):
+    """Position and orientation learned and executed independently.
+
+    ``predict`` returns the position model's linear velocity and the orientation model's angular
+    velocity; the orientation never sees the position (so a position perturbation does not change
+    the orientation's motion), unlike :class:`policies.SE3LPVDS`.
+
+    Parameters
+    ----------
+    position_model : LPVDS, optional
+        Unfitted position estimator (cloned in ``fit``); ``LPVDS()`` by default.
+    orientation_model : QuaternionDS, optional
+        Unfitted orientation estimator (cloned in ``fit``); ``QuaternionDS()`` by default.
+
+    Attributes
+    ----------
+    position_model_ : LPVDS
+    orientation_model_ : QuaternionDS
+    n_components_ : int
+        ``K_p + K_q``, the number of columns of :meth:`gamma`.
+    n_components_position_, n_components_orientation_ : int
+    n_params_ : int
+        Sum of both models' parameters.
+    attractor_pos_ : ndarray, shape (3,)
+    attractor_quat_ : ndarray, shape (4,)
+    time_scale_, dt_ : float
+        Mean demo duration and median time step, s.
+    pos_bounds_ : ndarray, shape (2, 3)
+    solver_status_ : dict of str to str
+        Both models' statuses, keys prefixed ``position/`` and ``orientation/``.
+    """
+
+    def __init__(self, position_model=None, orientation_model=None):
+        self.position_model = position_model
+        self.orientation_model = orientation_model
+
+    def fit(self, demos, y=None):
+        """Fit both models on the same demonstrations; returns ``self``."""
+        demos = check_demos(demos)
+        pm = LPVDS() if self.position_model is None else clone(self.position_model)
+        qm = QuaternionDS() if self.orientation_model is None else clone(self.orientation_model)
+        if not isinstance(pm, LPVDS) or not isinstance(qm, QuaternionDS):
+            raise ValueError(
+                "DecoupledSE3DS: position_model must be an LPVDS and orientation_model a "
+                f"QuaternionDS, got {type(pm).__name__} and {type(qm).__name__}"
+            )
+        self.position_model_ = pm.fit(demos)
+        self.orientation_model_ = qm.fit(demos)
+        self._finish()
+        return self
+
+    def _finish(self):
+        pm, qm = self.position_model_, self.orientation_model_
+        self.n_components_position_ = pm.n_components_
+        self.n_components_orientation_ = qm.n_components_
+        self.n_components_ = pm.n_components_ + qm.n_components_
+        self.n_params_ = pm.n_params_ + qm.n_params_
+        self.attractor_pos_ = pm.attractor_pos_
+        self.attractor_quat_ = qm.attractor_quat_
+        self.time_scale_ = pm.time_scale_
+        self.dt_ = pm.dt_
+        self.pos_bounds_ = pm.pos_bounds_
+        self.solver_status_ = {
+            **{f"position/{k}": v for k, v in pm.solver_status_.items()},
+            **{f"orientation/{k}": v for k, v in qm.solver_status_.items()},
+        }
+
+    def _check_fitted(self):
+        if not hasattr(self, "n_params_"):
+            raise NotFittedError(
+                "This DecoupledSE3DS instance is not fitted yet; call fit(demos) first"
+            )
+
+    def predict(self, pos, quat):
+        """World-frame twist at one pose ((3,), (4,)) or a batch ((B, 3), (B, 4)) of poses.
+
+        Returns ``(lin_vel (demo unit/s), ang_vel (rad/s))`` of the same leading shape.
+        """
+        self._check_fitted()
+        lin, _ = self.position_model_.predict(pos, quat)
+        _, ang = self.orientation_model_.predict(pos, quat)
+        return lin, ang
+
+    def gamma(self, pos, quat):
+        """Mixing weights, shape (K_p + K_q,) or (B, K_p + K_q): the position mixture's K_p
+        columns (summing to one) followed by the orientation mixture's K_q columns (summing to
+        one)."""
+        self._check_fitted()
+        gp = self.position_model_.gamma(pos, quat)
+        gq = self.orientation_model_.gamma(pos, quat)
+        return np.concatenate([gp, gq], axis=-1)
+
+    def save(self, path) -> Path:
+        """Write both models to one versioned ``.npz`` model file; returns the path written."""
+        self._check_fitted()
+        arrays = {}
+        meta = {}
+        parts = (("position", self.position_model_), ("orientation", self.orientation_model_))
+        for name, m in parts:
+            arrays.update({f"{name}/{k}": v for k, v in m._arrays().items()})
+            meta[name] = m._meta()
+        return save_model_file(
+            path, kind="DecoupledSE3DS", version=FILE_VERSION, arrays=arrays, meta=meta
+        )
+
+    @classmethod
+    def load(cls, path):
+        """Read a file written by :meth:`save` (raises ``ModelFileError`` when it is not one)."""
+        arrays, meta, _ = load_model_file(path, kind="DecoupledSE3DS", versions=(FILE_VERSION,))
+        models = {}
+        for name, sub in (("position", LPVDS), ("orientation", QuaternionDS)):
+            if name not in meta or not isinstance(meta[name], dict):
+                raise ModelFileError(f"{path}: no {name} model in the file")
+            part = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")}
+            models[name] = sub._from_arrays(part, meta[name], path)
+        model = cls(
+            position_model=clone(models["position"]), orientation_model=clone(models["orientation"])
+        )
+        model.position_model_ = models["position"]
+        model.orientation_model_ = models["orientation"]
+        model._finish()
+        return model

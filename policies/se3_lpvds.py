@@ -1,0 +1,112 @@
+"""The coupled SE(3) LPV-DS (paper Sec. IV): one mixture over ``[p, log_{q*}(q)]`` gates both
+the position and the orientation systems."""
+
+from __future__ import annotations
+
+from policies._base import GatedLPVDS
+
+__all__ = ["SE3LPVDS"]
+
+
+class SE3LPVDS(GatedLPVDS):
+    """Globally asymptotically stable pose policy with position-orientation coupling.
+
+    One mixture over the pose (component densities on ``[p - mu_p, log_{mu_q}(q)]``, mirrored at
+    ``-mu_q``) gives ``gamma_k(p, q)``, which gates both systems::
+
+        v     = sum_k gamma_k(p, q) A^p_k (p - p*)
+        omega = R(q*) J_l(2x) 2 sum_k gamma_k(p, q) A^q_k x,     x = chart(q)
+
+    so a position perturbation also holds the orientation in its current linear system (paper
+    Fig. 3). Each block has its own Lyapunov function, ``V = (p - p*)^T P_p (p - p*) + x^T P_q x``
+    decreases at rate at least ``2 r`` (see :mod:`policies._chart`).
+
+    Parameters
+    ----------
+    n_components : int or sequence of int
+        Number of mixture components K, or candidates among which BIC chooses.
+    orientation_weight : float
+        Weight of the orientation block against the position block in the clustering features
+        (each block first divided by its RMS spread, so 1 weighs them equally).
+    covariance_floor : float
+        Smallest component standard deviation, as a fraction of each block's RMS spread.
+    stability_margin : float
+        Guaranteed exponential rate ``r`` of ``V``, in units of 1 / (mean demo duration).
+    position_lyapunov : {"learned", "identity"}
+        Position ``P_p`` learned from the demonstrated directions or ``I``.
+    orientation_lyapunov : {"identity", "learned"}
+        Orientation ``P_q``.
+    ridge : float
+        Relative Tikhonov weight on the ``A_k``.
+    background_weight : float
+        Weight of a broad background component (the last one; 0 disables it) whose systems have
+        a margin of 1 / (mean demo duration) at least: it takes over far from the demonstrations
+        and brings far-away states back within a few demo durations.
+    smoothing_window : float
+        Savitzky-Golay window in s used to estimate velocity targets (0: no smoothing).
+    align_attractor : bool
+        Bring every demo to end exactly at the common attractor before fitting (a correction
+        ramped linearly from zero at its first sample, see ``se3ds_gym.align_attractors``).
+    solver : str
+        cvxpy solver name.
+    random_state : int or None
+        Seed of the mixture's k-means initialisation.
+
+    Attributes
+    ----------
+    attractor_pos_ : ndarray, shape (3,)
+        ``p*`` (demo units).
+    attractor_quat_ : ndarray, shape (4,)
+        ``q*`` (wxyz).
+    mixture_ : policies._mixture.Mixture
+        The pose mixture (K components over 6-D ``[p, tangent]``).
+    n_components_ : int
+    bic_ : dict of int to float
+    A_pos_ : ndarray, shape (K, 3, 3)
+        Position systems, 1/s.
+    P_pos_ : ndarray, shape (3, 3)
+    A_quat_ : ndarray, shape (K, 3, 3)
+        Orientation systems in tangent coordinates, 1/s.
+    P_quat_ : ndarray, shape (3, 3)
+    solver_status_ : dict of str to str
+    training_mse_ : dict of str to float
+    n_params_ : int
+    time_scale_ : float
+        Mean demo duration in s (the unit of ``stability_margin``).
+    dt_ : float
+        Median time step of the demos, s.
+    pos_bounds_ : ndarray, shape (2, 3)
+    pos_unit_, frame_ : str
+    """
+
+    _HAS_POS = True
+    _HAS_QUAT = True
+
+    def __init__(
+        self,
+        n_components=(4, 6, 8, 10, 12),
+        *,
+        orientation_weight=1.0,
+        covariance_floor=0.1,
+        stability_margin=0.1,
+        position_lyapunov="learned",
+        orientation_lyapunov="identity",
+        ridge=1e-3,
+        background_weight=0.05,
+        smoothing_window=0.3,
+        align_attractor=True,
+        solver="CLARABEL",
+        random_state=0,
+    ):
+        self.n_components = n_components
+        self.orientation_weight = orientation_weight
+        self.covariance_floor = covariance_floor
+        self.stability_margin = stability_margin
+        self.position_lyapunov = position_lyapunov
+        self.orientation_lyapunov = orientation_lyapunov
+        self.ridge = ridge
+        self.background_weight = background_weight
+        self.smoothing_window = smoothing_window
+        self.align_attractor = align_attractor
+        self.solver = solver
+        self.random_state = random_state
