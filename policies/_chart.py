@@ -7,6 +7,7 @@ orthonormal basis of ``T_{q_att} S^3`` (:func:`se3ds_gym.s3_tangent_basis`). A r
 represented by the point ``x`` of the closed ball ``|x| <= pi/2`` in R^3::
 
     s = +1 if q . q_att >= 0 else -1            # the representative on q_att's hemisphere
+                                                  # (ties at q . q_att = 0: see _hemisphere)
     x = chart(q) = B^T log_{q_att}(s q)           # 3 coordinates, |x| = d(q_att, s q)
 
 so that ``s q = q_att * Exp(x)`` with ``Exp(x) = (cos|x|, sin|x| x/|x|)``: ``x`` is half the
@@ -79,8 +80,19 @@ __all__ = [
 
 
 def _hemisphere(q_att, q):
-    """``q`` with the sign that puts it on ``q_att``'s hemisphere (``q . q_att >= 0``)."""
-    return np.where((q @ q_att < 0.0)[..., None], -q, q)
+    """``q`` with the sign that puts it on ``q_att``'s hemisphere (``q . q_att >= 0``).
+
+    On the equator (``q . q_att == 0``, rotations by pi from ``q_att``) both signs qualify; the
+    one whose first nonzero tangent coordinate ``B^T q`` is positive is taken, so the result is
+    the same for ``q`` and ``-q`` everywhere.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    c = q @ q_att
+    y = q @ s3_tangent_basis(q_att)
+    y0, y1, y2 = np.moveaxis(y, -1, 0)
+    key = np.where(y0 != 0, y0, np.where(y1 != 0, y1, y2))
+    flip = (c < 0.0) | ((c == 0.0) & (key < 0.0))
+    return np.where(flip[..., None], -q, q)
 
 
 def chart(q_att, q):

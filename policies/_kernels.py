@@ -50,7 +50,19 @@ def _state(
     q3 = 0.0
     if has_quat:
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-        if q0 * q_att[0] + q1 * q_att[1] + q2 * q_att[2] + q3 * q_att[3] < 0.0:
+        dot = q0 * q_att[0] + q1 * q_att[1] + q2 * q_att[2] + q3 * q_att[3]
+        if dot == 0.0:  # equator: the tie rule of policies._chart._hemisphere
+            for j in range(3):
+                key = (
+                    basis_att[0, j] * q0
+                    + basis_att[1, j] * q1
+                    + basis_att[2, j] * q2
+                    + basis_att[3, j] * q3
+                )
+                if key != 0.0:
+                    dot = key
+                    break
+        if dot < 0.0:
             q0, q1, q2, q3 = -q0, -q1, -q2, -q3
     n_logs = 2 * k_n if has_quat else k_n
     best = -np.inf

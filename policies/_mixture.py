@@ -11,10 +11,11 @@ Fitting (reproducible for a given ``random_state``):
 1. Features: positions and the attractor-chart coordinates of the orientations (see
    :mod:`policies._chart`), each block divided by its per-coordinate RMS spread, the orientation
    block then multiplied by ``orientation_weight``.
-2. A full-covariance Gaussian mixture (scikit-learn, k-means initialisation, ``reg_covar`` =
-   ``covariance_floor ** 2`` in these standardised units) is fitted for every candidate K on an
-   evenly strided subsample of at most ``max_samples`` points; the candidate with the lowest BIC
-   is kept and labels every sample.
+2. A full-covariance Gaussian mixture (EM from k-means++ / Lloyd labels, ``reg_covar`` =
+   ``covariance_floor ** 2`` in these standardised units; :mod:`policies._em`, the algorithm of
+   scikit-learn's ``GaussianMixture``) is fitted for every candidate K on an evenly strided
+   subsample of at most ``max_samples`` points; the candidate with the lowest BIC (on that
+   subsample) is kept and labels every sample.
 3. Each label group gives a component as in the paper: the mean position, the Frechet mean of
    the orientations (on the attractor's hemisphere), and the covariance of ``z`` above, to which
    ``(covariance_floor * spread)^2`` is added on the diagonal of each block, so that no
@@ -35,9 +36,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.mixture import GaussianMixture
 
 from policies._chart import chart
+from policies._em import fit_gmm
 from se3ds_gym.s3 import s3_frechet_mean, s3_log, s3_tangent_basis
 
 __all__ = ["Mixture", "candidate_components", "fit_mixture"]
@@ -178,8 +179,9 @@ def fit_mixture(
     -------
     mixture : Mixture
     info : dict
-        ``candidates``, ``bic`` (one value per candidate) and ``n_components`` (selected, before
-        empty components were dropped).
+        ``candidates``, ``bic`` (one value per candidate), ``n_components`` (selected, before
+        components with fewer than 2 members were dropped), ``labels`` (N,) and ``floor`` (D,)
+        (the variances added to each covariance's diagonal).
 
     Raises
     ------
@@ -214,15 +216,8 @@ def fit_mixture(
     best = None
     bics = []
     for c in supported:
-        gmm = GaussianMixture(
-            n_components=c,
-            covariance_type="full",
-            reg_covar=covariance_floor**2,
-            random_state=random_state,
-            n_init=1,
-            max_iter=100,
-        ).fit(sub)
-        bic = float(gmm.bic(sub))
+        gmm = fit_gmm(sub, c, reg_covar=covariance_floor**2, random_state=random_state)
+        bic = float(gmm.bic)
         bics.append(bic)
         if best is None or bic < best[0]:
             best = (bic, gmm, c)
@@ -274,4 +269,11 @@ def fit_mixture(
         means_quat=np.asarray(mq).reshape(kk, 4) if quat is not None else np.zeros((kk, 0)),
         covariances=np.asarray(cov),
     )
-    return mixture, {"candidates": list(supported), "bic": bics, "n_components": best[2]}
+    info = {
+        "candidates": list(supported),
+        "bic": bics,
+        "n_components": best[2],
+        "labels": labels,
+        "floor": floor,
+    }
+    return mixture, info

@@ -239,7 +239,9 @@ def solve_linear_systems_per_sample(
     status = _solve(prob, solver, "linear systems (per sample)")
     a_n = np.stack([aj.value for aj in a])
     max_eig = _certify(a_n, p, margin, "linear systems (per sample)")
-    return LinearSystems(a_n / time_scale, status, max_eig, float(prob.value) / sy**2)
+    pred_v = sum(gamma[:, [j]] * (xn @ a_n[j].T) for j in range(k))
+    mse = float(np.mean(np.sum((pred_v - yn) ** 2, axis=1))) / sy**2
+    return LinearSystems(a_n / time_scale, status, max_eig, mse)
 
 
 def learn_lyapunov(
