@@ -54,10 +54,10 @@ LYAPUNOV_OPTIONS = ("learned", "identity")
 MAX_CONDITION = 100.0
 #: Subsample sizes that keep the clustering and the P program independent of N.
 MAX_CLUSTER_SAMPLES = 1000
-MAX_LYAPUNOV_SAMPLES = 1000
+MAX_LYAPUNOV_SAMPLES = 500
 FILE_VERSION = 1
-#: Stability margin (in 1 / mean demo duration) of the background component's systems: fast
-#: enough that far-away states return within a few demo durations.
+#: Rate (in 1 / mean demo duration) of the background component's fixed systems
+#: ``A = -rate I``: far-away states return within a few demo durations.
 BACKGROUND_MARGIN = 1.0
 
 
@@ -199,10 +199,9 @@ class GatedLPVDS(BaseEstimator):
             background_weight=h["background_weight"],
         )
         k = mixture.n_components
-        margins = np.full(k, margin)
-        if h["background_weight"] > 0:
-            margins[-1] = max(margin, BACKGROUND_MARGIN)
+        has_bg = h["background_weight"] > 0
         self.mixture_ = mixture
+        self.background_ = bool(has_bg)
         self.attractor_pos_ = p_att
         self.attractor_quat_ = q_att
         self.n_components_ = k
@@ -220,57 +219,48 @@ class GatedLPVDS(BaseEstimator):
         gamma = self._gamma_raw(pos, quat)
         status = {}
         self.training_mse_ = {}
+        blocks = []
         if self._HAS_POS:
-            e = pos - p_att
-            if h["position_lyapunov"] == "learned":
-                self.P_pos_, status["position_lyapunov"], _ = learn_lyapunov(
-                    e,
-                    lin_t,
-                    max_condition=MAX_CONDITION,
-                    max_samples=MAX_LYAPUNOV_SAMPLES,
-                    solver=h["solver"],
-                    what="position Lyapunov matrix",
-                )
-            sol = solve_linear_systems(
-                gamma,
-                e,
-                lin_t,
-                self.P_pos_,
-                margin=margins,
-                ridge=h["ridge"],
-                time_scale=time_scale,
-                solver=h["solver"],
-                what="position systems",
-            )
-            self.A_pos_ = sol.a
-            status["position_systems"] = sol.status
-            self.training_mse_["position"] = sol.objective
+            blocks.append(("position", pos - p_att, lin_t))
         if self._HAS_QUAT:
-            x = chart(q_att, quat)
             xd = np.concatenate([chart_velocity(q_att, d.quat, d.t) for d in sm])
-            if h["orientation_lyapunov"] == "learned":
-                self.P_quat_, status["orientation_lyapunov"], _ = learn_lyapunov(
+            blocks.append(("orientation", chart(q_att, quat), xd))
+        for name, x, y in blocks:
+            p = np.eye(3)
+            if h[f"{name}_lyapunov"] == "learned":
+                p, status[f"{name}_lyapunov"], _ = learn_lyapunov(
                     x,
-                    xd,
+                    y,
                     max_condition=MAX_CONDITION,
                     max_samples=MAX_LYAPUNOV_SAMPLES,
                     solver=h["solver"],
-                    what="orientation Lyapunov matrix",
+                    what=f"{name} Lyapunov matrix",
                 )
+            a = np.empty((k, 3, 3))
+            g = gamma
+            if has_bg:
+                # the background system is fixed: a uniform return at the background margin
+                a[-1] = -(max(margin, BACKGROUND_MARGIN) / time_scale) * np.eye(3)
+                y = y - gamma[:, -1:] * (x @ a[-1].T)
+                g = gamma[:, :-1]
             sol = solve_linear_systems(
-                gamma,
+                g,
                 x,
-                xd,
-                self.P_quat_,
-                margin=margins,
+                y,
+                p,
+                margin=margin,
                 ridge=h["ridge"],
                 time_scale=time_scale,
                 solver=h["solver"],
-                what="orientation systems",
+                what=f"{name} systems",
             )
-            self.A_quat_ = sol.a
-            status["orientation_systems"] = sol.status
-            self.training_mse_["orientation"] = sol.objective
+            a[: sol.a.shape[0]] = sol.a
+            status[f"{name}_systems"] = sol.status
+            self.training_mse_[name] = sol.objective
+            if name == "position":
+                self.A_pos_, self.P_pos_ = a, p
+            else:
+                self.A_quat_, self.P_quat_ = a, p
         self.solver_status_ = status
         self.n_params_ = self._count_params()
         self._build_kernel()
@@ -278,7 +268,7 @@ class GatedLPVDS(BaseEstimator):
 
     def _count_params(self) -> int:
         n = self.mixture_.n_params
-        k = self.n_components_
+        k = self.n_components_ - int(self.background_)  # the background's systems are fixed
         if self._HAS_POS:
             n += 3 + 9 * k + (6 if self._lyapunov_learned("position") else 0)
         if self._HAS_QUAT:
@@ -392,6 +382,7 @@ class GatedLPVDS(BaseEstimator):
                 for k, v in self.get_params().items()
             },
             "n_components": int(self.n_components_),
+            "background": bool(self.background_),
             "n_params": int(self.n_params_),
             "time_scale": float(self.time_scale_),
             "dt": float(self.dt_),
@@ -475,6 +466,7 @@ class GatedLPVDS(BaseEstimator):
             model.A_quat_ = arrays["A_quat"] if cls._HAS_QUAT else np.zeros((k, 3, 3))
             model.P_quat_ = arrays["P_quat"] if cls._HAS_QUAT else np.eye(3)
             model.n_components_ = k
+            model.background_ = bool(meta["background"])
             model.n_params_ = int(meta["n_params"])
             model.time_scale_ = float(meta["time_scale"])
             model.dt_ = float(meta["dt"])

@@ -127,6 +127,10 @@ def _state(
             v = log_norm[k] - 0.5 * qa
             logs[i, k] = v
             best = max(best, v)
+    if not best > -np.inf:  # every density underflowed (a state absurdly far away): equal gates
+        best = 0.0
+        for k in range(n_logs):
+            logs[i, k] = 0.0
     tot = 0.0
     for k in range(n_logs):
         u = logs[i, k] - best

@@ -58,7 +58,7 @@ _OK = ("optimal",)
 
 def _solve(problem: cp.Problem, solver: str, what: str) -> str:
     try:
-        problem.solve(solver=solver)
+        problem.solve(solver=solver, ignore_dpp=True)  # no parameters: skip the DPP analysis
     except cp.error.SolverError as exc:
         raise SolverError(f"{what}: the solver {solver} failed ({exc})", "solver_error") from None
     status = str(problem.status)

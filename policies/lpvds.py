@@ -27,9 +27,9 @@ class LPVDS(GatedLPVDS):
     ridge : float
         Relative Tikhonov weight on the ``A_k`` (keeps poorly excited directions bounded).
     background_weight : float
-        Weight of a broad background component (the last one; 0 disables it) whose systems have
-        a margin of 1 / (mean demo duration) at least: it takes over far from the demonstrations
-        and brings far-away states back within a few demo durations.
+        Weight of a broad background component (the last one; 0 disables it) whose systems are
+        fixed to ``-I / (mean demo duration)``: it takes over far from the demonstrations and
+        brings far-away states back within a few demo durations.
     smoothing_window : float
         Savitzky-Golay window in s used to estimate velocity targets (0: no smoothing).
     align_attractor : bool
@@ -49,9 +49,11 @@ class LPVDS(GatedLPVDS):
     mixture_ : policies._mixture.Mixture
         The position mixture (K components).
     n_components_ : int
-        K.
+        K, the background component included (the last one, when ``background_``).
+    background_ : bool
+        Whether the mixture has the background component.
     bic_ : dict of int to float
-        BIC of every candidate K.
+        BIC of every candidate number of (data) components.
     A_pos_ : ndarray, shape (K, 3, 3)
         Linear systems, 1/s.
     P_pos_ : ndarray, shape (3, 3)
@@ -82,7 +84,7 @@ class LPVDS(GatedLPVDS):
         covariance_floor=0.1,
         stability_margin=0.1,
         position_lyapunov="learned",
-        ridge=1e-3,
+        ridge=1e-4,
         background_weight=0.05,
         smoothing_window=0.3,
         align_attractor=True,

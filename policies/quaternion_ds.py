@@ -35,9 +35,9 @@ class QuaternionDS(GatedLPVDS):
     ridge : float
         Relative Tikhonov weight on the ``A_k``.
     background_weight : float
-        Weight of a broad background component (the last one; 0 disables it) whose systems have
-        a margin of 1 / (mean demo duration) at least: it takes over far from the demonstrations
-        and brings far-away states back within a few demo durations.
+        Weight of a broad background component (the last one; 0 disables it) whose systems are
+        fixed to ``-I / (mean demo duration)``: it takes over far from the demonstrations and
+        brings far-away states back within a few demo durations.
     smoothing_window : float
         Savitzky-Golay window in s used to estimate velocity targets (0: no smoothing).
     align_attractor : bool
@@ -57,6 +57,9 @@ class QuaternionDS(GatedLPVDS):
     mixture_ : policies._mixture.Mixture
         The orientation mixture (K components on S^3, mirrored at evaluation).
     n_components_ : int
+        K, the background component included (the last one, when ``background_``).
+    background_ : bool
+        Whether the mixture has the background component.
     bic_ : dict of int to float
     A_quat_ : ndarray, shape (K, 3, 3)
         Linear systems in tangent coordinates, 1/s.
@@ -83,7 +86,7 @@ class QuaternionDS(GatedLPVDS):
         covariance_floor=0.1,
         stability_margin=0.1,
         orientation_lyapunov="identity",
-        ridge=1e-3,
+        ridge=1e-4,
         background_weight=0.05,
         smoothing_window=0.3,
         align_attractor=True,

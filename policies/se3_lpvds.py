@@ -39,9 +39,9 @@ class SE3LPVDS(GatedLPVDS):
     ridge : float
         Relative Tikhonov weight on the ``A_k``.
     background_weight : float
-        Weight of a broad background component (the last one; 0 disables it) whose systems have
-        a margin of 1 / (mean demo duration) at least: it takes over far from the demonstrations
-        and brings far-away states back within a few demo durations.
+        Weight of a broad background component (the last one; 0 disables it) whose systems are
+        fixed to ``-I / (mean demo duration)``: it takes over far from the demonstrations and
+        brings far-away states back within a few demo durations.
     smoothing_window : float
         Savitzky-Golay window in s used to estimate velocity targets (0: no smoothing).
     align_attractor : bool
@@ -61,6 +61,9 @@ class SE3LPVDS(GatedLPVDS):
     mixture_ : policies._mixture.Mixture
         The pose mixture (K components over 6-D ``[p, tangent]``).
     n_components_ : int
+        K, the background component included (the last one, when ``background_``).
+    background_ : bool
+        Whether the mixture has the background component.
     bic_ : dict of int to float
     A_pos_ : ndarray, shape (K, 3, 3)
         Position systems, 1/s.
@@ -91,7 +94,7 @@ class SE3LPVDS(GatedLPVDS):
         stability_margin=0.1,
         position_lyapunov="learned",
         orientation_lyapunov="identity",
-        ridge=1e-3,
+        ridge=1e-4,
         background_weight=0.05,
         smoothing_window=0.3,
         align_attractor=True,

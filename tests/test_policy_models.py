@@ -232,7 +232,8 @@ def test_decoupled_uses_each_models_own_output(fitted, demos):
 def test_n_params_counts_the_learned_degrees_of_freedom(fitted):
     m = fitted[SE3LPVDS]
     k = m.n_components_
+    assert m.background_
     mixture = k + 6 * k + 21 * k
-    systems = 2 * 9 * k + 3 + 3
+    systems = 2 * 9 * (k - 1) + 3 + 3  # the background's systems are fixed
     lyap = 6 if not np.array_equal(m.P_pos_, np.eye(3)) else 0
     assert m.n_params_ == mixture + systems + lyap
