@@ -68,15 +68,16 @@ def bench_fit(data) -> None:
     print("fit time per task (default SE3LPVDS, all 9 demos, 9000 samples):")
     ratios = []
     for task, demos in data.items():
-        times = []
+        times, cpu = [], []
         for _ in range(3):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             m = SE3LPVDS().fit(demos)
             times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
         t = float(np.median(times))
         ratios.append(t / 0.5)
-        print(f"  {task:22s} {t:6.3f} s (median of 3; target <= 0.5 s, ratio {t / 0.5:.2f}); "
-              f"K = {m.n_components_}")  # fmt: skip
+        print(f"  {task:22s} {t:6.3f} s wall, {np.median(cpu):6.3f} s CPU (median of 3; target "
+              f"<= 0.5 s, ratio {t / 0.5:.2f}); K = {m.n_components_}")  # fmt: skip
     print(f"  worst ratio {max(ratios):.2f}; load average {_load()}")
 
 

@@ -39,7 +39,7 @@ from sklearn.base import BaseEstimator
 from policies import _kernels
 from policies._chart import chart, chart_velocity
 from policies._mixture import Mixture, candidate_components, fit_mixture
-from policies._sdp import learn_lyapunov, solve_linear_systems
+from policies._sdp import learn_lyapunov, solve_linear_systems_joint
 from se3ds_gym.errors import ModelFileError, NotFittedError
 from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
 from se3ds_gym.preprocessing import align_attractors, smooth_savgol
@@ -225,6 +225,7 @@ class GatedLPVDS(BaseEstimator):
         if self._HAS_QUAT:
             xd = np.concatenate([chart_velocity(q_att, d.quat, d.t) for d in sm])
             blocks.append(("orientation", chart(q_att, quat), xd))
+        program = []
         for name, x, y in blocks:
             p = np.eye(3)
             if h[f"{name}_lyapunov"] == "learned":
@@ -236,25 +237,24 @@ class GatedLPVDS(BaseEstimator):
                     solver=h["solver"],
                     what=f"{name} Lyapunov matrix",
                 )
-            a = np.empty((k, 3, 3))
             g = gamma
             if has_bg:
-                # the background system is fixed: a uniform return at the background margin
-                a[-1] = -(max(margin, BACKGROUND_MARGIN) / time_scale) * np.eye(3)
-                y = y - gamma[:, -1:] * (x @ a[-1].T)
+                # the background system is fixed: a uniform return at the background rate
+                a_bg = -(max(margin, BACKGROUND_MARGIN) / time_scale) * np.eye(3)
+                y = y - gamma[:, -1:] * (x @ a_bg.T)
                 g = gamma[:, :-1]
-            sol = solve_linear_systems(
-                g,
-                x,
-                y,
-                p,
-                margin=margin,
-                ridge=h["ridge"],
-                time_scale=time_scale,
-                solver=h["solver"],
-                what=f"{name} systems",
+            opts = dict(
+                margin=margin, ridge=h["ridge"], time_scale=time_scale, what=f"{name} systems"
             )
+            program.append((name, p, (g, x, y, p, opts)))
+        sols = solve_linear_systems_joint(
+            [b for _, _, b in program], solver=h["solver"], what="linear systems"
+        )
+        for (name, p, _), sol in zip(program, sols, strict=True):
+            a = np.empty((k, 3, 3))
             a[: sol.a.shape[0]] = sol.a
+            if has_bg:
+                a[-1] = -(max(margin, BACKGROUND_MARGIN) / time_scale) * np.eye(3)
             status[f"{name}_systems"] = sol.status
             self.training_mse_[name] = sol.objective
             if name == "position":

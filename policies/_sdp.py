@@ -50,6 +50,7 @@ __all__ = [
     "learn_lyapunov",
     "moments",
     "solve_linear_systems",
+    "solve_linear_systems_joint",
     "solve_linear_systems_per_sample",
 ]
 
@@ -150,6 +151,60 @@ def _parametrisation(p: np.ndarray, margins: np.ndarray, k: int):
     return t, w0, per
 
 
+class _SystemsBlock:
+    """One block's part of the program (objective in cvxpy, numeric decoding afterwards)."""
+
+    def __init__(self, gamma, x, y, p, *, margin, ridge, time_scale, what):
+        d = x.shape[1]
+        k = gamma.shape[1]
+        self.p, self.k, self.d, self.time_scale, self.what = p, k, d, time_scale, what
+        sx, self.sy = _scales(x, y, time_scale)
+        g, h, c = moments(gamma, x / sx, y * self.sy)
+        self.g, self.h, self.c = g, h, c
+        lam = ridge * float(np.trace(g)) / (k * d)
+        self.margins = np.broadcast_to(np.asarray(margin, dtype=np.float64), (k,))
+        self.t, self.w0, per = _parametrisation(p, self.margins, k)
+        # row-major vec(W) has index (j*d + a)*d + b; tr(W^T G W) = sum_b W[:, b]^T G W[:, b]
+        idx = np.arange(k * d * d).reshape(k * d, d)
+        quad = np.zeros((self.t.shape[1], self.t.shape[1]))
+        lin = np.zeros(self.t.shape[1])
+        gb = g + lam * np.eye(k * d)
+        for b in range(d):
+            tb = self.t[idx[:, b]]
+            wb = self.w0[idx[:, b]]
+            quad += tb.T @ gb @ tb
+            lin += tb.T @ (gb @ wb - h[:, b])
+        quad = 0.5 * (quad + quad.T)
+        ev, vec = np.linalg.eigh(quad)
+        root = (vec * np.sqrt(np.clip(ev, 0.0, None))).T
+        self.s_vars = [cp.Variable((d, d), PSD=True) for _ in range(k)]
+        self.n_om = per - d * d
+        self.om = cp.Variable(k * self.n_om) if self.n_om else None
+        pieces = []
+        for j in range(k):
+            pieces.append(cp.vec(self.s_vars[j], order="C"))
+            if self.n_om:
+                pieces.append(self.om[j * self.n_om : (j + 1) * self.n_om])
+        theta = cp.hstack(pieces)
+        self.objective = cp.sum_squares(root @ theta) + 2.0 * lin @ theta
+
+    def decode(self, status: str) -> LinearSystems:
+        k, d = self.k, self.d
+        th = []
+        for j in range(k):
+            # exact feasibility: project each S onto the PSD cone (solver tolerance)
+            sv = 0.5 * (self.s_vars[j].value + self.s_vars[j].value.T)
+            ev_s, vec_s = np.linalg.eigh(sv)
+            th.append(((vec_s * np.clip(ev_s, 0.0, None)) @ vec_s.T).reshape(-1))
+            if self.n_om:
+                th.append(self.om.value[j * self.n_om : (j + 1) * self.n_om])
+        wv = (self.w0 + self.t @ np.concatenate(th)).reshape(k * d, d)
+        a_n = np.stack([wv[j * d : (j + 1) * d, :].T for j in range(k)])
+        max_eig = _certify(a_n, self.p, self.margins, self.what)
+        mse = float(np.trace(wv.T @ self.g @ wv) - 2.0 * np.sum(self.h * wv) + self.c)
+        return LinearSystems(a_n / self.time_scale, status, max_eig, mse / self.sy**2)
+
+
 def solve_linear_systems(
     gamma,
     x,
@@ -168,52 +223,22 @@ def solve_linear_systems(
     The LMIs are imposed through the exact parametrisation of :func:`_parametrisation`: one
     3 x 3 PSD variable and one skew matrix per component, so cvxpy's compile time stays small.
     """
-    d = x.shape[1]
-    k = gamma.shape[1]
-    sx, sy = _scales(x, y, time_scale)
-    g, h, c = moments(gamma, x / sx, y * sy)
-    lam = ridge * float(np.trace(g)) / (k * d)
-    # vec(W) row-major: W[(j, a), b]; tr(W^T G W) = sum_b W[:, b]^T G W[:, b]
-    margins = np.broadcast_to(np.asarray(margin, dtype=np.float64), (k,))
-    t, w0, per = _parametrisation(p, margins, k)
-    # reorder row-major vec(W) (index (j*d + a)*d + b) into column blocks W[:, b]
-    idx = np.arange(k * d * d).reshape(k * d, d)
-    quad = np.zeros((t.shape[1], t.shape[1]))
-    lin = np.zeros(t.shape[1])
-    for b in range(d):
-        tb = t[idx[:, b]]
-        wb = w0[idx[:, b]]
-        gb = g + lam * np.eye(k * d)
-        quad += tb.T @ gb @ tb
-        lin += tb.T @ (gb @ wb - h[:, b])
-    quad = 0.5 * (quad + quad.T)
-    ev, vec = np.linalg.eigh(quad)
-    root = (vec * np.sqrt(np.clip(ev, 0.0, None))).T
-    s_vars = [cp.Variable((d, d), PSD=True) for _ in range(k)]
-    om = cp.Variable(k * (per - d * d)) if per > d * d else None
-    pieces = []
-    n_om = per - d * d
-    for j in range(k):
-        pieces.append(cp.vec(s_vars[j], order="C"))
-        if n_om:
-            pieces.append(om[j * n_om : (j + 1) * n_om])
-    theta = cp.hstack(pieces)
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(root @ theta) + 2.0 * lin @ theta))
+    block = dict(margin=margin, ridge=ridge, time_scale=time_scale, what=what)
+    return solve_linear_systems_joint([(gamma, x, y, p, block)], solver=solver, what=what)[0]
+
+
+def solve_linear_systems_joint(blocks, *, solver: str, what: str) -> list[LinearSystems]:
+    """Solve several independent blocks (e.g. position and orientation) as one program.
+
+    ``blocks`` holds ``(gamma, x, y, p, options)`` tuples, ``options`` the keyword arguments
+    ``margin``, ``ridge``, ``time_scale`` and ``what`` of :func:`solve_linear_systems`. The
+    objective is the sum of the blocks' (independent) objectives, so the optimum of each block
+    is the one it would have alone; one problem costs one compilation and one solver call.
+    """
+    parts = [_SystemsBlock(g, x, y, p, **opts) for g, x, y, p, opts in blocks]
+    prob = cp.Problem(cp.Minimize(sum(b.objective for b in parts)))
     status = _solve(prob, solver, what)
-    # exact feasibility: project each S onto the PSD cone (solver tolerance)
-    th = []
-    for j in range(k):
-        sv = 0.5 * (s_vars[j].value + s_vars[j].value.T)
-        ev_s, vec_s = np.linalg.eigh(sv)
-        th.append(((vec_s * np.clip(ev_s, 0.0, None)) @ vec_s.T).reshape(-1))
-        if n_om:
-            th.append(om.value[j * n_om : (j + 1) * n_om])
-    theta_v = np.concatenate(th)
-    wv = (w0 + t @ theta_v).reshape(k * d, d)
-    a_n = np.stack([wv[j * d : (j + 1) * d, :].T for j in range(k)])
-    max_eig = _certify(a_n, p, margins, what)
-    mse = float(np.trace(wv.T @ g @ wv) - 2.0 * np.sum(h * wv) + c) / sy**2
-    return LinearSystems(a_n / time_scale, status, max_eig, mse)
+    return [b.decode(status) for b in parts]
 
 
 def solve_linear_systems_per_sample(
