@@ -52,15 +52,17 @@ def bench_predict(model, demos) -> None:
     pb = pos[idx] + rng.normal(scale=1.0, size=(b, 3))
     qb = quat_normalize(quat[idx] + rng.normal(scale=0.02, size=(b, 4)))
     model.predict(pb[:5000], qb[:5000])
-    times = []
+    times, cpu = [], []
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model.predict(pb, qb)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     rate = b / min(times)
     print(
         f"predict, batch {b}: {rate:10.3g} states/s (target >= 1e6, ratio {rate / 1e6:.2f}); "
-        f"{numba.get_num_threads()} numba threads, K = {model.n_components_}"
+        f"{b / min(cpu):.3g} states per CPU-second; {numba.get_num_threads()} numba threads, "
+        f"K = {model.n_components_}"
     )
 
 
