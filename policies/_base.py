@@ -396,6 +396,14 @@ class GatedLPVDS(BaseEstimator):
     def save(self, path) -> Path:
         """Write the fitted model to a versioned, code-free ``.npz`` model file.
 
+        The file has the layout of :mod:`se3ds_gym.model_file` (kind = the class name, version
+        1). Arrays: ``weights`` (K,), ``covariances`` (K, D, D), ``attractor_pos`` (3,),
+        ``attractor_quat`` (4,), ``pos_bounds`` (2, 3), and per modelled block ``means_pos``
+        (K, 3), ``A_pos`` (K, 3, 3), ``P_pos`` (3, 3) / ``means_quat`` (K, 4), ``A_quat``
+        (K, 3, 3), ``P_quat`` (3, 3). Header meta: the hyperparameters, K, whether the last
+        component is the background, ``n_params``, the time scale and step, the unit and frame,
+        the solver statuses, the BIC values and the training errors.
+
         Parameters
         ----------
         path : str or Path
