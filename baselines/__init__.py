@@ -1,3 +1,5 @@
 """Baseline policies with the same interface as :mod:`policies` (neural ODE)."""
 
-__all__: list[str] = []
+from baselines.node import NODE_PRESETS, NODEPolicy
+
+__all__ = ["NODE_PRESETS", "NODEPolicy"]
