@@ -3,8 +3,9 @@
 State ``x = [x_pos, x_ori]`` (both (..., 3)):
 
 - ``x_pos = (pos - pos_mean) / pos_scale`` (per-axis normalisation, positions in the demo unit);
-- ``x_ori = ori_scale * u`` with ``u = B(q_att)^T log_{q_att}(q)`` the coordinates of the S^3 log
-  map at the attractor orientation in the basis ``B = [q_att i, q_att j, q_att k]``
+- ``x_ori = (u - ori_mean) / ori_std`` (per axis) with ``u = B(q_att)^T log_{q_att}(q)`` the
+  coordinates (rad) of the S^3 log map at the attractor orientation in the basis
+  ``B = [q_att i, q_att j, q_att k]``
   (:func:`se3ds_gym.s3.s3_tangent_basis`). ``q`` is first put on the hemisphere of ``q_att``, so
   ``q`` and ``-q`` give the same state and ``|u| <= pi / 2``.
 
@@ -13,7 +14,7 @@ With ``r = 2 u`` the rotation vector of ``conj(q_att) * q`` (frame of ``q_att``)
 world-frame twist
 
 - ``v = pos_scale * xdot_pos`` (demo unit / s),
-- ``omega = R(q_att) J_l(r) rdot`` with ``rdot = 2 xdot_ori / ori_scale`` (rad/s),
+- ``omega = R(q_att) J_l(r) rdot`` with ``rdot = 2 ori_std xdot_ori`` (rad/s),
 
 where ``J_l`` is the left Jacobian of SO(3), ``J_l(r) a = a + c1 r x a + c2 r x (r x a)`` with
 ``c1 = (1 - cos t) / t^2``, ``c2 = (t - sin t) / t^3``, ``t = |r|``.
@@ -30,6 +31,7 @@ from se3ds_gym.s3 import s3_exp, s3_log, s3_tangent_basis
 
 __all__ = [
     "left_jacobian_apply",
+    "log_coordinates",
     "pose_from_state",
     "same_hemisphere",
     "state_from_pose",
@@ -43,7 +45,7 @@ def same_hemisphere(quat, quat_att):
     return np.where((dots < 0.0)[..., None], -quat, quat)
 
 
-def state_from_pose(pos, quat, *, pos_mean, pos_scale, quat_att, ori_scale):
+def state_from_pose(pos, quat, *, pos_mean, pos_scale, quat_att, ori_mean, ori_std):
     """6-D states (..., 6) of poses.
 
     Parameters
@@ -56,19 +58,24 @@ def state_from_pose(pos, quat, *, pos_mean, pos_scale, quat_att, ori_scale):
         Position normalisation (demo unit).
     quat_att : ndarray, shape (4,)
         Attractor orientation wxyz.
-    ori_scale : float
-        Factor applied to the log-map coordinates (1/rad).
+    ori_mean, ori_std : ndarray, shape (3,)
+        Normalisation of the log-map coordinates (rad).
     """
-    q = same_hemisphere(quat, quat_att)
-    u = s3_log(quat_att, q) @ s3_tangent_basis(quat_att)
-    return np.concatenate([(pos - pos_mean) / pos_scale, ori_scale * u], axis=-1)
+    u = log_coordinates(quat, quat_att)
+    return np.concatenate([(pos - pos_mean) / pos_scale, (u - ori_mean) / ori_std], axis=-1)
 
 
-def pose_from_state(x, *, pos_mean, pos_scale, quat_att, ori_scale):
+def log_coordinates(quat, quat_att):
+    """``u = B(q_att)^T log_{q_att}(q)`` (..., 3) in rad, ``q`` put on the hemisphere of
+    ``q_att`` first."""
+    return s3_log(quat_att, same_hemisphere(quat, quat_att)) @ s3_tangent_basis(quat_att)
+
+
+def pose_from_state(x, *, pos_mean, pos_scale, quat_att, ori_mean, ori_std):
     """Poses of 6-D states: ``(pos (..., 3), quat (..., 4) wxyz)``, the inverse of
     :func:`state_from_pose` (up to the quaternion's sign)."""
     pos = pos_mean + pos_scale * x[..., :3]
-    tangent = (x[..., 3:] / ori_scale) @ s3_tangent_basis(quat_att).T
+    tangent = (ori_mean + ori_std * x[..., 3:]) @ s3_tangent_basis(quat_att).T
     return pos, s3_exp(quat_att, tangent)
 
 
@@ -88,7 +95,7 @@ def left_jacobian_apply(r, a):
     return a + c1 * ra + c2 * np.cross(r, ra)
 
 
-def twist_from_state_velocity(x, xdot, *, pos_scale, quat_att, ori_scale):
+def twist_from_state_velocity(x, xdot, *, pos_scale, quat_att, ori_mean, ori_std):
     """World-frame twist of a state velocity (see the module docstring).
 
     Parameters
@@ -106,7 +113,7 @@ def twist_from_state_velocity(x, xdot, *, pos_scale, quat_att, ori_scale):
         World-frame angular velocity (rad/s).
     """
     lin_vel = pos_scale * xdot[..., :3]
-    r = 2.0 * x[..., 3:] / ori_scale
-    rdot = 2.0 * xdot[..., 3:] / ori_scale
+    r = 2.0 * (ori_mean + ori_std * x[..., 3:])
+    rdot = 2.0 * ori_std * xdot[..., 3:]
     ang_vel = left_jacobian_apply(r, rdot) @ matrix_from_quat(quat_att).T
     return lin_vel, ang_vel

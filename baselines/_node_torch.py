@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,10 +23,13 @@ from torch import nn
 from torchdiffeq import odeint
 from tqdm.auto import tqdm
 
+from se3ds_gym.metrics import dtw_distance
+
 __all__ = [
     "ACTIVATIONS",
     "ADAPTIVE_METHODS",
     "FIXED_GRID_METHODS",
+    "SELECT_RULES",
     "TrainResult",
     "VectorField",
     "WindowData",
@@ -36,6 +40,7 @@ ACTIVATIONS = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "softplus": nn.S
                "silu": nn.SiLU}  # fmt: skip
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_GRID_METHODS = ("euler", "midpoint", "rk4")
+SELECT_RULES = ("demos", "windows")
 
 
 class VectorField(nn.Module):
@@ -117,6 +122,21 @@ class WindowData:
             start.append(st)
         return np.concatenate(demo), np.concatenate(start)
 
+    def whole(self):
+        """Whole demos, zero-padded to the longest: targets (N_max, D, 6), sample periods,
+        start times and time rates (D, 1), as tensors."""
+        n_max = max(s.shape[0] for s in self.states)
+        tgt = np.zeros((n_max, len(self.states), self.states[0].shape[1]), np.float32)
+        for d, s in enumerate(self.states):
+            tgt[: s.shape[0], d] = s
+        col = np.ones((len(self.states), 1), np.float32)
+        return (
+            torch.from_numpy(tgt),
+            torch.from_numpy(self.period[:, None].astype(np.float32)),
+            torch.from_numpy(0.0 * col),
+            torch.from_numpy(self.tau_rate[:, None].astype(np.float32)),
+        )
+
     def batch(self, demo: np.ndarray, start: np.ndarray):
         """Targets (L, B, 6), sample periods (B, 1) and start times (B, 1) as tensors."""
         idx = np.arange(self.window)
@@ -145,6 +165,11 @@ def _integrate(field, x0, h, tau, rate, n, *, method, rtol, atol, step_size):
     return odeint(rhs, x0, s_grid, method=method, rtol=rtol, atol=atol)
 
 
+def _finite_or_inf(loss: torch.Tensor) -> float:
+    value = float(loss)
+    return value if np.isfinite(value) else float("inf")
+
+
 @dataclass
 class TrainResult:
     """Outcome of :func:`train_vector_field`.
@@ -158,7 +183,7 @@ class TrainResult:
     eval_iters : ndarray, shape (M,)
         Iterations after which the evaluation loss was computed (0 = before training).
     eval_losses : ndarray, shape (M,)
-        Mean-squared state error over the tiling windows of all demos.
+        The all-demo selection loss (inf where the integration overflowed).
     best_iter : int
     best_loss : float
     n_iter : int
@@ -189,9 +214,11 @@ def train_vector_field(
     atol: float,
     step_size: float,
     eval_every: int,
+    select: str,
     max_time_s: float | None,
     rng: np.random.Generator,
     progress: bool,
+    on_eval: Callable[[int, VectorField], None] | None = None,
 ) -> TrainResult:
     """Adam on the mean-squared trajectory error of random windows; keep the best weights.
 
@@ -199,22 +226,48 @@ def train_vector_field(
     (with ``rng``); with ``batch_size=None`` it takes one window per demo, all starting at one
     random sample index (drawn over the shortest demo), as the baseline's authors did. The
     learning rate decays from ``lr`` to ``lr_final`` along a cosine over the iterations (or over
-    ``max_time_s``, whichever runs out first). Every ``eval_every`` iterations (and before the
-    first and after the last) the loss over windows tiling every demo is computed without
-    gradients; the weights with the lowest such loss are returned. (A minibatch loss is a poor
+    ``max_time_s``, whichever runs out first).
+
+    Every ``eval_every`` iterations (and before the first and after the last) an all-demo loss
+    is computed without gradients, and the weights with the lowest one are returned. With
+    ``select="demos"`` it is the mean over demos of the DTW distance (Euclidean cost in the
+    6-D state) between each demo and the field integrated from its first sample for its
+    length (explicit Euler, one step per sample period: the kinematic rollout protocol that
+    scores policies); with ``select="windows"`` it is the mean-squared state error of windows
+    tiling every demo, integrated like the training windows. (A minibatch loss is a poor
     selection rule here: windows at rest near the goal have almost zero loss whatever the
     weights.)
+    ``on_eval(iteration, field)``, if given, is called after each evaluation.
     """
     opt = torch.optim.Adam(field.parameters(), lr=lr)
     all_demo, all_start = data.starts()
-    eval_batch = data.batch(*data.tiling())
     kw = {"method": method, "rtol": rtol, "atol": atol, "step_size": step_size}
+    if select == "windows":
+        eval_batch = data.batch(*data.tiling())
 
-    def eval_loss() -> float:
-        tgt, h, tau, rate = eval_batch
-        with torch.no_grad():
-            pred = _integrate(field, tgt[0], h, tau, rate, data.window, **kw)
-        return float(torch.mean((pred - tgt) ** 2))
+        def eval_loss() -> float:
+            tgt, h, tau, rate = eval_batch
+            with torch.no_grad():
+                pred = _integrate(field, tgt[0], h, tau, rate, data.window, **kw)
+            return _finite_or_inf(torch.mean((pred - tgt) ** 2))
+
+    elif select == "demos":
+        whole = data.whole()
+        euler = {"method": "euler", "rtol": rtol, "atol": atol, "step_size": 1.0}
+        lengths = [s.shape[0] for s in data.states]
+
+        def eval_loss() -> float:
+            tgt, h, tau, rate = whole
+            with torch.no_grad():
+                pred = _integrate(field, tgt[0], h, tau, rate, tgt.shape[0], **euler).numpy()
+            if not np.all(np.isfinite(pred)):
+                return float("inf")
+            pred = pred.astype(np.float64)
+            return float(np.mean([dtw_distance(data.states[d], pred[:n, d])
+                                  for d, n in enumerate(lengths)]))  # fmt: skip
+
+    else:  # pragma: no cover - validated by the policy
+        raise ValueError(f'Invalid select "{select}". Must be one of {SELECT_RULES}')
 
     best_loss = eval_loss()
     best_iter = 0
@@ -255,6 +308,8 @@ def train_vector_field(
                 if ev < best_loss:
                     best_loss, best_iter = ev, it
                     best_state = copy.deepcopy(field.state_dict())
+                if on_eval is not None:
+                    on_eval(it, field)
                 bar.set_postfix(loss=f"{losses[it - 1]:.3g}", eval=f"{ev:.3g}",
                                 best=f"{best_loss:.3g}")  # fmt: skip
             bar.update(1)

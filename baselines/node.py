@@ -20,11 +20,12 @@ import numpy as np
 import torch
 from sklearn.base import BaseEstimator
 
-from baselines._node_state import state_from_pose, twist_from_state_velocity
+from baselines._node_state import log_coordinates, state_from_pose, twist_from_state_velocity
 from baselines._node_torch import (
     ACTIVATIONS,
     ADAPTIVE_METHODS,
     FIXED_GRID_METHODS,
+    SELECT_RULES,
     VectorField,
     WindowData,
     train_vector_field,
@@ -46,8 +47,10 @@ _UNIFORM_DT_TOL = 1e-2
 _POS_SCALE_FLOOR = 0.1
 #: ... and at this length in metres (1 mm), so that noise is never blown up.
 _POS_SCALE_MIN_M = 1e-3
-#: ``ori_scale="auto"`` divides by the RMS log-map coordinate, floored at this value (rad).
-_ORI_RMS_FLOOR = 0.05
+#: ``ori_scale="auto"``: per-axis log-map standard deviations are floored at this fraction of
+#: the largest one and at this value in rad (half a rotation angle: 0.01 rad is 1.15 degrees).
+_ORI_STD_FLOOR = 0.1
+_ORI_STD_MIN = 0.01
 
 #: Hyperparameter presets (``NODEPolicy.from_preset``). ``"default"`` is the signature's
 #: defaults (sized for a CPU); ``"paper"`` is the configuration the baseline's authors ran.
@@ -66,6 +69,7 @@ NODE_PRESETS: dict[str, dict] = {
         "rtol": 1e-6,
         "atol": 1e-7,
         "ori_scale": 100.0,
+        "select": "windows",
         "n_threads": None,
     },
 }
@@ -89,7 +93,8 @@ class NODEPolicy(BaseEstimator):
     """Neural-ODE pose policy (the paper's baseline).
 
     The pose ``(p, q)`` is mapped to a Euclidean state ``x = [(p - pos_mean_) / pos_scale_,
-    ori_scale_ B^T log_{q_att_}(q)]`` (see :mod:`baselines._node_state`); an MLP ``f`` gives
+    (B^T log_{q_att_}(q) - ori_mean_) / ori_std_]`` (see :mod:`baselines._node_state`); an MLP
+    ``f`` gives
     ``xdot = f(x)``; ``predict`` returns the world-frame twist of ``xdot``. ``f`` is trained by
     integrating it with ``torchdiffeq.odeint`` over random windows of ``window`` consecutive
     samples of the demos and minimising the mean-squared state error (Adam); the weights with
@@ -124,10 +129,22 @@ class NODEPolicy(BaseEstimator):
     step_size : float
         Step of fixed-grid solvers, in samples (1.0: one step per sample period).
     ori_scale : float or "auto"
-        Factor on the log-map coordinates (1/rad). "auto" divides by their RMS over the demos
-        (floored at 0.05 rad), so orientation and z-scored position weigh alike in the loss.
+        "auto" standardises each log-map coordinate over the demos like the positions (mean
+        and standard deviation per axis, the deviation floored at 0.1 times the largest one and
+        at 0.01 rad), so every state coordinate weighs alike in the loss. A number ``c`` is the
+        authors' scaling: the coordinates times ``c`` (1/rad), not centred.
     eval_every : int
         Iterations between evaluations of the all-demo loss that selects the kept weights.
+    select : {"demos", "windows"}
+        The selection loss. "demos": the mean over demos of the DTW distance, in the 6-D
+        state, between each demo and the field integrated from its first sample for the demo's
+        length (explicit Euler, one step per sample period, as :func:`se3ds_gym.rollout`
+        does). "windows": the mean-squared state error of windows tiling every demo,
+        integrated like the training windows. Training only sees windows, and the long horizon
+        of a field trained on them swings widely between iterations (measured on openbox: a
+        position DTW of 800 at one check, 1e7 a hundred iterations later), which "windows"
+        does not see. (A mean-squared error of whole demos was tried and rejected: it prefers
+        slow fields that hedge in time; it kept iteration 100 of 2500 on openbox, DTW 2293.)
     max_time_s : float or None
         Wall-time budget of the training loop in s; training stops early when it runs out
         (then the result depends on the machine's speed, not only on ``seed``).
@@ -151,8 +168,8 @@ class NODEPolicy(BaseEstimator):
         largest one and at 1 mm.
     quat_att_ : ndarray, shape (4,)
         Attractor orientation wxyz: Frechet mean of the demos' final orientations.
-    ori_scale_ : float
-        Factor on the log-map coordinates (1/rad).
+    ori_mean_, ori_std_ : ndarray, shape (3,)
+        Normalisation of the log-map coordinates, in rad.
     time_scale_ : float
         Mean demo duration in s; time enters the MLP as ``t / time_scale_``.
     window_ : int
@@ -164,7 +181,8 @@ class NODEPolicy(BaseEstimator):
     loss_curve_ : ndarray, shape (n_iter_,)
         Minibatch loss of each iteration.
     eval_iters_, eval_losses_ : ndarray, shape (M,)
-        All-demo loss before training (iteration 0) and every ``eval_every`` iterations.
+        The selection loss (see ``select``) before training (iteration 0) and every
+        ``eval_every`` iterations; inf where the integration overflowed.
     best_iter_ : int
         Iteration of the kept weights (0: the initial ones).
     best_loss_ : float
@@ -199,6 +217,7 @@ class NODEPolicy(BaseEstimator):
         step_size: float = 1.0,
         ori_scale: float | str = "auto",
         eval_every: int = 100,
+        select: str = "demos",
         max_time_s: float | None = None,
         seed: int = 0,
         n_threads: int | None = 1,
@@ -218,6 +237,7 @@ class NODEPolicy(BaseEstimator):
         self.step_size = step_size
         self.ori_scale = ori_scale
         self.eval_every = eval_every
+        self.select = select
         self.max_time_s = max_time_s
         self.seed = seed
         self.n_threads = n_threads
@@ -250,6 +270,8 @@ class NODEPolicy(BaseEstimator):
             raise ValueError(
                 f'Invalid activation "{self.activation}". Must be one of {tuple(ACTIVATIONS)}'
             )
+        if self.select not in SELECT_RULES:
+            raise ValueError(f'Invalid select "{self.select}". Must be one of {SELECT_RULES}')
         methods = ADAPTIVE_METHODS + FIXED_GRID_METHODS
         if self.method not in methods:
             raise ValueError(f'Invalid method "{self.method}". Must be one of {methods}')
@@ -330,19 +352,20 @@ class NODEPolicy(BaseEstimator):
         ends = np.where((ends @ ends[0] < 0)[:, None], -ends, ends)
         quat_att = s3_frechet_mean(ends).mean
         if params["ori_scale"] == "auto":
-            unit = {"pos_mean": pos_mean, "pos_scale": pos_scale, "quat_att": quat_att}
-            u = np.concatenate([state_from_pose(d.pos, d.quat, **unit, ori_scale=1.0)[:, 3:]
-                                for d in demos])  # fmt: skip
-            rms = float(np.sqrt(np.mean(u**2)))
-            ori_scale = 1.0 / max(rms, _ORI_RMS_FLOOR)
+            u = np.concatenate([log_coordinates(d.quat, quat_att) for d in demos])
+            ori_mean = u.mean(axis=0)
+            u_std = u.std(axis=0)
+            ori_std = np.maximum(u_std, max(_ORI_STD_FLOOR * u_std.max(), _ORI_STD_MIN))
         else:
-            ori_scale = float(params["ori_scale"])
+            ori_mean = np.zeros(3)
+            ori_std = np.full(3, 1.0 / float(params["ori_scale"]))
         time_scale = float(np.mean([d.duration for d in demos]))
         norm = {
             "pos_mean": pos_mean,
             "pos_scale": pos_scale,
             "quat_att": quat_att,
-            "ori_scale": ori_scale,
+            "ori_mean": ori_mean,
+            "ori_std": ori_std,
         }
         states = [state_from_pose(d.pos, d.quat, **norm).astype(np.float32) for d in demos]
         period = np.asarray(periods)
@@ -375,6 +398,7 @@ class NODEPolicy(BaseEstimator):
                 atol=params["atol"],
                 step_size=params["step_size"],
                 eval_every=params["eval_every"],
+                select=params["select"],
                 max_time_s=params["max_time_s"],
                 rng=np.random.default_rng(params["seed"]),
                 progress=params["progress"],
@@ -386,7 +410,8 @@ class NODEPolicy(BaseEstimator):
         self.pos_mean_ = pos_mean
         self.pos_scale_ = pos_scale
         self.quat_att_ = quat_att
-        self.ori_scale_ = ori_scale
+        self.ori_mean_ = ori_mean
+        self.ori_std_ = ori_std
         self.time_scale_ = time_scale
         self.window_ = window
         self.weights_ = [
@@ -420,7 +445,8 @@ class NODEPolicy(BaseEstimator):
             "pos_mean": self.pos_mean_,
             "pos_scale": self.pos_scale_,
             "quat_att": self.quat_att_,
-            "ori_scale": self.ori_scale_,
+            "ori_mean": self.ori_mean_,
+            "ori_std": self.ori_std_,
         }
 
     def _state_velocity(self, x: np.ndarray, tau: np.ndarray | None) -> np.ndarray:
@@ -473,7 +499,12 @@ class NODEPolicy(BaseEstimator):
         x = state_from_pose(p, q, **self._norm())
         xdot = self._state_velocity(x, tau)
         v, w = twist_from_state_velocity(
-            x, xdot, pos_scale=self.pos_scale_, quat_att=self.quat_att_, ori_scale=self.ori_scale_
+            x,
+            xdot,
+            pos_scale=self.pos_scale_,
+            quat_att=self.quat_att_,
+            ori_mean=self.ori_mean_,
+            ori_std=self.ori_std_,
         )
         return (v[0], w[0]) if single else (v, w)
 
@@ -485,6 +516,8 @@ class NODEPolicy(BaseEstimator):
             "pos_mean": self.pos_mean_,
             "pos_scale": self.pos_scale_,
             "quat_att": self.quat_att_,
+            "ori_mean": self.ori_mean_,
+            "ori_std": self.ori_std_,
             "loss_curve": self.loss_curve_,
             "eval_iters": self.eval_iters_,
             "eval_losses": self.eval_losses_,
@@ -496,7 +529,6 @@ class NODEPolicy(BaseEstimator):
         params["hidden_sizes"] = [int(h) for h in params["hidden_sizes"]]
         meta = {
             "params": params,
-            "ori_scale": float(self.ori_scale_),
             "time_scale": float(self.time_scale_),
             "window": int(self.window_),
             "n_params": int(self.n_params_),
@@ -530,14 +562,15 @@ class NODEPolicy(BaseEstimator):
             params["hidden_sizes"] = tuple(params["hidden_sizes"])
             policy = cls(**params)
             policy._checked_params()
-            scalars = {k: meta[k] for k in ("ori_scale", "time_scale", "window", "n_params",
+            scalars = {k: meta[k] for k in ("time_scale", "window", "n_params",
                                             "best_iter", "best_loss", "n_iter",
                                             "stopped_by_time", "n_threads", "fit_time_s",
                                             "pos_unit", "frame")}  # fmt: skip
         except (KeyError, TypeError, ValueError) as exc:
             raise ModelFileError(f"{path}: bad NODEPolicy metadata ({exc})") from None
         sizes = [6 + int(policy.time_input), *policy.hidden_sizes, 6]
-        expected: dict[str, tuple] = {"pos_mean": (3,), "pos_scale": (3,), "quat_att": (4,)}
+        expected: dict[str, tuple] = {"pos_mean": (3,), "pos_scale": (3,), "quat_att": (4,),
+                                      "ori_mean": (3,), "ori_std": (3,)}  # fmt: skip
         for name in ("loss_curve", "eval_iters", "eval_losses"):
             expected[name] = (None,)
         for i in range(len(sizes) - 1):
@@ -547,7 +580,8 @@ class NODEPolicy(BaseEstimator):
         policy.pos_mean_ = arrays["pos_mean"]
         policy.pos_scale_ = arrays["pos_scale"]
         policy.quat_att_ = arrays["quat_att"]
-        policy.ori_scale_ = float(scalars["ori_scale"])
+        policy.ori_mean_ = arrays["ori_mean"]
+        policy.ori_std_ = arrays["ori_std"]
         policy.time_scale_ = float(scalars["time_scale"])
         policy.window_ = int(scalars["window"])
         policy.weights_ = [(arrays[f"W{i}"], arrays[f"b{i}"]) for i in range(len(sizes) - 1)]

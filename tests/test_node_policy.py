@@ -17,6 +17,7 @@ from baselines._node_torch import VectorField, WindowData
 from se3ds_gym import Demonstration, load_robotasks9, resample, rollout
 from se3ds_gym.errors import ModelFileError, NotFittedError
 from se3ds_gym.kinematics import angular_velocity_world
+from se3ds_gym.metrics import dtw_distance
 from se3ds_gym.quaternion import quat_normalize
 
 # Small and fast, but a real task: 3 demos of openbox at 120 samples each (dt ~ 0.084 s).
@@ -222,12 +223,12 @@ def test_save_load_round_trip_is_identical(fitted, tmp_path):
     assert path.suffix == ".npz"
     loaded = NODEPolicy.load(path)
     assert loaded.get_params() == fitted.get_params()
-    for name in ("n_params_", "ori_scale_", "time_scale_", "window_", "best_iter_", "best_loss_",
+    for name in ("n_params_", "time_scale_", "window_", "best_iter_", "best_loss_",
                  "n_iter_", "stopped_by_time_", "n_threads_", "fit_time_s_", "pos_unit_",
                  "frame_"):  # fmt: skip
         assert getattr(loaded, name) == getattr(fitted, name), name
-    for name in ("pos_mean_", "pos_scale_", "quat_att_", "loss_curve_", "eval_iters_",
-                 "eval_losses_"):  # fmt: skip
+    for name in ("pos_mean_", "pos_scale_", "quat_att_", "ori_mean_", "ori_std_", "loss_curve_",
+                 "eval_iters_", "eval_losses_"):  # fmt: skip
         np.testing.assert_array_equal(getattr(loaded, name), getattr(fitted, name))
     pos, quat = _poses(9)
     for a, b in zip(loaded.predict(pos, quat), fitted.predict(pos, quat), strict=True):
@@ -289,7 +290,7 @@ def test_load_rejects_bad_files(fitted, tmp_path):
         NODEPolicy.load(bad)
 
     def no_meta(h):
-        del h["meta"]["ori_scale"]
+        del h["meta"]["time_scale"]
 
     bad = _rewrite(good, tmp_path / "meta.npz", header=no_meta)
     with pytest.raises(ModelFileError, match="bad NODEPolicy metadata"):
@@ -359,6 +360,7 @@ def test_short_demos_shorten_the_window(demos):
         ({"ori_scale": "big"}, 'ori_scale: expected "auto" or a number > 0'),
         ({"ori_scale": -1.0}, 'ori_scale: expected "auto" or a number > 0'),
         ({"eval_every": 0}, "eval_every: expected an int >= 1"),
+        ({"select": "minibatch"}, 'Invalid select "minibatch". Must be one of'),
         ({"max_time_s": 0}, "max_time_s: expected a number > 0 or None"),
         ({"n_threads": 0}, "n_threads: expected an int >= 1 or None"),
         ({"seed": True}, "seed: expected an int >= 0"),
@@ -433,6 +435,39 @@ def test_short_training_reduces_the_loss_on_a_real_task(demos):
     assert p.best_loss_ == p.eval_losses_.min()
 
 
+def test_demos_selection_loss_is_the_state_dtw_of_euler_rollouts(demos, fitted):
+    """Recompute the kept weights' loss independently: explicit Euler in state space with the
+    numpy field, one step per sample period, from each demo's first state; DTW in 6-D."""
+    from baselines._node_state import state_from_pose
+
+    assert fitted.select == "demos"
+    dists = []
+    for d in demos:
+        target = state_from_pose(d.pos, d.quat, **fitted._norm())
+        x = np.empty_like(target)
+        x[0] = target[0].astype(np.float32)
+        for k in range(d.n_samples - 1):
+            x[k + 1] = x[k] + d.dt[k] * fitted._state_velocity(x[k : k + 1], None)[0]
+        dists.append(dtw_distance(target, x))
+    np.testing.assert_allclose(np.mean(dists), fitted.best_loss_, rtol=1e-3)
+
+
+def test_windows_selection_rule(demos, fitted):
+    p = NODEPolicy(**{**FAST, "select": "windows"}).fit(demos)
+    # Same training (same seed), another selection loss.
+    np.testing.assert_array_equal(p.loss_curve_, fitted.loss_curve_)
+    assert not np.array_equal(p.eval_losses_, fitted.eval_losses_)
+    assert p.best_loss_ == p.eval_losses_.min()
+
+
+def test_overflowing_selection_loss_is_inf_and_never_kept():
+    from baselines._node_torch import _finite_or_inf
+
+    assert _finite_or_inf(torch.tensor(float("nan"))) == float("inf")
+    assert _finite_or_inf(torch.tensor(float("inf"))) == float("inf")
+    assert _finite_or_inf(torch.tensor(2.5)) == 2.5
+
+
 def test_demo_without_motion_is_handled(demos):
     d = demos[0]
     still = Demonstration(t=d.t, pos=np.tile(d.pos[0], (d.n_samples, 1)),
@@ -440,6 +475,17 @@ def test_demo_without_motion_is_handled(demos):
                           frame=d.frame)  # fmt: skip
     p = NODEPolicy(**{**FAST, "n_iter": 3}).fit([still])
     np.testing.assert_allclose(p.pos_scale_, 0.1)  # the 1 mm floor, in cm
-    assert np.isfinite(p.ori_scale_)
+    np.testing.assert_allclose(p.ori_std_, 0.01)  # the floor, in rad
     v, w = p.predict(d.pos[0], d.quat[0])
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(w))
+
+
+def test_state_standardisation(demos, fitted):
+    from baselines._node_state import state_from_pose
+
+    x = np.concatenate([state_from_pose(d.pos, d.quat, **fitted._norm()) for d in demos])
+    np.testing.assert_allclose(x.mean(axis=0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(x.std(axis=0), 1.0, rtol=1e-9)  # no floor active on openbox
+    authors = NODEPolicy(**{**FAST, "n_iter": 0, "ori_scale": 100.0}).fit(demos)
+    np.testing.assert_array_equal(authors.ori_mean_, 0.0)
+    np.testing.assert_allclose(authors.ori_std_, 0.01)

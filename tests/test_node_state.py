@@ -30,13 +30,22 @@ vec3 = arrays(np.float64, 3, elements=finite)
 vec4 = arrays(np.float64, 4, elements=finite).filter(lambda q: np.linalg.norm(q) > 0.1)
 
 
-def _norm(rng, ori_scale=2.5):
+def _norm(rng, ori_std=None):
     return {
         "pos_mean": rng.normal(size=3),
         "pos_scale": rng.uniform(0.2, 3.0, size=3),
         "quat_att": quat_normalize(rng.normal(size=4)),
-        "ori_scale": ori_scale,
+        "ori_mean": rng.uniform(-0.1, 0.1, size=3),
+        "ori_std": rng.uniform(0.01, 0.5, size=3) if ori_std is None else np.asarray(ori_std),
     }
+
+
+def _state_of_u(norm, pos_part, u):
+    return np.concatenate([pos_part, (u - norm["ori_mean"]) / norm["ori_std"]], axis=-1)
+
+
+def _twist_kw(norm):
+    return {k: norm[k] for k in ("pos_scale", "quat_att", "ori_mean", "ori_std")}
 
 
 def _skew(a):
@@ -89,9 +98,10 @@ def test_state_round_trip(pos_raw, tangent, q_att_raw):
     rng = np.random.default_rng(0)
     norm = _norm(rng)
     norm["quat_att"] = q_att_raw / np.linalg.norm(q_att_raw)
-    x = np.concatenate([pos_raw, tangent * 0.45 * np.pi * norm["ori_scale"]])  # |u| < pi/2
-    if np.linalg.norm(x[3:] / norm["ori_scale"]) >= 0.499 * np.pi:
+    u = tangent * 0.45 * np.pi
+    if np.linalg.norm(u) >= 0.499 * np.pi:  # beyond the hemisphere of q_att
         return
+    x = _state_of_u(norm, pos_raw, u)
     pos, quat = pose_from_state(x, **norm)
     np.testing.assert_allclose(np.linalg.norm(quat), 1.0, atol=1e-12)
     np.testing.assert_allclose(state_from_pose(pos, quat, **norm), x, atol=1e-9)
@@ -101,7 +111,7 @@ def test_state_round_trip(pos_raw, tangent, q_att_raw):
 
 def test_state_of_the_attractor_is_zero_and_log_coordinates_are_half_the_body_rotvec():
     rng = np.random.default_rng(1)
-    norm = _norm(rng, ori_scale=1.0)
+    norm = {**_norm(rng, ori_std=np.ones(3)), "ori_mean": np.zeros(3)}
     qa = norm["quat_att"]
     x = state_from_pose(norm["pos_mean"], qa, **norm)
     np.testing.assert_allclose(x, 0.0, atol=1e-15)
@@ -123,20 +133,17 @@ def test_same_hemisphere():
 def test_twist_from_state_velocity_matches_finite_differences(seed):
     """Move along x(t) = x + t xdot; the pose's finite-difference twist must match."""
     rng = np.random.default_rng(seed)
-    norm = _norm(rng, ori_scale=rng.uniform(0.5, 100.0))
+    norm = _norm(rng)
     n = 20
     u = rng.normal(size=(n, 3))
     u *= rng.uniform(0.0, 1.45, size=(n, 1)) / np.linalg.norm(u, axis=1, keepdims=True)
     u[0] = 0.0  # at the attractor
     u[1] = 1e-7  # next to it
-    x = np.concatenate([rng.normal(size=(n, 3)), norm["ori_scale"] * u], axis=1)
-    xdot = rng.normal(size=(n, 6)) * np.r_[np.ones(3), np.full(3, norm["ori_scale"])]
+    x = _state_of_u(norm, rng.normal(size=(n, 3)), u)
+    xdot = rng.normal(size=(n, 6)) / np.r_[np.ones(3), norm["ori_std"]]
     eps = 1e-6
     p0, q0 = pose_from_state(x - eps * xdot, **norm)
     p1, q1 = pose_from_state(x + eps * xdot, **norm)
-    v, w = twist_from_state_velocity(
-        x, xdot, pos_scale=norm["pos_scale"], quat_att=norm["quat_att"],
-        ori_scale=norm["ori_scale"],
-    )  # fmt: skip
+    v, w = twist_from_state_velocity(x, xdot, **_twist_kw(norm))
     np.testing.assert_allclose(v, (p1 - p0) / (2 * eps), rtol=1e-7, atol=1e-7)
     np.testing.assert_allclose(w, angular_velocity_world(q0, q1, 2 * eps), rtol=1e-5, atol=1e-6)
