@@ -47,9 +47,8 @@ _UNIFORM_DT_TOL = 1e-2
 _POS_SCALE_FLOOR = 0.1
 #: ... and at this length in metres (1 mm), so that noise is never blown up.
 _POS_SCALE_MIN_M = 1e-3
-#: ``ori_scale="auto"``: per-axis log-map standard deviations are floored at this fraction of
-#: the largest one and at this value in rad (half a rotation angle: 0.01 rad is 1.15 degrees).
-_ORI_STD_FLOOR = 0.1
+#: ``ori_scale="auto"``: the log-map coordinates' RMS is floored at this value in rad (a half
+#: rotation angle: 0.01 rad is 1.15 degrees of rotation).
 _ORI_STD_MIN = 0.01
 
 #: Hyperparameter presets (``NODEPolicy.from_preset``). ``"default"`` is the signature's
@@ -129,10 +128,10 @@ class NODEPolicy(BaseEstimator):
     step_size : float
         Step of fixed-grid solvers, in samples (1.0: one step per sample period).
     ori_scale : float or "auto"
-        "auto" standardises each log-map coordinate over the demos like the positions (mean
-        and standard deviation per axis, the deviation floored at 0.1 times the largest one and
-        at 0.01 rad), so every state coordinate weighs alike in the loss. A number ``c`` is the
-        authors' scaling: the coordinates times ``c`` (1/rad), not centred.
+        "auto" divides the log-map coordinates by their RMS over the demos (one factor for the
+        three axes, floored at 0.01 rad; not centred, so the goal orientation stays at 0): the
+        authors' isotropic scaling with the factor taken from the data instead of fixed. A
+        number ``c`` is the factor itself (1/rad; the authors used 100).
     eval_every : int
         Iterations between evaluations of the all-demo loss that selects the kept weights.
     select : {"demos", "windows"}
@@ -208,7 +207,7 @@ class NODEPolicy(BaseEstimator):
         time_input: bool = False,
         window: int = 20,
         batch_size: int | None = 64,
-        n_iter: int = 1500,
+        n_iter: int = 2000,
         lr: float = 3e-3,
         lr_final: float = 3e-5,
         method: str = "dopri5",
@@ -216,7 +215,7 @@ class NODEPolicy(BaseEstimator):
         atol: float = 1e-7,
         step_size: float = 1.0,
         ori_scale: float | str = "auto",
-        eval_every: int = 100,
+        eval_every: int = 50,
         select: str = "demos",
         max_time_s: float | None = None,
         seed: int = 0,
@@ -353,9 +352,8 @@ class NODEPolicy(BaseEstimator):
         quat_att = s3_frechet_mean(ends).mean
         if params["ori_scale"] == "auto":
             u = np.concatenate([log_coordinates(d.quat, quat_att) for d in demos])
-            ori_mean = u.mean(axis=0)
-            u_std = u.std(axis=0)
-            ori_std = np.maximum(u_std, max(_ORI_STD_FLOOR * u_std.max(), _ORI_STD_MIN))
+            ori_mean = np.zeros(3)
+            ori_std = np.full(3, max(float(np.sqrt(np.mean(u**2))), _ORI_STD_MIN))
         else:
             ori_mean = np.zeros(3)
             ori_std = np.full(3, 1.0 / float(params["ori_scale"]))

@@ -30,9 +30,24 @@ from se3ds_gym.metrics import dtw_distance
 ROOT = Path(__file__).resolve().parents[1]
 
 
+class _Clocked:
+    """A time-input policy driven by the rollout: step k is predicted at t = k dt (the rollout
+    calls ``predict`` once per step, in order)."""
+
+    def __init__(self, policy, dt: float) -> None:
+        self.policy, self.dt, self.k = policy, dt, 0
+
+    def predict(self, pos, quat):
+        out = self.policy.predict(pos, quat, t=self.k * self.dt)
+        self.k += 1
+        return out
+
+
 def evaluate(policy, demos) -> dict:
     """Roll out from every demo's first pose; DTW mean, quaternion errors median."""
     dt = demos[0].duration / (demos[0].n_samples - 1)
+    if getattr(policy, "time_input", False):
+        policy = _Clocked(policy, dt)
     n = demos[0].n_samples
     same = all(d.n_samples == n and np.isclose(d.duration / (n - 1), dt) for d in demos)
     if same:
@@ -40,6 +55,8 @@ def evaluate(policy, demos) -> dict:
                      np.stack([d.quat[0] for d in demos]), dt=dt, n_steps=n)  # fmt: skip
         outs = [(ro.pos[i], ro.quat[i]) for i in range(len(demos))]
     else:
+        if isinstance(policy, _Clocked):
+            raise ValueError("time-input policies are evaluated on equally sampled demos only")
         outs = []
         for d in demos:
             ro = rollout(policy, d.pos[0], d.quat[0], dt=d.duration / (d.n_samples - 1),

@@ -484,8 +484,13 @@ def test_state_standardisation(demos, fitted):
     from baselines._node_state import state_from_pose
 
     x = np.concatenate([state_from_pose(d.pos, d.quat, **fitted._norm()) for d in demos])
-    np.testing.assert_allclose(x.mean(axis=0), 0.0, atol=1e-9)
-    np.testing.assert_allclose(x.std(axis=0), 1.0, rtol=1e-9)  # no floor active on openbox
+    np.testing.assert_allclose(x[:, :3].mean(axis=0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(x[:, :3].std(axis=0), 1.0, rtol=1e-9)  # no floor on openbox
+    # Orientation: not centred (the goal orientation is 0), one scale for the three axes
+    # (isotropic), mean square 1 per coordinate.
+    np.testing.assert_array_equal(fitted.ori_mean_, 0.0)
+    assert np.all(fitted.ori_std_ == fitted.ori_std_[0])
+    np.testing.assert_allclose(np.mean(x[:, 3:] ** 2), 1.0, rtol=1e-9)
     authors = NODEPolicy(**{**FAST, "n_iter": 0, "ori_scale": 100.0}).fit(demos)
     np.testing.assert_array_equal(authors.ori_mean_, 0.0)
     np.testing.assert_allclose(authors.ori_std_, 0.01)
