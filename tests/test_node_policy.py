@@ -187,6 +187,15 @@ def test_presets():
         NODEPolicy.from_preset("x")
 
 
+def test_default_preset_is_what_the_readme_states(demos):
+    p = NODEPolicy()
+    assert (p.hidden_sizes, p.activation, p.time_input) == ((128, 128, 128), "elu", False)
+    assert (p.method, p.rtol, p.atol, p.window) == ("dopri5", 1e-6, 1e-7, 20)
+    assert (p.batch_size, p.n_iter, p.lr, p.lr_final) == (64, 2000, 3e-3, 3e-5)
+    assert p.n_threads == 1
+    assert NODEPolicy(n_iter=0, progress=False).fit(demos).n_params_ == 34_694
+
+
 def test_paper_preset_size(demos):
     short = [resample(d, n_samples=25) for d in demos]
     p = NODEPolicy.from_preset("paper", n_iter=1, eval_every=1, progress=False).fit(short)
