@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env
 import se3ds_gym  # noqa: F401  (registers the ids)
 from se3ds_gym.envs import ENV_IDS, UnreachablePoseError
 from se3ds_gym.metrics import quat_angle_error
+from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
 
 pytestmark = pytest.mark.sim
 
@@ -81,6 +82,16 @@ def test_same_seed_same_rollout_two_instances(env):
             assert np.array_equal(oa[key], ob[key]), key
 
 
+def test_mujoco_arena_is_small_and_suffices(env):
+    """32 MB per env instead of robosuite's 1.25 GB (whose virtual size made os.fork fail
+    in async vector envs), and no MuJoCo warning (e.g. arena full) in a random rollout."""
+    u = env.unwrapped
+    assert u.model.narena == 32 * 2**20
+    _rollout(env, seed=5, n_steps=40)
+    assert [int(w.number) for w in u.data.warning] == [0] * len(u.data.warning)
+    assert u.data.maxuse_arena < 0.1 * u.model.narena
+
+
 def test_reseeding_after_other_episodes_is_deterministic(env):
     a = _rollout(env, seed=3, n_steps=15)
     _rollout(env, seed=11, n_steps=5)
@@ -107,14 +118,24 @@ def test_default_initial_pose_distribution(env):
 def test_reset_options_reach_the_requested_pose(env):
     u = env.unwrapped
     rng = np.random.default_rng(0)
-    obs0, _ = env.reset(seed=0)
+    nominal_p = np.array(u.nominal_eef_pos)
+    nominal_q = np.array(u.nominal_eef_quat)
+    # Near the corners of the default start region (every task keeps it free: PlateMoving's
+    # plate stands in a rack, so arbitrary nearby poses may collide and raise).
     for _ in range(2):
-        pos = obs0["eef_pos"] + rng.uniform(-0.04, 0.04, size=3)
-        quat = obs0["eef_quat"] + rng.normal(scale=0.05, size=4)
-        quat /= np.linalg.norm(quat)
+        pos = nominal_p + u.start_pos_halfwidth_m * rng.choice([-0.9, 0.9], size=3)
+        axis = rng.normal(size=3)
+        axis *= 0.9 * u.start_rot_max_rad / np.linalg.norm(axis)
+        quat = quat_multiply(quat_from_rotvec(axis), nominal_q)
         obs, _ = env.reset(seed=1, options={"eef_pos": pos, "eef_quat": quat})
         assert np.linalg.norm(obs["eef_pos"] - pos) < 0.005
         assert 2.0 * quat_angle_error(quat, obs["eef_quat"]) < 0.05
+    # Outside it: 4 cm above a default start, which is free space in every task.
+    obs0, _ = env.reset(seed=0)
+    pos = obs0["eef_pos"] + np.array([0.0, 0.0, 0.04])
+    obs, _ = env.reset(seed=1, options={"eef_pos": pos, "eef_quat": obs0["eef_quat"]})
+    assert np.linalg.norm(obs["eef_pos"] - pos) < 0.005
+    assert 2.0 * quat_angle_error(obs0["eef_quat"], obs["eef_quat"]) < 0.05
     # Only one of the two: the other is drawn from the default distribution.
     obs, _ = env.reset(seed=2, options={"eef_pos": pos})
     assert np.linalg.norm(obs["eef_pos"] - pos) < 0.005
@@ -211,6 +232,32 @@ def test_hand_wrench_pushes_and_reset_clears_it(env):
     assert abs(obs["eef_pos"][2] - obs0["eef_pos"][2]) < 0.002
     with pytest.raises(ValueError, match="force_world"):
         u.set_hand_wrench([0.0, 1.0], [0.0, 0.0, 0.0])
+
+
+def test_nominal_posture_is_clear_of_the_joint_limits(env):
+    """IK by continuation from the gripper-down posture (``nominal_ik_steps``): solved in
+    one go, BookShelving's sideways gripper ended 0.06 rad from joint 1's limit."""
+    ik = env.unwrapped._ik
+    names = [f"robot0_joint{i}" for i in range(1, 8)]
+    lo, hi = ik.model.jnt_range[[ik.model.joint(n).id for n in names]].T
+    q = ik.qpos_nominal
+    assert np.min(np.minimum(q - lo, hi - q)) > 0.3
+
+
+def test_zero_twist_holds_the_pose(env):
+    """The hand stays at its reference under a zero twist: a held body's weight is
+    compensated (MuJoCo skips gravcomp unless it is declared when the model is compiled; the
+    mug's 0.15 kg then made the hand sag 1.1 mm below its reference)."""
+    u = env.unwrapped
+    obs0, _ = env.reset(seed=3)
+    if u.held_body is not None:
+        assert u.model.ngravcomp > 0
+        assert u.model.body_gravcomp[u.model.body(u.held_body).id] == 1.0
+    for _ in range(20):
+        obs, *_ = env.step(np.zeros(6))
+    ref, _ = u.reference_pose
+    assert np.linalg.norm(obs["eef_pos"] - obs0["eef_pos"]) < 3e-4
+    assert np.linalg.norm(ref - obs["eef_pos"]) < 3e-4
 
 
 def test_task_fragments_merge_by_section():
