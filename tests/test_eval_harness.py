@@ -33,6 +33,7 @@ from se3ds_gym.evaluation import (
     summarize,
     task_attractor,
     task_scores,
+    WrenchPush,
 )
 
 ALL = ("initial", "unmodeled", "perturbed")
@@ -275,3 +276,39 @@ def test_sim_redraws_unreachable_starts(demos, linear):
     with pytest.raises(FakeUnreachableError):
         evaluate_sim(linear, env, demos, policy_name="l", task="t", scenarios=["initial"],
                      unreachable=(FakeUnreachableError,))
+
+
+def test_wrench_push_needs_a_pushable_env(demos, linear):
+    with pytest.raises(EvaluationError, match="--push commanded"):
+        evaluate_sim(linear, KinematicPoseEnv(dt=0.05), demos, policy_name="l", task="t",
+                     scenarios=["perturbed"])
+    # Without the perturbed scenario the push is never needed.
+    evaluate_sim(linear, KinematicPoseEnv(dt=0.05), demos, policy_name="l", task="t",
+                 scenarios=["initial"], demo_indices=[0])
+
+
+def test_wrench_push_moves_the_simulated_hand_by_the_offset():
+    import gymnasium as gym
+
+    import se3ds_gym  # noqa: F401  (registers the envs)
+    from se3ds_gym.evaluation.scenarios import ScenarioStart
+
+    class Still:
+        def predict(self, pos, quat):
+            return np.zeros(3), np.zeros(3)
+
+    env = gym.make("se3ds_gym/BoxOpening-v0")
+    try:
+        obs, _ = env.reset(seed=0)
+        p0, q0 = obs["eef_pos"].copy(), obs["eef_quat"].copy()
+        offset = np.array([0.0, -0.04, 0.0])
+        s = ScenarioStart("perturbed", 0, 0, p0, q0, perturb_step=5, perturb_pos=offset,
+                          perturb_quat=np.array([1.0, 0.0, 0.0, 0.0]))
+        traj, _, _ = run_sim_episode(Still(), env, s, 30, env_seed=0, push=WrenchPush())
+    finally:
+        env.close()
+    before = traj.pos[4] - p0
+    moved = traj.pos[-1] - traj.pos[4]
+    assert np.linalg.norm(before) < 0.003  # nothing happens before the push
+    assert 0.03 < np.linalg.norm(moved) < 0.05  # the hand stays where the push left it
+    assert moved @ offset / (np.linalg.norm(moved) * np.linalg.norm(offset)) > 0.95

@@ -20,6 +20,7 @@ from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
 from se3ds_gym.evaluation.harness import (
     CommandedPush,
     Tolerances,
+    WrenchPush,
     evaluate_offline,
     evaluate_sim,
     fit_policy,
@@ -78,6 +79,7 @@ __all__ = [
     "Tolerances",
     "Trajectory",
     "UnknownNameError",
+    "WrenchPush",
     "check_env_ids",
     "check_modes",
     "check_output_dir",

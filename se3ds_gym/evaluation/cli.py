@@ -27,7 +27,7 @@ from se3ds_gym.evaluation.compare import (
     run_comparison,
 )
 from se3ds_gym.evaluation.errors import EvaluationError
-from se3ds_gym.evaluation.harness import CommandedPush, Tolerances
+from se3ds_gym.evaluation.harness import CommandedPush, Tolerances, WrenchPush
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
     check_policies,
@@ -59,39 +59,113 @@ def build_parser() -> argparse.ArgumentParser:
     )
     src = p.add_argument_group("data")
     src.add_argument("--robotasks9", metavar="DIR", help="a RoboTasks9 folder (<task>.npy files)")
-    src.add_argument("--tasks", type=_csv, default=None, metavar="A,B",
-                     help="RoboTasks9 tasks to use (default: every task in the folder)")
-    src.add_argument("--sample-rate-hz", type=float, default=100.0,
-                     help="time base given to the untimed RoboTasks9 samples")
-    src.add_argument("--env", action="append", default=[], metavar="ID[=HDF5]",
-                     help="a registered env id, with its shipped demos or the given HDF5 file "
-                     "(repeatable)")
+    src.add_argument(
+        "--tasks",
+        type=_csv,
+        default=None,
+        metavar="A,B",
+        help="RoboTasks9 tasks to use (default: every task in the folder)",
+    )
+    src.add_argument(
+        "--sample-rate-hz",
+        type=float,
+        default=100.0,
+        help="time base given to the untimed RoboTasks9 samples",
+    )
+    src.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="ID[=HDF5]",
+        help="a registered env id, with its shipped demos or the given HDF5 file (repeatable)",
+    )
     ev = p.add_argument_group("evaluation")
-    ev.add_argument("--policies", type=_csv, default=["se3-lpvds", "node"], metavar="A,B",
-                    help="registered names or module:Class strings (default: se3-lpvds,node)")
-    ev.add_argument("--param", action="append", default=[], metavar="POLICY.KEY=VALUE",
-                    help="constructor argument of a policy, e.g. node.n_iter=500 (repeatable)")
-    ev.add_argument("--scenarios", type=_csv, default=list(SCENARIOS), metavar="A,B",
-                    help=f"subset of {','.join(SCENARIOS)} (default: all)")
-    ev.add_argument("--seeds", type=_ints, default=[0], metavar="0,1",
-                    help="scenario seeds (default: 0)")
-    ev.add_argument("--modes", type=_csv, default=None, metavar="offline,sim",
-                    help="default: offline,sim with --env, offline otherwise")
-    ev.add_argument("--sim-demos", type=int, default=None, metavar="N",
-                    help="in simulation, reproduce only the first N demos of each task")
-    ev.add_argument("--pos-offset", type=float, default=ScenarioConfig.pos_offset_fraction,
-                    help="offset as a fraction of the demos' spatial extent")
-    ev.add_argument("--angle-offset", type=float, default=ScenarioConfig.angle_offset_deg,
-                    help="rotation offset in degrees")
-    ev.add_argument("--perturb-at", type=float, default=ScenarioConfig.perturb_at_fraction,
-                    help="push at this fraction of the rollout")
-    ev.add_argument("--push-duration", type=float, default=0.3, metavar="S",
-                    help="duration of the commanded push in simulation (s)")
-    ev.add_argument("--cost-sizes", type=_ints, default=[], metavar="300,1000",
-                    help="also fit every policy on the first task's demos resampled to these "
-                    "total sample counts (cost against data size)")
-    ev.add_argument("--torch-threads", type=int, default=None, metavar="N",
-                    help="torch intra-op threads (torch's default otherwise)")
+    ev.add_argument(
+        "--policies",
+        type=_csv,
+        default=["se3-lpvds", "node"],
+        metavar="A,B",
+        help="registered names or module:Class strings (default: se3-lpvds,node)",
+    )
+    ev.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="POLICY.KEY=VALUE",
+        help="constructor argument of a policy, e.g. node.n_iter=500 (repeatable)",
+    )
+    ev.add_argument(
+        "--scenarios",
+        type=_csv,
+        default=list(SCENARIOS),
+        metavar="A,B",
+        help=f"subset of {','.join(SCENARIOS)} (default: all)",
+    )
+    ev.add_argument(
+        "--seeds", type=_ints, default=[0], metavar="0,1", help="scenario seeds (default: 0)"
+    )
+    ev.add_argument(
+        "--modes",
+        type=_csv,
+        default=None,
+        metavar="offline,sim",
+        help="default: offline,sim with --env, offline otherwise",
+    )
+    ev.add_argument(
+        "--sim-demos",
+        type=int,
+        default=None,
+        metavar="N",
+        help="in simulation, reproduce only the first N demos of each task",
+    )
+    ev.add_argument(
+        "--pos-offset",
+        type=float,
+        default=ScenarioConfig.pos_offset_fraction,
+        help="offset as a fraction of the demos' spatial extent",
+    )
+    ev.add_argument(
+        "--angle-offset",
+        type=float,
+        default=ScenarioConfig.angle_offset_deg,
+        help="rotation offset in degrees",
+    )
+    ev.add_argument(
+        "--perturb-at",
+        type=float,
+        default=ScenarioConfig.perturb_at_fraction,
+        help="push at this fraction of the rollout",
+    )
+    ev.add_argument(
+        "--push",
+        choices=("wrench", "commanded"),
+        default="wrench",
+        help="how the perturbed scenario pushes the hand in simulation: an external "
+        "force (the HandPush wrapper; position offset only) or a commanded twist "
+        "(position and rotation offset)",
+    )
+    ev.add_argument(
+        "--push-duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="longest wrench push (default 1 s) / commanded push duration (default 0.3 s), s",
+    )
+    ev.add_argument(
+        "--cost-sizes",
+        type=_ints,
+        default=[],
+        metavar="300,1000",
+        help="also fit every policy on the first task's demos resampled to these "
+        "total sample counts (cost against data size)",
+    )
+    ev.add_argument(
+        "--torch-threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch intra-op threads (torch's default otherwise)",
+    )
     out = p.add_argument_group("output")
     out.add_argument("--out", metavar="DIR", help="output folder (created)")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -112,7 +186,10 @@ def _prepare(args):
     if "sim" in modes and not args.env:
         raise EvaluationError("mode 'sim' needs --env (RoboTasks9 is evaluated offline only)")
     config = ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at)
-    push = CommandedPush(args.push_duration)
+    if args.push == "wrench":
+        push = WrenchPush(max_duration_s=args.push_duration or 1.0)
+    else:
+        push = CommandedPush(args.push_duration or 0.3)
     out = check_output_dir(args.out)
     sources = []
     if args.robotasks9:

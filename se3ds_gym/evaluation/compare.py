@@ -19,6 +19,7 @@ from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
 from se3ds_gym.evaluation.harness import (
     CommandedPush,
     Tolerances,
+    WrenchPush,
     evaluate_offline,
     evaluate_sim,
     fit_policy,
@@ -202,7 +203,7 @@ def run_comparison(
     config: ScenarioConfig | None = None,
     tolerances: Tolerances | None = None,
     sim_demos: int | None = None,
-    push: CommandedPush | None = None,
+    push: CommandedPush | WrenchPush | None = None,
     cost_sizes: Sequence[int] = (),
     progress: bool = False,
 ) -> Comparison:
@@ -221,8 +222,8 @@ def run_comparison(
     tolerances : Tolerances, optional
     sim_demos : int, optional
         In simulation, evaluate only the first ``sim_demos`` demos of each task (all offline).
-    push : CommandedPush, optional
-        How the simulated ``perturbed`` scenario pushes the hand.
+    push : WrenchPush or CommandedPush, optional
+        How the simulated ``perturbed`` scenario pushes the hand (default ``WrenchPush()``).
     cost_sizes : sequence of int
         Total sample counts of the cost-against-data-size sweep: every policy is also fitted
         on the first task's demos resampled to each total (fit time and parameter count only).
@@ -246,8 +247,7 @@ def run_comparison(
         return n * len(scenarios) * len(seeds) if ("sim" in modes and src.env_id) else 0
 
     total = len(policies) * (
-        sum(1 + ("offline" in modes) + n_sim(s) for s in sources)
-        + len(cost_sizes)
+        sum(1 + ("offline" in modes) + n_sim(s) for s in sources) + len(cost_sizes)
     )
     from tqdm.auto import tqdm
 
@@ -268,10 +268,7 @@ def run_comparison(
             "scenario_config": vars(config or ScenarioConfig()),
             "tolerances": vars(tolerances or Tolerances()),
             "sim_demos": sim_demos,
-            "push": None if "sim" not in modes else {
-                "kind": (push or CommandedPush()).name,
-                "duration_s": (push or CommandedPush()).duration_s,
-            },
+            "push": None if "sim" not in modes else (push or WrenchPush()).describe(),
             "cost_sizes": list(cost_sizes),
         },
     )
@@ -288,8 +285,13 @@ def run_comparison(
                         # All scenarios and seeds in one batched rollout.
                         bar.set_description(f"{src.name}: {spec.name} offline")
                         result.episodes += evaluate_offline(
-                            policy, src.demos, policy_name=spec.name, task=src.name,
-                            scenarios=scenarios, seeds=seeds, config=config,
+                            policy,
+                            src.demos,
+                            policy_name=spec.name,
+                            task=src.name,
+                            scenarios=scenarios,
+                            seeds=seeds,
+                            config=config,
                             tolerances=tolerances,
                         )
                         bar.update()
@@ -305,9 +307,17 @@ def run_comparison(
                         bar.set_description(f"{src.name}: {spec.name} sim")
                         k = len(src.demos) if sim_demos is None else min(sim_demos, len(src.demos))
                         result.episodes += evaluate_sim(
-                            policy, env, src.demos, policy_name=spec.name, task=src.name,
-                            scenarios=scenarios, seeds=seeds, config=config,
-                            tolerances=tolerances, demo_indices=range(k), push=push,
+                            policy,
+                            env,
+                            src.demos,
+                            policy_name=spec.name,
+                            task=src.name,
+                            scenarios=scenarios,
+                            seeds=seeds,
+                            config=config,
+                            tolerances=tolerances,
+                            demo_indices=range(k),
+                            push=push,
                             on_episode=lambda _e: bar.update(),
                         )
             finally:

@@ -37,6 +37,8 @@ def _component_colours(k: int) -> list:
 
     cmap = colormaps["tab10" if k <= 10 else "tab20"]
     return [cmap(i % cmap.N) for i in range(k)]
+
+
 _HATCHES = ("", "//", "..", "xx", "\\\\", "oo")
 _QUAT_STYLES = ("-", "--", ":", "-.")
 
@@ -53,15 +55,31 @@ def _save(fig: Figure, path: Path) -> Path:
 def plot_summary_table(rows: Sequence[SummaryRow], path) -> Path:
     """The paper's table as an image (one line per mode, scenario and policy)."""
     head = [
-        "mode", "scenario", "policy", "DTW mean", "DTW median", "DTW Q1-Q3",
-        "quat mean", "quat median", "quat Q1-Q3", "fit s", "params",
+        "mode",
+        "scenario",
+        "policy",
+        "DTW mean",
+        "DTW median",
+        "DTW Q1-Q3",
+        "quat mean",
+        "quat median",
+        "quat Q1-Q3",
+        "fit s",
+        "params",
     ]
     cells = [
         [
-            r.mode, r.scenario, r.policy, f"{r.dtw_mean:.4g}", f"{r.dtw_median:.4g}",
-            f"{r.dtw_q1:.4g}-{r.dtw_q3:.4g}", f"{r.quat_error_mean:.3f}",
-            f"{r.quat_error_median:.3f}", f"{r.quat_error_q1:.3f}-{r.quat_error_q3:.3f}",
-            f"{r.fit_time_s:.3g}", f"{r.n_params:.0f}",
+            r.mode,
+            r.scenario,
+            r.policy,
+            f"{r.dtw_mean:.4g}",
+            f"{r.dtw_median:.4g}",
+            f"{r.dtw_q1:.4g}-{r.dtw_q3:.4g}",
+            f"{r.quat_error_mean:.3f}",
+            f"{r.quat_error_median:.3f}",
+            f"{r.quat_error_q1:.3f}-{r.quat_error_q3:.3f}",
+            f"{r.fit_time_s:.3g}",
+            f"{r.n_params:.0f}",
         ]
         for r in rows
     ]
@@ -69,9 +87,7 @@ def plot_summary_table(rows: Sequence[SummaryRow], path) -> Path:
     ax = fig.add_subplot()
     ax.axis("off")
     units = sorted({r.pos_unit for r in rows})
-    ax.set_title(
-        f"DTW ({'/'.join(units)}) and quaternion error (rad) across tasks", fontsize=10
-    )
+    ax.set_title(f"DTW ({'/'.join(units)}) and quaternion error (rad) across tasks", fontsize=10)
     table = ax.table(cellText=cells, colLabels=head, loc="center", cellLoc="center")
     table.auto_set_font_size(False)
     table.set_fontsize(8)
@@ -106,7 +122,11 @@ def plot_boxplots(comparison: Comparison, mode: str, unit: str, path) -> Path:
             if not data:
                 continue
             bp = ax.boxplot(
-                data, positions=pos, widths=width * 0.9, whis=(0, 100), patch_artist=True,
+                data,
+                positions=pos,
+                widths=width * 0.9,
+                whis=(0, 100),
+                patch_artist=True,
                 manage_ticks=False,
             )
             for b in bp["boxes"]:
@@ -124,17 +144,25 @@ def plot_boxplots(comparison: Comparison, mode: str, unit: str, path) -> Path:
         ax.grid(axis="y", alpha=0.3, which="both")
     fig.legend(
         handles=[
-            Patch(facecolor=_COLOURS[j % len(_COLOURS)], alpha=0.6,
-                  hatch=_HATCHES[j % len(_HATCHES)], label=p)
+            Patch(
+                facecolor=_COLOURS[j % len(_COLOURS)],
+                alpha=0.6,
+                hatch=_HATCHES[j % len(_HATCHES)],
+                label=p,
+            )
             for j, p in enumerate(policies)
         ],
-        loc="lower center", bbox_to_anchor=(0.5, 0.92), ncol=len(policies), frameon=False,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 0.92),
+        ncol=len(policies),
+        frameon=False,
     )
     n_tasks = len({s.task for s in scores})
     fig.suptitle(
         f"{mode}: task scores over {n_tasks} task(s) (boxes: quartiles, whiskers: extremes, "
         "dots: tasks)",
-        y=1.04, fontsize=10,
+        y=1.04,
+        fontsize=10,
     )
     return _save(fig, Path(path))
 
@@ -245,8 +273,9 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
         axq = fig.add_subplot(2, ncol, ncol + c + 1)
         ref = demos[demo]
         for i in range(4):
-            axq.plot(ref.t - ref.t[0], ref.quat[:, i], color="0.5", lw=2.5,
-                     ls=_QUAT_STYLES[i], alpha=0.7)
+            axq.plot(
+                ref.t - ref.t[0], ref.quat[:, i], color="0.5", lw=2.5, ls=_QUAT_STYLES[i], alpha=0.7
+            )
         for j, pol in enumerate(policies):
             col = _COLOURS[j % len(_COLOURS)]
             for e in _select(eps, scenario=sc, policy=pol, demo=demo):
@@ -263,13 +292,18 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
         if c == 0:
             axq.legend(
                 handles=[
-                    *(Patch(color=_COLOURS[j % len(_COLOURS)], label=p)
-                      for j, p in enumerate(policies)),
+                    *(
+                        Patch(color=_COLOURS[j % len(_COLOURS)], label=p)
+                        for j, p in enumerate(policies)
+                    ),
                     Patch(color="0.5", label="demo"),
-                    *(axq.plot([], [], color="k", ls=_QUAT_STYLES[i], label=n)[0]
-                      for i, n in enumerate("wxyz")),
+                    *(
+                        axq.plot([], [], color="k", ls=_QUAT_STYLES[i], label=n)[0]
+                        for i, n in enumerate("wxyz")
+                    ),
                 ],
-                fontsize=7, ncol=2,
+                fontsize=7,
+                ncol=2,
             )
     fig.suptitle(
         f"{task} ({mode}): demos (grey), reproductions (colour, triangle = start, red = push)",
@@ -285,8 +319,7 @@ def plot_gamma(comparison: Comparison, task: str, mode: str, path, *, demo: int 
     weights."""
     eps = [
         e
-        for e in _select(comparison.episodes, task=task, mode=mode, scenario="perturbed",
-                         demo=demo)
+        for e in _select(comparison.episodes, task=task, mode=mode, scenario="perturbed", demo=demo)
         if e.gamma is not None and not e.diverged
     ]
     if not eps:
@@ -354,7 +387,9 @@ def write_figures(comparison: Comparison, folder) -> dict[str, tuple[Path, str]]
     rows = comparison.summary()
     if rows:
         out["The paper's table"] = (
-            plot_summary_table(rows, folder / "table.png"), CAPTIONS["table"])
+            plot_summary_table(rows, folder / "table.png"),
+            CAPTIONS["table"],
+        )
     by_mode_unit = defaultdict(set)
     for e in comparison.episodes:
         by_mode_unit[(e.mode, e.pos_unit)].add(e.task)
@@ -364,8 +399,10 @@ def write_figures(comparison: Comparison, folder) -> dict[str, tuple[Path, str]]
             CAPTIONS["box"],
         )
     if comparison.fits:
-        out["Cost against data size"] = (plot_cost(comparison, folder / "cost.png"),
-                                          CAPTIONS["cost"])
+        out["Cost against data size"] = (
+            plot_cost(comparison, folder / "cost.png"),
+            CAPTIONS["cost"],
+        )
     for task in comparison.demos:
         for mode in dict.fromkeys(e.mode for e in comparison.episodes if e.task == task):
             out[f"{task} ({mode}): reproductions"] = (

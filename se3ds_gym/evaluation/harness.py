@@ -323,8 +323,17 @@ def evaluate_offline(
         scores = score_episode(trajs[j], d, att, extent=extent, tolerances=tol)
         out.append(
             _episode(
-                policy_name, task, "offline", s, d, trajs[j], scores,
-                success=None, n_clipped=0, gamma=_gamma(policy, trajs[j]), start_attempt=0,
+                policy_name,
+                task,
+                "offline",
+                s,
+                d,
+                trajs[j],
+                scores,
+                success=None,
+                n_clipped=0,
+                gamma=_gamma(policy, trajs[j]),
+                start_attempt=0,
             )
         )
     return out
@@ -352,6 +361,10 @@ class CommandedPush:
             raise ValueError(f"duration_s must be > 0, got {duration_s}")
         self.duration_s = duration_s
 
+    def describe(self) -> dict:
+        """The push's settings for ``results.json``."""
+        return {"kind": self.name, "duration_s": self.duration_s}
+
     def actions(self, dpos, dquat, dt: float, high: np.ndarray) -> np.ndarray:
         """The push's actions, shape (n, 6): a constant twist ``[v, omega]`` that moves by
         ``dpos`` and rotates by ``dquat`` (world frame) in ``n`` control periods of ``dt``."""
@@ -362,6 +375,61 @@ class CommandedPush:
         if need > 1.0:
             n = math.ceil(n * need)
         return np.tile(twist / (n * dt), (n, 1))
+
+
+class WrenchPush:
+    """Push the hand in simulation with an external force: the perturbation wrapper.
+
+    Each ``perturbed`` episode runs inside :meth:`se3ds_gym.envs.HandPush.by_offset`: from
+    the scenario's push step a force of ``force_n`` N along the scenario's position offset acts
+    on the Panda hand until the hand has moved by the offset's length (or for at most
+    ``max_duration_s``), the policy paused meanwhile; then the twist integration restarts from
+    the pushed pose and the policy has to recover, as after a push on the real robot.
+
+    Only the position part of the scenario's offset is applied: a torque on the hand also
+    moves the grip site (with 120 N and 30-80 N m, a 5 cm / 20 degree offset gave 6-15 cm, in
+    directions up to 90 degrees off), so the rotation part is left to :class:`CommandedPush`
+    and to the offline scenario.
+
+    Parameters
+    ----------
+    force_n : float
+        Force magnitude, N (above the ~60 N the controller holds at its reference clamp).
+    max_duration_s : float
+        Longest push, s.
+    """
+
+    name = "wrench"
+
+    def __init__(self, force_n: float = 120.0, max_duration_s: float = 1.0):
+        if not force_n > 0:
+            raise ValueError(f"force_n must be > 0 N, got {force_n}")
+        if not max_duration_s > 0:
+            raise ValueError(f"max_duration_s must be > 0 s, got {max_duration_s}")
+        self.force_n = float(force_n)
+        self.duration_s = float(max_duration_s)
+
+    def describe(self) -> dict:
+        """The push's settings for ``results.json``."""
+        return {"kind": self.name, "force_n": self.force_n, "max_duration_s": self.duration_s}
+
+    def check_env(self, env) -> None:
+        """Raise :class:`EvaluationError` unless ``env`` can be pushed by a wrench."""
+        if not hasattr(env.unwrapped, "set_hand_wrench"):
+            raise EvaluationError(
+                f"the wrench push needs a se3ds_gym TwistPandaEnv, got "
+                f"{type(env.unwrapped).__name__}; use CommandedPush (--push commanded)"
+            )
+
+    def wrap(self, env, start: ScenarioStart):
+        """``env`` wrapped in the push of this episode's start."""
+        from se3ds_gym.envs.perturbation import HandPush
+
+        self.check_env(env)
+        return HandPush.by_offset(
+            env, start.perturb_pos, start_step=start.perturb_step - 1,
+            force_n=self.force_n, max_duration_s=self.duration_s,
+        )  # fmt: skip
 
 
 def _default_unreachable() -> tuple[type[BaseException], ...]:
@@ -392,7 +460,7 @@ def run_sim_episode(
     n_samples: int,
     *,
     env_seed: int,
-    push: CommandedPush | None = None,
+    push: CommandedPush | WrenchPush | None = None,
 ):
     """One closed-loop episode of ``n_samples`` observations (``n_samples - 1`` steps).
 
@@ -413,20 +481,21 @@ def run_sim_episode(
     dt = float(env.unwrapped.dt)
     low = np.asarray(env.action_space.low, dtype=np.float64)
     high = np.asarray(env.action_space.high, dtype=np.float64)
-    obs, info = env.reset(
-        seed=env_seed, options={"eef_pos": start.pos0, "eef_quat": start.quat0}
-    )
+    pushes: dict[int, np.ndarray] = {}
+    if start.perturb_step is not None:
+        if push is None:
+            raise EvaluationError("the perturbed scenario in simulation needs a push")
+        if hasattr(push, "wrap"):
+            env = push.wrap(env, start)
+        else:
+            acts = push.actions(start.perturb_pos, start.perturb_quat, dt, np.maximum(-low, high))
+            pushes = {start.perturb_step - 1 + j: a for j, a in enumerate(acts)}
+    obs, info = env.reset(seed=env_seed, options={"eef_pos": start.pos0, "eef_quat": start.quat0})
     pos = np.full((n_samples, 3), np.nan)
     quat = np.full((n_samples, 4), np.nan)
     pos[0], quat[0] = _obs_pose(obs)
     reported = "is_success" in info
     success = bool(info.get("is_success", False))
-    pushes: dict[int, np.ndarray] = {}
-    if start.perturb_step is not None:
-        if push is None:
-            raise EvaluationError("the perturbed scenario in simulation needs a push")
-        acts = push.actions(start.perturb_pos, start.perturb_quat, dt, np.maximum(-low, high))
-        pushes = {start.perturb_step - 1 + j: a for j, a in enumerate(acts)}
     n_clipped = 0
     k_last = 0
     for k in range(n_samples - 1):
@@ -464,7 +533,7 @@ def evaluate_sim(
     config: ScenarioConfig | None = None,
     tolerances: Tolerances | None = None,
     demo_indices: Sequence[int] | None = None,
-    push: CommandedPush | None = None,
+    push: CommandedPush | WrenchPush | None = None,
     on_episode: Callable[[EpisodeResult], None] | None = None,
     unreachable: tuple[type[BaseException], ...] | None = None,
     max_attempts: int = 10,
@@ -484,8 +553,9 @@ def evaluate_sim(
         ``reset(options={"eef_pos", "eef_quat"})``; ``env.unwrapped.dt``).
     demos : sequence of Demonstration
         Sampled at the env's control period.
-    push : CommandedPush, optional
-        How the ``perturbed`` scenario pushes the hand (default ``CommandedPush()``).
+    push : WrenchPush or CommandedPush, optional
+        How the ``perturbed`` scenario pushes the hand (default ``WrenchPush()``, the
+        perturbation wrapper).
     on_episode : callable, optional
         Called with each result as it is produced (progress reporting).
     unreachable : tuple of exception types, optional
@@ -499,7 +569,9 @@ def evaluate_sim(
     scenarios = check_scenarios(scenarios)
     config = ScenarioConfig() if config is None else config
     tol = Tolerances() if tolerances is None else tolerances
-    push = CommandedPush() if push is None else push
+    push = WrenchPush() if push is None else push
+    if "perturbed" in scenarios and hasattr(push, "check_env"):
+        push.check_env(env)
     idx = list(range(len(demos))) if demo_indices is None else list(demo_indices)
     dt = float(env.unwrapped.dt)
     for i in idx:
@@ -518,13 +590,23 @@ def evaluate_sim(
             for i in idx:
                 for attempt in range(max_attempts):
                     s = scenario_start(
-                        demos, i, scenario, seed=seed, task=task, config=config,
-                        extent=extent, attempt=attempt,
+                        demos,
+                        i,
+                        scenario,
+                        seed=seed,
+                        task=task,
+                        config=config,
+                        extent=extent,
+                        attempt=attempt,
                     )
                     try:
                         traj, success, n_clipped = run_sim_episode(
-                            policy, env, s, demos[i].n_samples,
-                            env_seed=_env_seed(seed, task, i), push=push,
+                            policy,
+                            env,
+                            s,
+                            demos[i].n_samples,
+                            env_seed=_env_seed(seed, task, i),
+                            push=push,
                         )
                         break
                     except unreachable:
@@ -532,8 +614,16 @@ def evaluate_sim(
                             raise
                 scores = score_episode(traj, demos[i], att, extent=extent, tolerances=tol)
                 e = _episode(
-                    policy_name, task, "sim", s, demos[i], traj, scores,
-                    success=success, n_clipped=n_clipped, gamma=_gamma(policy, traj),
+                    policy_name,
+                    task,
+                    "sim",
+                    s,
+                    demos[i],
+                    traj,
+                    scores,
+                    success=success,
+                    n_clipped=n_clipped,
+                    gamma=_gamma(policy, traj),
                     start_attempt=attempt,
                 )
                 out.append(e)

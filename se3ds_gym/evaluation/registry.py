@@ -141,8 +141,7 @@ def parse_param_overrides(items: Sequence[str]) -> dict[str, dict]:
         policy, dot, key = lhs.partition(".")
         if not (eq and dot and policy and key):
             raise EvaluationError(
-                f"bad parameter override {item!r}; expected POLICY.KEY=VALUE, "
-                "e.g. node.n_iter=500"
+                f"bad parameter override {item!r}; expected POLICY.KEY=VALUE, e.g. node.n_iter=500"
             )
         try:
             val = json.loads(value)

@@ -49,9 +49,18 @@ def format_summary_table(rows: Sequence[SummaryRow]) -> str:
         rs = [r for r in rows if r.pos_unit == unit and r.mode == mode]
         sim = mode == "sim"
         head = [
-            "scenario", "policy", "tasks", f"DTW mean ({unit})", "DTW median", "DTW Q1 / Q3",
-            "quat err mean (rad)", "quat err median", "quat err Q1 / Q3",
-            "quat err on DTW path", "converged", "diverged",
+            "scenario",
+            "policy",
+            "tasks",
+            f"DTW mean ({unit})",
+            "DTW median",
+            "DTW Q1 / Q3",
+            "quat err mean (rad)",
+            "quat err median",
+            "quat err Q1 / Q3",
+            "quat err on DTW path",
+            "converged",
+            "diverged",
         ]
         if sim:
             head.append("success")
@@ -59,11 +68,17 @@ def format_summary_table(rows: Sequence[SummaryRow]) -> str:
         body = []
         for r in rs:
             row = [
-                r.scenario, r.policy, str(r.n_tasks), _f(r.dtw_mean), _f(r.dtw_median),
-                f"{_f(r.dtw_q1)} / {_f(r.dtw_q3)}", _f(r.quat_error_mean, ".3f"),
+                r.scenario,
+                r.policy,
+                str(r.n_tasks),
+                _f(r.dtw_mean),
+                _f(r.dtw_median),
+                f"{_f(r.dtw_q1)} / {_f(r.dtw_q3)}",
+                _f(r.quat_error_mean, ".3f"),
                 _f(r.quat_error_median, ".3f"),
                 f"{_f(r.quat_error_q1, '.3f')} / {_f(r.quat_error_q3, '.3f')}",
-                _f(r.quat_error_dtw_median, ".3f"), f"{r.converged_fraction:.0%}",
+                _f(r.quat_error_dtw_median, ".3f"),
+                f"{r.converged_fraction:.0%}",
                 f"{r.n_diverged}/{r.n_episodes}",
             ]
             if sim:
@@ -77,18 +92,35 @@ def format_summary_table(rows: Sequence[SummaryRow]) -> str:
 def _task_table(scores: Sequence[TaskScore], units: dict) -> str:
     sim = any(s.mode == "sim" for s in scores)
     head = [
-        "task", "mode", "scenario", "policy", "DTW", "quat err", "quat err DTW path",
-        "final pos err", "final quat err", "t converge (s)", "converged", "diverged",
+        "task",
+        "mode",
+        "scenario",
+        "policy",
+        "DTW",
+        "quat err",
+        "quat err DTW path",
+        "final pos err",
+        "final quat err",
+        "t converge (s)",
+        "converged",
+        "diverged",
     ]
     if sim:
         head.append("success")
     body = []
     for s in scores:
         row = [
-            s.task, s.mode, s.scenario, s.policy, f"{_f(s.dtw)} {units[s.task]}",
-            _f(s.quat_error, ".3f"), _f(s.quat_error_dtw, ".3f"),
-            f"{_f(s.final_pos_error, '.3g')} {units[s.task]}", _f(s.final_quat_error, ".3f"),
-            _f(s.time_to_converge, ".3g"), f"{s.converged_fraction:.0%}",
+            s.task,
+            s.mode,
+            s.scenario,
+            s.policy,
+            f"{_f(s.dtw)} {units[s.task]}",
+            _f(s.quat_error, ".3f"),
+            _f(s.quat_error_dtw, ".3f"),
+            f"{_f(s.final_pos_error, '.3g')} {units[s.task]}",
+            _f(s.final_quat_error, ".3f"),
+            _f(s.time_to_converge, ".3g"),
+            f"{s.converged_fraction:.0%}",
             f"{s.n_diverged}/{s.n_episodes}",
         ]
         if sim:
@@ -151,8 +183,12 @@ def write_report(
             refs += data_references(task, demos)
     units = {t: d[0].pos_unit for t, d in comparison.demos.items()}
 
-    paths = {"csv": out / "results.csv", "json": out / "results.json", "report": out / "report.md",
-             "trajectories": out / "trajectories.npz"}
+    paths = {
+        "csv": out / "results.csv",
+        "json": out / "results.json",
+        "report": out / "report.md",
+        "trajectories": out / "trajectories.npz",
+    }
     _write_csv(paths["csv"], [e.row() for e in comparison.episodes])
     doc = {
         "config": comparison.config,
@@ -194,12 +230,23 @@ def write_report(
         "",
     ]
     if cfg.get("push"):
+        push = cfg["push"]
+        if push["kind"] == "wrench":
+            how = (
+                f"In simulation the push is `wrench`: a {push['force_n']:g} N force on the hand "
+                "(the `HandPush` wrapper) along the offset's position part until the hand has "
+                f"moved that far (at most {push['max_duration_s']:g} s), the policy paused "
+                "meanwhile; the rotation part of the offset is not applied in simulation. "
+            )
+        else:
+            how = (
+                f"In simulation the push is `{push['kind']}`: the policy's action is "
+                f"replaced by the twist that moves the hand by the offset in "
+                f"{push['duration_s']:g} s (longer if the action bounds require it). "
+            )
         md += [
-            f"In simulation the push is `{cfg['push']['kind']}`: the policy's action is "
-            f"replaced by the twist that moves the hand by the offset in "
-            f"{cfg['push']['duration_s']:g} s (longer if the action bounds require it). "
-            "Simulated episodes last as long as their demo even after the env reports success; "
-            "'success' counts episodes in which the env reported it at some step.",
+            how + "Simulated episodes last as long as their demo even after the env reports "
+            "success; 'success' counts episodes in which the env reported it at some step.",
             "",
         ]
     md += ["Tasks:", ""]
@@ -238,8 +285,13 @@ def write_report(
             "the authors' plotting script; their sampling and alignment are not known):",
             "",
             _md_table(
-                ["scenario", "SE(3) LPV-DS DTW", "NODE DTW", "SE(3) LPV-DS quat err",
-                 "NODE quat err"],
+                [
+                    "scenario",
+                    "SE(3) LPV-DS DTW",
+                    "NODE DTW",
+                    "SE(3) LPV-DS quat err",
+                    "NODE quat err",
+                ],
                 [[s, str(a), str(b), str(c), str(d)] for s, a, b, c, d in PAPER_REFERENCE],
             ),
             "",
@@ -254,8 +306,10 @@ def write_report(
             "",
             _md_table(
                 ["task", "reference", "DTW", "quat err"],
-                [[r.task, r.reference, f"{_f(r.dtw)} {r.pos_unit}", _f(r.quat_error, ".3f")]
-                 for r in refs],
+                [
+                    [r.task, r.reference, f"{_f(r.dtw)} {r.pos_unit}", _f(r.quat_error, ".3f")]
+                    for r in refs
+                ],
             ),
             "",
         ]
@@ -265,15 +319,24 @@ def write_report(
         "",
         _md_table(
             ["task", "policy", "demos", "samples", "fit time (s)", "params", "kind"],
-            [[f.task, f.policy, str(f.n_demos), str(f.n_samples), _f(f.fit_time_s, ".3g"),
-              str(f.n_params), "sweep" if f.sweep else "evaluated"] for f in comparison.fits],
+            [
+                [
+                    f.task,
+                    f.policy,
+                    str(f.n_demos),
+                    str(f.n_samples),
+                    _f(f.fit_time_s, ".3g"),
+                    str(f.n_params),
+                    "sweep" if f.sweep else "evaluated",
+                ]
+                for f in comparison.fits
+            ],
         ),
         "",
         "## Figures",
         "",
     ]
     for title, (p, caption) in figures.items():
-        md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", "",
-               caption, ""]
+        md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", "", caption, ""]
     paths["report"].write_text("\n".join(md))
     return paths

@@ -279,9 +279,7 @@ def _stats(x):
     return float(np.mean(x)), float(med), float(q1), float(q3)
 
 
-def summarize(
-    episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]
-) -> list[SummaryRow]:
+def summarize(episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]) -> list[SummaryRow]:
     """The paper's table, one :class:`SummaryRow` per (mode, scenario, policy, position unit).
 
     Tasks in different position units (RoboTasks9 in cm, the simulated tasks in m) are never
