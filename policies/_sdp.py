@@ -33,12 +33,15 @@ i.e. the P under which the demonstrations decrease ``V = x^T P x`` most consiste
 bounded condition number. The systems are then fitted with ``P`` fixed.
 
 Both programs check the solver status and raise :class:`se3ds_gym.SolverError` (carrying it)
-unless it is optimal; the systems are further certified a posteriori (every
+unless it is optimal (``optimal_inaccurate`` is accepted with a warning, since the solution is
+projected exactly onto the constraints and then certified); the systems are further certified a posteriori (every
 ``A_k^T P + P A_k + r P`` must be negative definite, i.e. at least half the margin holds) and a
 failed certificate raises too, so an unstable model is never returned.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -55,6 +58,10 @@ __all__ = [
 ]
 
 _OK = ("optimal",)
+# Accepted with a warning: every solution is projected exactly onto the feasible set and the
+# systems are certified a posteriori, so an inaccurate optimum is still a stable model (only
+# its fit may be slightly worse). Seen with K >= 20 components on RoboTasks9.
+_USABLE = ("optimal_inaccurate",)
 
 
 def _solve(problem: cp.Problem, solver: str, what: str) -> str:
@@ -63,6 +70,14 @@ def _solve(problem: cp.Problem, solver: str, what: str) -> str:
     except cp.error.SolverError as exc:
         raise SolverError(f"{what}: the solver {solver} failed ({exc})", "solver_error") from None
     status = str(problem.status)
+    if status in _USABLE and all(v.value is not None for v in problem.variables()):
+        warnings.warn(
+            f"{what}: the solver {solver} reports {status!r}; the solution is projected onto "
+            "the constraints and certified, so the model is stable but its fit may be "
+            "slightly suboptimal",
+            stacklevel=3,
+        )
+        return status
     if status not in _OK:
         raise SolverError(f"{what}: no optimal solution", status)
     return status

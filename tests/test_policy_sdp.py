@@ -143,3 +143,31 @@ def test_a_non_optimal_status_raises_and_carries_it():
     with pytest.raises(SolverError, match="infeasible") as err:
         _solve(prob, "CLARABEL", "toy program")
     assert err.value.status == "infeasible"
+
+
+def test_an_inaccurate_optimum_is_used_with_a_warning_and_a_missing_one_raises():
+    import cvxpy as cp
+
+    from policies._sdp import _solve
+
+    v = cp.Variable()
+
+    class Inaccurate:
+        status = None
+
+        def __init__(self, value):
+            self.value = value
+
+        def solve(self, **kwargs):
+            self.status = "optimal_inaccurate"
+            v.value = self.value
+
+        def variables(self):
+            return [v]
+
+    with pytest.warns(UserWarning, match="optimal_inaccurate.*certified"):
+        assert _solve(Inaccurate(1.0), "CLARABEL", "toy program") == "optimal_inaccurate"
+    v.value = None
+    with pytest.raises(SolverError, match="no optimal solution") as err:
+        _solve(Inaccurate(None), "CLARABEL", "toy program")
+    assert err.value.status == "optimal_inaccurate"
