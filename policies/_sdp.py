@@ -34,9 +34,9 @@ bounded condition number. The systems are then fitted with ``P`` fixed.
 
 Both programs check the solver status and raise :class:`se3ds_gym.SolverError` (carrying it)
 unless it is optimal (``optimal_inaccurate`` is accepted with a warning, since the solution is
-projected exactly onto the constraints and then certified); the systems are further certified a posteriori (every
-``A_k^T P + P A_k + r P`` must be negative definite, i.e. at least half the margin holds) and a
-failed certificate raises too, so an unstable model is never returned.
+projected exactly onto the constraints and then certified); the systems are further certified
+a posteriori (every ``A_k^T P + P A_k + r P`` must be negative definite, i.e. at least half the
+margin holds) and a failed certificate raises too, so an unstable model is never returned.
 """
 
 from __future__ import annotations
