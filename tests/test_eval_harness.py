@@ -312,3 +312,21 @@ def test_wrench_push_moves_the_simulated_hand_by_the_offset():
     assert np.linalg.norm(before) < 0.003  # nothing happens before the push
     assert 0.03 < np.linalg.norm(moved) < 0.05  # the hand stays where the push left it
     assert moved @ offset / (np.linalg.norm(moved) * np.linalg.norm(offset)) > 0.95
+
+
+def test_a_warmup_fit_runs_once_per_estimator_and_is_not_timed():
+    from eval_doubles import CountingDS, synthetic_demos
+
+    from se3ds_gym.evaluation import PolicySpec, TaskSource, run_comparison
+
+    sources = [TaskSource(f"t{i}", synthetic_demos(seed=i)) for i in range(2)]
+    for warm, n_fits in ((False, 2), (True, 3)):
+        CountingDS.n_fits = 0
+        spec = PolicySpec("c", "eval_doubles:CountingDS", warmup_fit=warm)
+        comp = run_comparison(sources, [spec], scenarios=["initial"])
+        assert CountingDS.n_fits == n_fits
+        assert len(comp.fits) == 2  # the warm-up fit is not recorded
+    from se3ds_gym.evaluation import POLICY_REGISTRY
+
+    assert POLICY_REGISTRY["se3-lpvds"].warmup_fit and not POLICY_REGISTRY["node"].warmup_fit
+    assert POLICY_REGISTRY["se3-lpvds"].with_params(ridge=0.0).warmup_fit

@@ -272,12 +272,16 @@ def run_comparison(
             "cost_sizes": list(cost_sizes),
         },
     )
+    warmed: set[str] = set()
     try:
         for src in sources:
             env = None
             try:
                 for spec in policies:
                     bar.set_description(f"{src.name}: fit {spec.name}")
+                    if spec.warmup_fit and spec.target not in warmed:
+                        spec.make().fit(list(src.demos))  # untimed: kernels, solver imports
+                        warmed.add(spec.target)
                     policy, fit = fit_policy(spec, src.demos, task=src.name)
                     result.fits.append(fit)
                     bar.update()

@@ -11,6 +11,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
+import matplotlib.ticker as mticker
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
@@ -189,9 +190,16 @@ def plot_cost(comparison: Comparison, path) -> Path:
             lab = f"{pol} ({'sweep' if sweep else 'tasks'})"
             ax_t.plot(x, [f.fit_time_s for f in fs], ls=ls, label=lab, **kw)
             ax_p.plot(x, [f.n_params for f in fs], ls=ls, label=lab, **kw)
+    sizes = sorted({f.n_samples for f in comparison.fits})
     for ax, lab in ((ax_t, "fit time (s)"), (ax_p, "parameters")):
         ax.set_xscale("log")
         ax.set_yscale("log")
+        if 0 < len(sizes) <= 8:
+            # Tick the sample counts themselves: log-scale minor labels overlap when they
+            # span less than a decade.
+            ax.xaxis.set_major_locator(mticker.FixedLocator(sizes))
+            ax.xaxis.set_major_formatter(mticker.FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_locator(mticker.NullLocator())
         ax.set_xlabel("training samples")
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3, which="both")

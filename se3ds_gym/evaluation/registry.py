@@ -45,12 +45,17 @@ class PolicySpec:
         Keyword arguments of the constructor.
     description : str
         One line for ``--list-policies``.
+    warmup_fit : bool
+        Fit once, untimed, before the first timed fit of the process: for estimators whose
+        first fit also loads compiled kernels and solver modules (seconds), which would
+        otherwise be counted as fit time. Leave False when a fit is expensive.
     """
 
     name: str
     target: str
     params: Mapping = field(default_factory=dict)
     description: str = ""
+    warmup_fit: bool = False
 
     def __post_init__(self) -> None:
         if ":" not in self.target:
@@ -76,7 +81,10 @@ class PolicySpec:
 
     def with_params(self, **overrides) -> PolicySpec:
         """A copy with some constructor arguments replaced."""
-        return PolicySpec(self.name, self.target, {**self.params, **overrides}, self.description)
+        return PolicySpec(
+            self.name, self.target, {**self.params, **overrides}, self.description,
+            self.warmup_fit,
+        )  # fmt: skip
 
     def make(self):
         """A new, unfitted estimator."""
@@ -90,10 +98,15 @@ POLICY_REGISTRY: Mapping[str, PolicySpec] = MappingProxyType(_REGISTRY)
 
 
 def register_policy(
-    name: str, target: str, params: Mapping | None = None, description: str = ""
+    name: str,
+    target: str,
+    params: Mapping | None = None,
+    description: str = "",
+    *,
+    warmup_fit: bool = False,
 ) -> PolicySpec:
     """Register (or replace) a policy under ``name`` and return its spec."""
-    spec = PolicySpec(name, target, params or {}, description)
+    spec = PolicySpec(name, target, params or {}, description, warmup_fit)
     _REGISTRY[name] = spec
     return spec
 
@@ -102,11 +115,13 @@ register_policy(
     "se3-lpvds",
     "policies:SE3LPVDS",
     description="SE(3) LPV-DS: one mixture gating position and orientation (the paper's method)",
+    warmup_fit=True,
 )
 register_policy(
     "decoupled-se3ds",
     "policies:DecoupledSE3DS",
     description="LPV-DS on position and Quaternion-DS on orientation, independent mixtures",
+    warmup_fit=True,
 )
 register_policy(
     "node",
