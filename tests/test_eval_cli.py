@@ -178,8 +178,8 @@ def test_end_to_end_env_offline_and_sim(dataset, fake_env, tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, err = _run(
         ["--env", f"{fake_env}={dataset}", "--policies", f"{LIN},eval_doubles:ReplayPolicy",
-         "--seeds", "0,1", "--sim-demos", "2", "--push", "commanded", "--cost-sizes", "30,60", "--out", str(out),
-         "--no-progress"], capsys)
+         "--seeds", "0,1", "--sim-demos", "2", "--push", "commanded", "--cost-sizes", "30,60",
+         "--out", str(out), "--no-progress"], capsys)
     assert code == 0, err
     # 2 policies x 3 scenarios x 2 seeds x (3 demos offline + 2 demos in sim)
     rows, doc = _check_outputs(out, 2 * 3 * 2 * (3 + 2), {"offline", "sim"})
@@ -193,8 +193,8 @@ def test_end_to_end_env_offline_and_sim(dataset, fake_env, tmp_path, capsys):
     # The same command gives the same numbers.
     code, _, _ = _run(
         ["--env", f"{fake_env}={dataset}", "--policies", f"{LIN},eval_doubles:ReplayPolicy",
-         "--seeds", "0,1", "--sim-demos", "2", "--push", "commanded", "--out", str(tmp_path / "again"),
-         "--no-progress"], capsys)
+         "--seeds", "0,1", "--sim-demos", "2", "--push", "commanded",
+         "--out", str(tmp_path / "again"), "--no-progress"], capsys)
     again = json.loads((tmp_path / "again" / "results.json").read_text())
     assert again["episodes"] == doc["episodes"]
 

@@ -24,6 +24,7 @@ from se3ds_gym.evaluation import (
     FitResult,
     Tolerances,
     Trajectory,
+    WrenchPush,
     evaluate_offline,
     evaluate_sim,
     run_sim_episode,
@@ -33,7 +34,6 @@ from se3ds_gym.evaluation import (
     summarize,
     task_attractor,
     task_scores,
-    WrenchPush,
 )
 
 ALL = ("initial", "unmodeled", "perturbed")
