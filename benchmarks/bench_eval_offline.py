@@ -48,19 +48,28 @@ def main() -> None:
     dtw_path(sources[0].demos[0].pos[:5], sources[0].demos[1].pos[:5])
     t1 = time.perf_counter()
     comp = run_comparison(
-        sources, specs, scenarios=SCENARIOS, seeds=[int(s) for s in args.seeds.split(",")],
+        sources,
+        specs,
+        scenarios=SCENARIOS,
+        seeds=[int(s) for s in args.seeds.split(",")],
         modes=["offline"],
     )
     t_eval = time.perf_counter() - t1
     fit_s = sum(f.fit_time_s for f in comp.fits)
     load1 = os.getloadavg()
-    print(f"{stamp}; load average before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
-          f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}")
-    print(f"policy {specs[0].name}: {len(sources)} tasks "
-          f"({', '.join(s.name for s in sources)}) x {len(SCENARIOS)} scenarios, "
-          f"{len(comp.episodes)} episodes")
-    print(f"load data {t_load:.2f} s; fit {fit_s:.2f} s; fit + evaluate {t_eval:.2f} s "
-          f"(target {TARGET_S:.0f} s, ratio {t_eval / TARGET_S:.2f})")
+    print(
+        f"{stamp}; load average before {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, "
+        f"after {load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}"
+    )
+    print(
+        f"policy {specs[0].name}: {len(sources)} tasks "
+        f"({', '.join(s.name for s in sources)}) x {len(SCENARIOS)} scenarios, "
+        f"{len(comp.episodes)} episodes"
+    )
+    print(
+        f"load data {t_load:.2f} s; fit {fit_s:.2f} s; fit + evaluate {t_eval:.2f} s "
+        f"(target {TARGET_S:.0f} s, ratio {t_eval / TARGET_S:.2f})"
+    )
     if args.report:
         t2 = time.perf_counter()
         write_report(comp, args.report, command="benchmarks/bench_eval_offline.py")

@@ -135,8 +135,11 @@ def synthetic_demos(n_demos=3, n_samples=40, dt=0.05, unit="m", seed=0):
         # is unambiguous.
         pos = goal_p + (p0 - goal_p) * np.concatenate([s**2, s, s], axis=1)
         quat = quat_from_rotvec(goal_r + (r0 - goal_r) * s)
-        demos.append(Demonstration(t=t, pos=pos, quat=quat, pos_unit=unit, frame="world",
-                                   name=f"synthetic/{i}"))
+        demos.append(
+            Demonstration(
+                t=t, pos=pos, quat=quat, pos_unit=unit, frame="world", name=f"synthetic/{i}"
+            )
+        )
     return demos
 
 
@@ -156,8 +159,15 @@ class KinematicPoseEnv(gym.Env):
 
     metadata: ClassVar[dict] = {"render_modes": []}
 
-    def __init__(self, dt=0.05, max_lin=1.0, max_ang=2.0, goal_pos=(0.5, 0.0, 0.3),
-                 goal_tol=0.02, unreachable_above_z=np.inf):
+    def __init__(
+        self,
+        dt=0.05,
+        max_lin=1.0,
+        max_ang=2.0,
+        goal_pos=(0.5, 0.0, 0.3),
+        goal_tol=0.02,
+        unreachable_above_z=np.inf,
+    ):
         self.dt = dt
         self.unreachable_above_z = unreachable_above_z
         self.goal_pos = np.asarray(goal_pos, dtype=np.float64)

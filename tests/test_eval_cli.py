@@ -34,8 +34,12 @@ COUNT = "eval_doubles:CountingDS"
 @pytest.fixture(scope="module")
 def fake_env():
     # A registered step limit shorter than the demos (40 samples), like the real envs'.
-    gym.register(ENV_ID, entry_point="eval_doubles:KinematicPoseEnv",
-                 kwargs={"dt": 0.05}, max_episode_steps=10)
+    gym.register(
+        ENV_ID,
+        entry_point="eval_doubles:KinematicPoseEnv",
+        kwargs={"dt": 0.05},
+        max_episode_steps=10,
+    )
     yield ENV_ID
     del gym.registry[ENV_ID]
 
@@ -58,16 +62,26 @@ def _run(argv, capsys):
     "extra, message",
     [
         (["--policies", "se3-lpvds,nope"], "unknown policy 'nope'; registered policies: se3-lpvds"),
-        (["--scenarios", "initial,sideways"],
-         "unknown scenario.*'sideways'.*valid scenarios: initial, unmodeled, perturbed"),
+        (
+            ["--scenarios", "initial,sideways"],
+            "unknown scenario.*'sideways'.*valid scenarios: initial, unmodeled, perturbed",
+        ),
         (["--modes", "offline,real"], "unknown mode.*'real'.*valid modes: offline, sim"),
         (["--param", "node-iters=5"], "expected POLICY.KEY=VALUE"),
         (["--param", "other.k=1"], "override.*not selected: other"),
     ],
 )
 def test_bad_names_list_the_valid_ones(extra, message, dataset, fake_env, tmp_path, capsys):
-    argv = ["--env", f"{fake_env}={dataset}", "--policies", COUNT, "--out", str(tmp_path / "o"),
-            "--no-progress", *extra]
+    argv = [
+        "--env",
+        f"{fake_env}={dataset}",
+        "--policies",
+        COUNT,
+        "--out",
+        str(tmp_path / "o"),
+        "--no-progress",
+        *extra,
+    ]
     CountingDS.n_fits = 0
     code, _, err = _run(argv, capsys)
     assert code == 2
@@ -80,8 +94,9 @@ def test_bad_names_list_the_valid_ones(extra, message, dataset, fake_env, tmp_pa
 
 def test_missing_and_empty_data_folders(tmp_path, capsys):
     out = str(tmp_path / "o")
-    code, _, err = _run(["--robotasks9", str(tmp_path / "nowhere"), "--out", out,
-                         "--policies", COUNT], capsys)
+    code, _, err = _run(
+        ["--robotasks9", str(tmp_path / "nowhere"), "--out", out, "--policies", COUNT], capsys
+    )
     assert code == 2 and "RoboTasks9 folder not found" in err
     empty = tmp_path / "empty"
     empty.mkdir()
@@ -90,21 +105,42 @@ def test_missing_and_empty_data_folders(tmp_path, capsys):
 
 
 def test_unknown_task_lists_the_tasks_there(robotasks9_dir, tmp_path, capsys):
-    code, _, err = _run(["--robotasks9", str(robotasks9_dir), "--tasks", "openbox,scoop",
-                         "--out", str(tmp_path), "--policies", COUNT], capsys)
+    code, _, err = _run(
+        [
+            "--robotasks9",
+            str(robotasks9_dir),
+            "--tasks",
+            "openbox,scoop",
+            "--out",
+            str(tmp_path),
+            "--policies",
+            COUNT,
+        ],
+        capsys,
+    )
     assert code == 2 and "'scoop' not in" in err and "tasks there: openbox" in err
 
 
 def test_unregistered_env_id(fake_env, tmp_path, capsys):
-    code, _, err = _run(["--env", "se3ds_gym/Nope-v0", "--out", str(tmp_path),
-                         "--policies", COUNT], capsys)
+    code, _, err = _run(
+        ["--env", "se3ds_gym/Nope-v0", "--out", str(tmp_path), "--policies", COUNT], capsys
+    )
     assert code == 2
     assert "'se3ds_gym/Nope-v0' not registered" in err and fake_env in err
 
 
 def test_missing_dataset_file(fake_env, tmp_path, capsys):
-    code, _, err = _run(["--env", f"{fake_env}={tmp_path / 'none.hdf5'}", "--out",
-                         str(tmp_path), "--policies", COUNT], capsys)
+    code, _, err = _run(
+        [
+            "--env",
+            f"{fake_env}={tmp_path / 'none.hdf5'}",
+            "--out",
+            str(tmp_path),
+            "--policies",
+            COUNT,
+        ],
+        capsys,
+    )
     assert code == 2 and "demo dataset not found" in err
 
 
@@ -112,8 +148,10 @@ def test_unwritable_output_folder(dataset, fake_env, tmp_path, capsys):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     CountingDS.n_fits = 0
-    code, _, err = _run(["--env", f"{fake_env}={dataset}", "--out", str(blocker / "sub"),
-                         "--policies", COUNT], capsys)
+    code, _, err = _run(
+        ["--env", f"{fake_env}={dataset}", "--out", str(blocker / "sub"), "--policies", COUNT],
+        capsys,
+    )
     assert code == 2 and "cannot be written" in err
     assert CountingDS.n_fits == 0
 
@@ -121,8 +159,19 @@ def test_unwritable_output_folder(dataset, fake_env, tmp_path, capsys):
 def test_nothing_to_do_and_sim_without_env(robotasks9_dir, tmp_path, capsys):
     code, _, err = _run(["--out", str(tmp_path)], capsys)
     assert code == 2 and "nothing to evaluate" in err
-    code, _, err = _run(["--robotasks9", str(robotasks9_dir), "--modes", "sim",
-                         "--out", str(tmp_path), "--policies", COUNT], capsys)
+    code, _, err = _run(
+        [
+            "--robotasks9",
+            str(robotasks9_dir),
+            "--modes",
+            "sim",
+            "--out",
+            str(tmp_path),
+            "--policies",
+            COUNT,
+        ],
+        capsys,
+    )
     assert code == 2 and "needs --env" in err
 
 
@@ -142,7 +191,9 @@ def test_registry_entries_and_import_strings():
     (s,) = check_policies([LIN], {"LinearPoseDS": {"min_gain": 0.5}})
     assert s.make().min_gain == 0.5
     assert parse_param_overrides(["node.n_iter=300", "node.preset=fast", "a.b=[1, 2]"]) == {
-        "node": {"n_iter": 300, "preset": "fast"}, "a": {"b": [1, 2]}}
+        "node": {"n_iter": 300, "preset": "fast"},
+        "a": {"b": [1, 2]},
+    }
 
 
 def test_list_policies(capsys):
@@ -165,7 +216,12 @@ def _check_outputs(out: Path, n_rows: int, modes: set[str]):
     assert "## The paper's table" in report and "| scenario | policy |" in report
     pngs = sorted((out / "figures").glob("*.png"))
     assert {p.name.split("_")[0].removesuffix(".png") for p in pngs} >= {
-        "table", "box", "cost", "task", "gamma"}
+        "table",
+        "box",
+        "cost",
+        "task",
+        "gamma",
+    }
     for p in pngs:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"figures/{p.name}" in report
@@ -177,32 +233,75 @@ def _check_outputs(out: Path, n_rows: int, modes: set[str]):
 def test_end_to_end_env_offline_and_sim(dataset, fake_env, tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, err = _run(
-        ["--env", f"{fake_env}={dataset}", "--policies", f"{LIN},eval_doubles:ReplayPolicy",
-         "--seeds", "0,1", "--sim-demos", "2", "--push", "commanded", "--cost-sizes", "30,60",
-         "--out", str(out), "--no-progress"], capsys)
+        [
+            "--env",
+            f"{fake_env}={dataset}",
+            "--policies",
+            f"{LIN},eval_doubles:ReplayPolicy",
+            "--seeds",
+            "0,1",
+            "--sim-demos",
+            "2",
+            "--push",
+            "commanded",
+            "--cost-sizes",
+            "30,60",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capsys,
+    )
     assert code == 0, err
     # 2 policies x 3 scenarios x 2 seeds x (3 demos offline + 2 demos in sim)
     rows, doc = _check_outputs(out, 2 * 3 * 2 * (3 + 2), {"offline", "sim"})
     assert "**sim**" in stdout and "success" in stdout
     assert {r["success"] for r in rows if r["mode"] == "sim"} <= {"True", "False"}
     with np.load(out / "trajectories.npz") as z:
-        assert z[f"LinearPoseDS/{doc['config']['sources'][0]['task']}/sim/initial/seed0/demo0/t"
-                 ].shape == (40,)
+        assert z[
+            f"LinearPoseDS/{doc['config']['sources'][0]['task']}/sim/initial/seed0/demo0/t"
+        ].shape == (40,)
     assert len([f for f in doc["fits"] if f["sweep"]]) == 4
     assert doc["config"]["push"]["kind"] == "commanded"
     # The same command gives the same numbers.
     code, _, _ = _run(
-        ["--env", f"{fake_env}={dataset}", "--policies", f"{LIN},eval_doubles:ReplayPolicy",
-         "--seeds", "0,1", "--sim-demos", "2", "--push", "commanded",
-         "--out", str(tmp_path / "again"), "--no-progress"], capsys)
+        [
+            "--env",
+            f"{fake_env}={dataset}",
+            "--policies",
+            f"{LIN},eval_doubles:ReplayPolicy",
+            "--seeds",
+            "0,1",
+            "--sim-demos",
+            "2",
+            "--push",
+            "commanded",
+            "--out",
+            str(tmp_path / "again"),
+            "--no-progress",
+        ],
+        capsys,
+    )
     again = json.loads((tmp_path / "again" / "results.json").read_text())
     assert again["episodes"] == doc["episodes"]
 
 
 def test_end_to_end_robotasks9(robotasks9_dir, tmp_path, capsys):
     out = tmp_path / "rt9"
-    code, _, err = _run(["--robotasks9", str(robotasks9_dir), "--tasks", "openbox",
-                         "--policies", LIN, "--out", str(out), "--no-progress"], capsys)
+    code, _, err = _run(
+        [
+            "--robotasks9",
+            str(robotasks9_dir),
+            "--tasks",
+            "openbox",
+            "--policies",
+            LIN,
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capsys,
+    )
     assert code == 0, err
     _, doc = _check_outputs(out, 3 * 9, {"offline"})
     refs = {(r["task"], r["reference"]): r for r in doc["data_references"]}
@@ -214,6 +313,12 @@ def test_end_to_end_robotasks9(robotasks9_dir, tmp_path, capsys):
 
 def test_script_wrapper_runs(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "se3ds_eval.py"), "--help"],
-                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "se3ds_eval.py"), "--help"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert r.returncode == 0 and "--robotasks9" in r.stdout

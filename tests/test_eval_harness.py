@@ -50,8 +50,14 @@ def linear(demos):
 
 
 def test_replay_of_the_demo_scores_zero_and_offsets_cost(demos):
-    eps = evaluate_offline(ReplayPolicy().fit(demos), demos, policy_name="replay", task="t",
-                           scenarios=ALL, demo_indices=[0])
+    eps = evaluate_offline(
+        ReplayPolicy().fit(demos),
+        demos,
+        policy_name="replay",
+        task="t",
+        scenarios=ALL,
+        demo_indices=[0],
+    )
     by = {e.scenario: e for e in eps}
     assert by["initial"].dtw == pytest.approx(0.0, abs=1e-9)
     assert by["initial"].quat_error == pytest.approx(0.0, abs=1e-7)
@@ -67,10 +73,8 @@ def test_replay_of_the_demo_scores_zero_and_offsets_cost(demos):
 
 
 def test_offline_results_are_complete_ordered_and_reproducible(demos, linear):
-    a = evaluate_offline(linear, demos, policy_name="lin", task="t", scenarios=ALL,
-                         seeds=[0, 1])
-    b = evaluate_offline(linear, demos, policy_name="lin", task="t", scenarios=ALL,
-                         seeds=[0, 1])
+    a = evaluate_offline(linear, demos, policy_name="lin", task="t", scenarios=ALL, seeds=[0, 1])
+    b = evaluate_offline(linear, demos, policy_name="lin", task="t", scenarios=ALL, seeds=[0, 1])
     assert [(e.scenario, e.seed, e.demo) for e in a] == [
         (sc, s, i) for sc in ALL for s in (0, 1) for i in range(3)
     ]
@@ -90,16 +94,18 @@ def test_offline_results_are_complete_ordered_and_reproducible(demos, linear):
 
 def test_batching_does_not_change_results(demos, linear):
     full = evaluate_offline(linear, demos, policy_name="lin", task="t", scenarios=ALL)
-    one = evaluate_offline(linear, demos, policy_name="lin", task="t", scenarios=["perturbed"],
-                           demo_indices=[2])
+    one = evaluate_offline(
+        linear, demos, policy_name="lin", task="t", scenarios=["perturbed"], demo_indices=[2]
+    )
     ref = next(e for e in full if e.scenario == "perturbed" and e.demo == 2)
     np.testing.assert_allclose(one[0].trajectory.pos, ref.trajectory.pos, rtol=0, atol=1e-12)
     assert one[0].dtw == pytest.approx(ref.dtw, rel=1e-12)
 
 
 def test_demos_of_different_lengths_and_steps(linear):
-    d = synthetic_demos(n_demos=2, n_samples=30) + synthetic_demos(n_demos=1, n_samples=50,
-                                                                   dt=0.02, seed=1)
+    d = synthetic_demos(n_demos=2, n_samples=30) + synthetic_demos(
+        n_demos=1, n_samples=50, dt=0.02, seed=1
+    )
     eps = evaluate_offline(linear, d, policy_name="lin", task="t", scenarios=["perturbed"])
     assert [len(e.trajectory.t) for e in eps] == [30, 30, 50]
     assert eps[2].trajectory.t[1] == pytest.approx(0.02)
@@ -107,8 +113,9 @@ def test_demos_of_different_lengths_and_steps(linear):
 
 
 def test_diverging_policy_is_flagged_and_does_not_stop_the_batch(demos):
-    eps = evaluate_offline(ExplodingDS().fit(demos), demos, policy_name="x", task="t",
-                           scenarios=["initial"])
+    eps = evaluate_offline(
+        ExplodingDS().fit(demos), demos, policy_name="x", task="t", scenarios=["initial"]
+    )
     assert all(e.diverged for e in eps) and all(e.dtw > 1e3 for e in eps)
     # NaN for one member only: that member is diverged with inf / NaN metrics, others not.
     # Demo 2 starts 1 m higher, where the policy breaks down (z > 1).
@@ -130,8 +137,9 @@ def test_score_is_sign_invariant(demos):
     traj = Trajectory(d.t, d.pos + 0.01, d.quat)
     flip = np.where((np.arange(d.n_samples) % 3 == 0)[:, None], -d.quat, d.quat)
     a = score_episode(traj, d, att, extent=1.0, tolerances=Tolerances())
-    b = score_episode(Trajectory(d.t, d.pos + 0.01, flip), d, att, extent=1.0,
-                      tolerances=Tolerances())
+    b = score_episode(
+        Trajectory(d.t, d.pos + 0.01, flip), d, att, extent=1.0, tolerances=Tolerances()
+    )
     c = score_episode(traj, d, (att[0], -att[1]), extent=1.0, tolerances=Tolerances())
     for k in a:
         assert a[k] == pytest.approx(b[k], abs=1e-7) and a[k] == pytest.approx(c[k], abs=1e-7)
@@ -144,25 +152,46 @@ def test_time_to_converge_and_final_errors(demos, linear):
     for e in eps:
         assert e.final_pos_error < 0.02 * spatial_extent(long)
         assert 0 < e.time_to_converge < long[0].duration
-    short = evaluate_offline(pol, synthetic_demos(n_demos=3, n_samples=5), policy_name="lin",
-                             task="t", scenarios=["initial"])
+    short = evaluate_offline(
+        pol,
+        synthetic_demos(n_demos=3, n_samples=5),
+        policy_name="lin",
+        task="t",
+        scenarios=["initial"],
+    )
     assert all(math.isnan(e.time_to_converge) for e in short)
 
 
 def _ep(task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, success=None):
     t = np.zeros(1)
     return EpisodeResult(
-        policy=policy, task=task, mode="offline", scenario=scenario, seed=seed, demo=demo,
-        pos_unit="cm", dtw=dtw, quat_error=q, quat_error_dtw=q, final_pos_error=1.0,
-        final_quat_error=0.1, time_to_converge=2.0, diverged=diverged, success=success,
-        perturb_step=None, n_clipped=0, start_attempt=0,
+        policy=policy,
+        task=task,
+        mode="offline",
+        scenario=scenario,
+        seed=seed,
+        demo=demo,
+        pos_unit="cm",
+        dtw=dtw,
+        quat_error=q,
+        quat_error_dtw=q,
+        final_pos_error=1.0,
+        final_quat_error=0.1,
+        time_to_converge=2.0,
+        diverged=diverged,
+        success=success,
+        perturb_step=None,
+        n_clipped=0,
+        start_attempt=0,
         trajectory=Trajectory(t, np.zeros((1, 3)), np.array([[1.0, 0, 0, 0]])),
     )
 
 
 def test_task_scores_use_mean_dtw_and_median_quat_error():
-    eps = [_ep("a", "initial", d, q, demo=i)
-           for i, (d, q) in enumerate([(1.0, 0.1), (2.0, 0.5), (9.0, 0.2)])]
+    eps = [
+        _ep("a", "initial", d, q, demo=i)
+        for i, (d, q) in enumerate([(1.0, 0.1), (2.0, 0.5), (9.0, 0.2)])
+    ]
     (s,) = task_scores(eps)
     assert s.dtw == pytest.approx(4.0) and s.quat_error == pytest.approx(0.2)
     assert s.n_episodes == 3 and s.converged_fraction == 1.0 and s.success_rate is None
@@ -207,14 +236,14 @@ def test_commanded_push_displaces_by_the_offset(demos):
     k = s.perturb_step
     n_push = 6  # 0.3 s at 0.05 s
     np.testing.assert_allclose(traj.pos[k - 1], demos[0].pos[0])
-    np.testing.assert_allclose(traj.pos[k - 1 + n_push], demos[0].pos[0] + s.perturb_pos,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        traj.pos[k - 1 + n_push], demos[0].pos[0] + s.perturb_pos, atol=1e-12
+    )
     rel = quat_multiply(traj.quat[-1], quat_conjugate(demos[0].quat[0]))
     assert rotation_angle(rel) == pytest.approx(np.deg2rad(20.0), abs=1e-9)
     # With tight action bounds the push takes longer but still arrives, without clipping.
     env = KinematicPoseEnv(dt=0.05, max_lin=0.01, max_ang=10.0)
-    traj, _, n_clipped = run_sim_episode(Still(), env, s, 200, env_seed=0,
-                                         push=CommandedPush(0.3))
+    traj, _, n_clipped = run_sim_episode(Still(), env, s, 200, env_seed=0, push=CommandedPush(0.3))
     np.testing.assert_allclose(traj.pos[-1], demos[0].pos[0] + s.perturb_pos, atol=1e-12)
     assert n_clipped == 0
 
@@ -223,33 +252,54 @@ def test_sim_clipping_is_counted_and_success_reported(demos, linear):
     env = KinematicPoseEnv(dt=0.05, max_lin=0.05)
     fast = LinearPoseDS().fit(demos)
     fast.a_ *= 20.0
-    (e,) = evaluate_sim(fast, env, demos, policy_name="f", task="t", scenarios=["initial"],
-                        demo_indices=[0])
+    (e,) = evaluate_sim(
+        fast, env, demos, policy_name="f", task="t", scenarios=["initial"], demo_indices=[0]
+    )
     assert e.n_clipped > 0
     long = synthetic_demos(n_demos=1, n_samples=300)
-    (e,) = evaluate_sim(LinearPoseDS().fit(long), KinematicPoseEnv(dt=0.05), long,
-                        policy_name="l", task="t", scenarios=["initial"])
+    (e,) = evaluate_sim(
+        LinearPoseDS().fit(long),
+        KinematicPoseEnv(dt=0.05),
+        long,
+        policy_name="l",
+        task="t",
+        scenarios=["initial"],
+    )
     assert e.success is True
 
 
 def test_sim_rejects_demos_at_another_period(demos, linear):
     with pytest.raises(EvaluationError, match=r"control period is 0\.1 s"):
-        evaluate_sim(linear, KinematicPoseEnv(dt=0.1), demos, policy_name="l", task="t",
-                     scenarios=["initial"])
+        evaluate_sim(
+            linear,
+            KinematicPoseEnv(dt=0.1),
+            demos,
+            policy_name="l",
+            task="t",
+            scenarios=["initial"],
+        )
 
 
 def test_sim_nan_action_ends_the_episode_as_diverged(demos):
     pol = NaNBeyond(limit=demos[0].pos[0, 0] + 0.01).fit(demos)
-    (e,) = evaluate_sim(pol, KinematicPoseEnv(), demos, policy_name="n", task="t",
-                        scenarios=["initial"], demo_indices=[0])
+    (e,) = evaluate_sim(
+        pol,
+        KinematicPoseEnv(),
+        demos,
+        policy_name="n",
+        task="t",
+        scenarios=["initial"],
+        demo_indices=[0],
+    )
     assert e.diverged and math.isinf(e.dtw) and len(e.trajectory.t) < 40
 
 
 def test_sim_runs_past_termination_and_reports_success():
     long = synthetic_demos(n_demos=1, n_samples=300)
     pol = LinearPoseDS().fit(long)
-    (e,) = evaluate_sim(pol, KinematicPoseEnv(goal_tol=0.05), long, policy_name="l",
-                        task="t", scenarios=["initial"])
+    (e,) = evaluate_sim(
+        pol, KinematicPoseEnv(goal_tol=0.05), long, policy_name="l", task="t", scenarios=["initial"]
+    )
     assert e.success is True
     assert len(e.trajectory.t) == 300  # not cut at the first success
 
@@ -258,33 +308,63 @@ def test_sim_redraws_unreachable_starts(demos, linear):
     # Starts more than 2 cm above the demos' highest start are out of reach.
     z_max = max(d.pos[0, 2] for d in demos) + 0.02
     env = KinematicPoseEnv(unreachable_above_z=z_max)
-    eps = evaluate_sim(linear, env, demos, policy_name="l", task="t", scenarios=["unmodeled"],
-                       seeds=range(4), unreachable=(FakeUnreachableError,))
+    eps = evaluate_sim(
+        linear,
+        env,
+        demos,
+        policy_name="l",
+        task="t",
+        scenarios=["unmodeled"],
+        seeds=range(4),
+        unreachable=(FakeUnreachableError,),
+    )
     redrawn = [e for e in eps if e.start_attempt > 0]
     assert redrawn, "the offsets of this test should hit the unreachable region"
     ext = spatial_extent(demos)
     for e in eps:
         assert e.trajectory.pos[0, 2] <= z_max
         assert np.linalg.norm(e.trajectory.pos[0] - demos[e.demo].pos[0]) == pytest.approx(
-            0.2 * ext)
+            0.2 * ext
+        )
     # Offline keeps the first draw.
-    off = evaluate_offline(linear, demos, policy_name="l", task="t", scenarios=["unmodeled"],
-                           seeds=range(4))
+    off = evaluate_offline(
+        linear, demos, policy_name="l", task="t", scenarios=["unmodeled"], seeds=range(4)
+    )
     assert all(e.start_attempt == 0 for e in off)
     # An unreachable demo start is an error, not a redraw.
     env = KinematicPoseEnv(unreachable_above_z=-10.0)
     with pytest.raises(FakeUnreachableError):
-        evaluate_sim(linear, env, demos, policy_name="l", task="t", scenarios=["initial"],
-                     unreachable=(FakeUnreachableError,))
+        evaluate_sim(
+            linear,
+            env,
+            demos,
+            policy_name="l",
+            task="t",
+            scenarios=["initial"],
+            unreachable=(FakeUnreachableError,),
+        )
 
 
 def test_wrench_push_needs_a_pushable_env(demos, linear):
     with pytest.raises(EvaluationError, match="--push commanded"):
-        evaluate_sim(linear, KinematicPoseEnv(dt=0.05), demos, policy_name="l", task="t",
-                     scenarios=["perturbed"])
+        evaluate_sim(
+            linear,
+            KinematicPoseEnv(dt=0.05),
+            demos,
+            policy_name="l",
+            task="t",
+            scenarios=["perturbed"],
+        )
     # Without the perturbed scenario the push is never needed.
-    evaluate_sim(linear, KinematicPoseEnv(dt=0.05), demos, policy_name="l", task="t",
-                 scenarios=["initial"], demo_indices=[0])
+    evaluate_sim(
+        linear,
+        KinematicPoseEnv(dt=0.05),
+        demos,
+        policy_name="l",
+        task="t",
+        scenarios=["initial"],
+        demo_indices=[0],
+    )
 
 
 def test_wrench_push_moves_the_simulated_hand_by_the_offset():
@@ -302,8 +382,16 @@ def test_wrench_push_moves_the_simulated_hand_by_the_offset():
         obs, _ = env.reset(seed=0)
         p0, q0 = obs["eef_pos"].copy(), obs["eef_quat"].copy()
         offset = np.array([0.0, -0.04, 0.0])
-        s = ScenarioStart("perturbed", 0, 0, p0, q0, perturb_step=5, perturb_pos=offset,
-                          perturb_quat=np.array([1.0, 0.0, 0.0, 0.0]))
+        s = ScenarioStart(
+            "perturbed",
+            0,
+            0,
+            p0,
+            q0,
+            perturb_step=5,
+            perturb_pos=offset,
+            perturb_quat=np.array([1.0, 0.0, 0.0, 0.0]),
+        )
         traj, _, _ = run_sim_episode(Still(), env, s, 30, env_seed=0, push=WrenchPush())
     finally:
         env.close()

@@ -60,11 +60,29 @@ def test_no_displacement_equals_plain_rollout():
 def test_displacement_bad_input():
     q0 = np.array([[1.0, 0, 0, 0]])
     with pytest.raises(ValueError, match=r"displacement.step: expected values in \[0, 4\]"):
-        rollout(_Still(), np.zeros((1, 3)), q0, dt=0.1, n_steps=5,
-                displacement=Displacement(np.array([5]), np.zeros((1, 3)), q0))
+        rollout(
+            _Still(),
+            np.zeros((1, 3)),
+            q0,
+            dt=0.1,
+            n_steps=5,
+            displacement=Displacement(np.array([5]), np.zeros((1, 3)), q0),
+        )
     with pytest.raises(ValueError, match=r"displacement\.step: expected 1 integers"):
-        rollout(_Still(), np.zeros((1, 3)), q0, dt=0.1, n_steps=5,
-                displacement=Displacement(np.array([1.5]), np.zeros((1, 3)), q0))
+        rollout(
+            _Still(),
+            np.zeros((1, 3)),
+            q0,
+            dt=0.1,
+            n_steps=5,
+            displacement=Displacement(np.array([1.5]), np.zeros((1, 3)), q0),
+        )
     with pytest.raises(ValueError, match=r"displacement.pos: expected shape \(1, 3\)"):
-        rollout(_Still(), np.zeros((1, 3)), q0, dt=0.1, n_steps=5,
-                displacement=Displacement(np.array([1]), np.zeros((2, 3)), q0))
+        rollout(
+            _Still(),
+            np.zeros((1, 3)),
+            q0,
+            dt=0.1,
+            n_steps=5,
+            displacement=Displacement(np.array([1]), np.zeros((2, 3)), q0),
+        )

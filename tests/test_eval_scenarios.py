@@ -56,8 +56,15 @@ def test_perturbed_push_has_the_documented_size_and_place(demos):
     assert s.perturb_step == round(0.3 * (demos[1].n_samples - 1)) == 12
     assert np.linalg.norm(s.perturb_pos) == pytest.approx(0.2 * ext)
     assert rotation_angle(s.perturb_quat) == pytest.approx(np.deg2rad(20.0))
-    s = scenario_start(demos, 1, "perturbed", seed=0, task="t", n_samples=101,
-                       config=ScenarioConfig(perturb_at_fraction=0.5))
+    s = scenario_start(
+        demos,
+        1,
+        "perturbed",
+        seed=0,
+        task="t",
+        n_samples=101,
+        config=ScenarioConfig(perturb_at_fraction=0.5),
+    )
     assert s.perturb_step == 50
 
 
@@ -89,10 +96,12 @@ def test_offsets_do_not_depend_on_global_random_state(demos):
 
 def test_directions_are_spread_over_the_sphere(demos):
     # 200 seeds: the mean offset direction is near zero and every octant is visited.
-    d = np.array([
-        scenario_start(demos, 0, "unmodeled", seed=s, task="t").pos0 - demos[0].pos[0]
-        for s in range(200)
-    ])
+    d = np.array(
+        [
+            scenario_start(demos, 0, "unmodeled", seed=s, task="t").pos0 - demos[0].pos[0]
+            for s in range(200)
+        ]
+    )
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     assert np.linalg.norm(d.mean(0)) < 0.2
     assert len({tuple(x) for x in (d > 0).astype(int)}) == 8
