@@ -244,7 +244,11 @@ class GatedLPVDS(BaseEstimator):
                 y = y - gamma[:, -1:] * (x @ a_bg.T)
                 g = gamma[:, :-1]
             opts = dict(
-                margin=margin, ridge=h["ridge"], time_scale=time_scale, what=f"{name} systems"
+                margin=margin,
+                ridge=h["ridge"],
+                time_scale=time_scale,
+                what=f"{name} systems",
+                step_s=self.dt_,
             )
             program.append((name, p, (g, x, y, p, opts)))
         sols = solve_linear_systems_joint(

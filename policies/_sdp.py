@@ -21,6 +21,12 @@ variables are ``A_k T`` (dimensionless) and the program is well scaled for any u
 base; ``r T`` is the margin as given by the user. :func:`solve_linear_systems_per_sample` builds
 the same program sample by sample (for the benchmark and the tests only).
 
+The models also impose, for the demos' time step ``h``, that one explicit Euler step decreases
+``V``: ``|I + h B_k|_2 <= 1 - r h / 2`` (a 6 x 6 LMI per component, convex in ``B_k``, hence
+valid for every mixture of the systems and every step up to ``h``). It only binds for fast
+rotating systems at coarse steps, so it is added lazily (solve, add the components that break
+it, solve again), which costs nothing when it does not bind.
+
 Lyapunov matrix
 ---------------
 ``P`` is learned (when asked) before the systems, from the demonstrated directions: a
@@ -58,6 +64,7 @@ __all__ = [
 ]
 
 _OK = ("optimal",)
+_MAX_STEP_ROUNDS = 4
 # Accepted with a warning: every solution is projected exactly onto the feasible set and the
 # systems are certified a posteriori, so an inaccurate optimum is still a stable model (only
 # its fit may be slightly worse). Seen with K >= 20 components on RoboTasks9.
@@ -125,6 +132,26 @@ def _certify(a_n: np.ndarray, p: np.ndarray, margin, what: str) -> float:
     return float(max(np.linalg.eigvalsh(s).max() for s in sym))
 
 
+def _step_norms(a_n: np.ndarray, p: np.ndarray, step: float) -> np.ndarray:
+    """``|L^T (I + h A_k) L^{-T}|_2`` per component (< 1: an Euler step of h decreases V)."""
+    ll = np.linalg.cholesky(p)
+    l_it = np.linalg.inv(ll).T
+    eye = np.eye(a_n.shape[1])
+    return np.array([np.linalg.norm(ll.T @ (eye + step * a) @ l_it, 2) for a in a_n])
+
+
+def _certify_step(a_n: np.ndarray, p: np.ndarray, step: float, what: str) -> float:
+    """Largest step norm (see :func:`_step_norms`); raises unless it is < 1."""
+    worst = float(_step_norms(a_n, p, step).max())
+    if not worst < 1.0:
+        raise SolverError(
+            f"{what}: the solution does not certify that an Euler step of the demos' time step "
+            f"decreases V (|I + h B_k| = {worst:.6g} >= 1)",
+            "certificate_failed",
+        )
+    return worst
+
+
 def _scales(x, y, time_scale):
     sx = float(np.sqrt(np.mean(np.sum(x * x, axis=1))))
     sx = sx if sx > 0 else 1.0
@@ -169,10 +196,11 @@ def _parametrisation(p: np.ndarray, margins: np.ndarray, k: int):
 class _SystemsBlock:
     """One block's part of the program (objective in cvxpy, numeric decoding afterwards)."""
 
-    def __init__(self, gamma, x, y, p, *, margin, ridge, time_scale, what):
+    def __init__(self, gamma, x, y, p, *, margin, ridge, time_scale, what, step_s=None):
         d = x.shape[1]
         k = gamma.shape[1]
         self.p, self.k, self.d, self.time_scale, self.what = p, k, d, time_scale, what
+        self.step = None if step_s is None else float(step_s) / time_scale
         sx, self.sy = _scales(x, y, time_scale)
         g, h, c = moments(gamma, x / sx, y * self.sy)
         self.g, self.h, self.c = g, h, c
@@ -202,8 +230,38 @@ class _SystemsBlock:
                 pieces.append(self.om[j * self.n_om : (j + 1) * self.n_om])
         theta = cp.hstack(pieces)
         self.objective = cp.sum_squares(root @ theta) + 2.0 * lin @ theta
+        if self.step is not None:
+            iu = np.triu_indices(d, 1)
+            self._skew_map = np.zeros((d * d, self.n_om))  # om -> vec(Omega), row-major
+            for i, (a, c) in enumerate(zip(*iu, strict=True)):
+                self._skew_map[a * d + c, i], self._skew_map[c * d + a, i] = 1.0, -1.0
 
-    def decode(self, status: str) -> LinearSystems:
+    def step_constraint(self, j: int):
+        """One explicit Euler step of ``h`` decreases ``V`` too, for component ``j``.
+
+        With ``M = L^T (I + h A) L^{-T} = I + h B``, ``(I + h A)^T P (I + h A) <= P`` iff
+        ``|I + h B|_2 <= 1``; imposed with half the continuous margin,
+        ``|I + h B|_2 <= 1 - r h / 2``. The norm is convex, so the decrease holds for every
+        mixture of the systems and for every step up to ``h``.
+        """
+        d, r = self.d, float(self.margins[j])
+        b = -r * np.eye(d) - self.s_vars[j]
+        if self.n_om:
+            om = self.om[j * self.n_om : (j + 1) * self.n_om]
+            b = b + cp.reshape(self._skew_map @ om, (d, d), order="C")
+        m = np.eye(d) + self.step * b
+        c = (1.0 - 0.5 * r * self.step) * np.eye(d)
+        return cp.bmat([[c, m], [m.T, c]]) >> 0  # |M|_2 <= c
+
+    def step_violations(self) -> set[int]:
+        """Components whose current solution breaks the step condition (with a tolerance
+        between the imposed bound and 1)."""
+        if self.step is None:
+            return set()
+        norms = _step_norms(self._systems()[1], self.p, self.step)
+        return {j for j, n in enumerate(norms) if n > 1.0 - 0.25 * self.margins[j] * self.step}
+
+    def _systems(self):
         k, d = self.k, self.d
         th = []
         for j in range(k):
@@ -214,8 +272,13 @@ class _SystemsBlock:
             if self.n_om:
                 th.append(self.om.value[j * self.n_om : (j + 1) * self.n_om])
         wv = (self.w0 + self.t @ np.concatenate(th)).reshape(k * d, d)
-        a_n = np.stack([wv[j * d : (j + 1) * d, :].T for j in range(k)])
+        return wv, np.stack([wv[j * d : (j + 1) * d, :].T for j in range(k)])
+
+    def decode(self, status: str) -> LinearSystems:
+        wv, a_n = self._systems()
         max_eig = _certify(a_n, self.p, self.margins, self.what)
+        if self.step is not None:
+            _certify_step(a_n, self.p, self.step, self.what)
         mse = float(np.trace(wv.T @ self.g @ wv) - 2.0 * np.sum(self.h * wv) + self.c)
         return LinearSystems(a_n / self.time_scale, status, max_eig, mse / self.sy**2)
 
@@ -231,14 +294,16 @@ def solve_linear_systems(
     time_scale: float,
     solver: str,
     what: str = "linear systems",
+    step_s: float | None = None,
 ) -> LinearSystems:
     """Fit ``A_k`` (see the module docstring) from moments; ``margin`` is ``r T`` (a float, or
-    one value per component).
+    one value per component); with ``step_s`` (s) one explicit Euler step of that length (or
+    shorter) also decreases ``V`` (:meth:`_SystemsBlock.step_constraint`).
 
     The LMIs are imposed through the exact parametrisation of :func:`_parametrisation`: one
     3 x 3 PSD variable and one skew matrix per component, so cvxpy's compile time stays small.
     """
-    block = dict(margin=margin, ridge=ridge, time_scale=time_scale, what=what)
+    block = dict(margin=margin, ridge=ridge, time_scale=time_scale, what=what, step_s=step_s)
     return solve_linear_systems_joint([(gamma, x, y, p, block)], solver=solver, what=what)[0]
 
 
@@ -251,8 +316,27 @@ def solve_linear_systems_joint(blocks, *, solver: str, what: str) -> list[Linear
     is the one it would have alone; one problem costs one compilation and one solver call.
     """
     parts = [_SystemsBlock(g, x, y, p, **opts) for g, x, y, p, opts in blocks]
-    prob = cp.Problem(cp.Minimize(sum(b.objective for b in parts)))
-    status = _solve(prob, solver, what)
+    objective = cp.Minimize(sum(b.objective for b in parts))
+    # The Euler-step conditions (blocks with a ``step_s``) are added lazily: solve, add the
+    # conditions the solution breaks, solve again. Conditions that hold at the optimum of a
+    # convex program do not change it, so the result is the optimum of the full program, and
+    # when none binds (small time steps) it costs nothing.
+    active: list[set[int]] = [set() for _ in parts]
+    for _ in range(_MAX_STEP_ROUNDS):
+        cons = [b.step_constraint(j) for b, act in zip(parts, active, strict=True) for j in act]
+        status = _solve(cp.Problem(objective, cons), solver, what)
+        grown = False
+        for b, act in zip(parts, active, strict=True):
+            new = b.step_violations() - act
+            act |= new
+            grown = grown or bool(new)
+        if not grown:
+            break
+    else:
+        for b, act in zip(parts, active, strict=True):
+            act |= set(range(b.k)) if b.step is not None else set()
+        cons = [b.step_constraint(j) for b, act in zip(parts, active, strict=True) for j in act]
+        status = _solve(cp.Problem(objective, cons), solver, what)
     return [b.decode(status) for b in parts]
 
 

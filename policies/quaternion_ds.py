@@ -35,9 +35,12 @@ class QuaternionDS(GatedLPVDS):
     ridge : float
         Relative Tikhonov weight on the ``A_k``.
     background_weight : float
-        Weight of a broad background component (the last one; 0 disables it) whose systems are
-        fixed to ``-I / (mean demo duration)``: it takes over far from the demonstrations and
-        brings far-away states back within a few demo durations.
+        Weight of an optional broad background component (the last one; 0, the default,
+        disables it) whose systems are fixed to ``-I / (mean demo duration)``: it takes over
+        everywhere beyond a few component widths from the demonstrations (the Gaussians' tails
+        fall faster than its), which gives a known but slow return. Off by default: the
+        nearest fitted systems extrapolate better (RoboTasks9 ``unmodeled`` DTW 6961 instead of
+        18704, see BENCHMARKS.md).
     smoothing_window : float
         Savitzky-Golay window in s used to estimate velocity targets (0: no smoothing).
     align_attractor : bool
@@ -87,7 +90,7 @@ class QuaternionDS(GatedLPVDS):
         stability_margin=0.1,
         orientation_lyapunov="identity",
         ridge=1e-4,
-        background_weight=0.05,
+        background_weight=0.0,
         smoothing_window=0.3,
         align_attractor=True,
         solver="CLARABEL",

@@ -80,8 +80,9 @@ def test_components_have_riemannian_means_and_tangent_covariances(demos):
 
 
 def test_model_selection_by_bic_is_reproducible(demos):
-    a = SE3LPVDS(n_components=(2, 3, 4, 5), random_state=7).fit(demos)
-    b = SE3LPVDS(n_components=(2, 3, 4, 5), random_state=7).fit(demos)
+    kw = dict(n_components=(2, 3, 4, 5), random_state=7, background_weight=0.05)
+    a = SE3LPVDS(**kw).fit(demos)
+    b = SE3LPVDS(**kw).fit(demos)
     assert sorted(a.bic_) == [2, 3, 4, 5]
     best = min(a.bic_, key=a.bic_.get)
     assert a.n_components_ == best + 1  # plus the background component

@@ -229,10 +229,15 @@ def test_decoupled_uses_each_models_own_output(fitted, demos):
         DecoupledSE3DS(position_model=QuaternionDS()).fit(demos)
 
 
-def test_n_params_counts_the_learned_degrees_of_freedom(fitted):
+def test_n_params_counts_the_learned_degrees_of_freedom(fitted, demos):
     m = fitted[SE3LPVDS]
     k = m.n_components_
-    assert m.background_
+    assert not m.background_  # the default
+    lyap = 6 if not np.array_equal(m.P_pos_, np.eye(3)) else 0
+    assert m.n_params_ == k + 6 * k + 21 * k + 2 * 9 * k + 3 + 3 + lyap
+    m = SE3LPVDS(n_components=3, background_weight=0.05).fit(demos)
+    k = m.n_components_
+    assert m.background_ and k == 4
     mixture = k + 6 * k + 21 * k
     systems = 2 * 9 * (k - 1) + 3 + 3  # the background's systems are fixed
     lyap = 6 if not np.array_equal(m.P_pos_, np.eye(3)) else 0

@@ -171,3 +171,26 @@ def test_an_inaccurate_optimum_is_used_with_a_warning_and_a_missing_one_raises()
     with pytest.raises(SolverError, match="no optimal solution") as err:
         _solve(Inaccurate(None), "CLARABEL", "toy program")
     assert err.value.status == "optimal_inaccurate"
+
+
+def test_euler_step_condition_is_added_where_it_binds(rng):
+    """With a step h the fitted systems also satisfy |L^T (I + h A) L^{-T}| < 1, i.e. one
+    explicit Euler step decreases V; a fast rotating target makes the condition bind."""
+    from policies._sdp import _step_norms
+
+    n, k = 400, 2
+    x = rng.normal(size=(n, 3))
+    rot = np.array([[0.0, -40.0, 0.0], [40.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    y = x @ (rot - 0.5 * np.eye(3)).T
+    gamma = np.full((n, k), 1.0 / k)
+    p = np.diag([1.0, 2.0, 3.0])
+    kw = dict(margin=0.1, ridge=0.0, time_scale=1.0, solver="CLARABEL")
+    free = solve_linear_systems(gamma, x, y, p, **kw)
+    assert _step_norms(free.a, p, 0.05).max() > 1.0  # an Euler step of 0.05 s would grow V
+    held = solve_linear_systems(gamma, x, y, p, step_s=0.05, **kw)
+    norms = _step_norms(held.a, p, 0.05)
+    assert norms.max() <= 1.0 - 0.5 * 0.1 * 0.05 + 1e-6
+    assert held.objective >= free.objective  # a constraint that binds costs fit
+    # a small step does not bind: the same solution as without it
+    tiny = solve_linear_systems(gamma, x, y, p, step_s=1e-4, **kw)
+    np.testing.assert_allclose(tiny.a, free.a, atol=1e-6)

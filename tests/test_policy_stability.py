@@ -69,7 +69,11 @@ def test_stability_argument_holds_for_random_certified_systems_and_any_p(demos, 
     p_quat = l @ l.T + 0.5 * np.eye(3)
     _with_random_systems(m, rng, p_quat)
     rep = check_stability(m, n_states=5000, random_state=1)
-    assert rep.passed, rep
+    # The continuous-time argument (the random systems are not drawn to also meet the fitted
+    # models' Euler-step condition, so only dV/dt is checked here).
+    for block in (rep.position, rep.orientation):
+        assert block.max_constraint_eig < 0 and block.frac_decreasing == 1.0, rep
+    assert rep.max_cover_difference <= 1e-12
     assert rep.orientation.worst_rate < 0
 
 
