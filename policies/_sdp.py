@@ -249,9 +249,16 @@ class _SystemsBlock:
         if self.n_om:
             om = self.om[j * self.n_om : (j + 1) * self.n_om]
             b = b + cp.reshape(self._skew_map @ om, (d, d), order="C")
-        m = np.eye(d) + self.step * b
-        c = (1.0 - 0.5 * r * self.step) * np.eye(d)
-        return cp.bmat([[c, m], [m.T, c]]) >> 0  # |M|_2 <= c
+        # |I + h B|_2 <= c  iff  (B + B^T) + h B^T B <= -kappa I, kappa = (1 - c^2) / h; with
+        # B + B^T = -2 r I - 2 S:  h B^T B <= 2 S + (2 r - kappa) I, i.e. (Schur complement)
+        # [[2 S + (2 r - kappa) I, sqrt(h) B^T], [sqrt(h) B, I]] >= 0. Divided by h, unlike
+        # [[c I, I + h B], [.., c I]], which is nearly singular for small h (solver accuracy).
+        h = self.step
+        c = 1.0 - 0.5 * r * h
+        kappa = (1.0 - c * c) / h
+        top = 2.0 * self.s_vars[j] + (2.0 * r - kappa) * np.eye(d)
+        off = np.sqrt(h) * b
+        return cp.bmat([[top, off.T], [off, np.eye(d)]]) >> 0
 
     def step_violations(self) -> set[int]:
         """Components whose current solution breaks the step condition (with a tolerance
