@@ -126,8 +126,12 @@ class GatedLPVDS(BaseEstimator):
         if self.random_state is not None and not isinstance(self.random_state, numbers.Integral):
             raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
         h["orientation_weight"] = 1.0
+        h["orientation_covariance_floor"] = h["covariance_floor"]
         if self._HAS_POS and self._HAS_QUAT:
             h["orientation_weight"] = _check_positive("orientation_weight", self.orientation_weight)
+            h["orientation_covariance_floor"] = _check_positive(
+                "orientation_covariance_floor", self.orientation_covariance_floor
+            )
         if self._HAS_POS:
             h["position_lyapunov"] = _check_option(
                 "position_lyapunov", self.position_lyapunov, LYAPUNOV_OPTIONS
@@ -194,6 +198,7 @@ class GatedLPVDS(BaseEstimator):
             n_components=h["n_components"],
             orientation_weight=h["orientation_weight"],
             covariance_floor=h["covariance_floor"],
+            orientation_covariance_floor=h["orientation_covariance_floor"],
             random_state=h["random_state"],
             max_samples=MAX_CLUSTER_SAMPLES,
             background_weight=h["background_weight"],

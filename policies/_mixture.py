@@ -156,6 +156,7 @@ def fit_mixture(
     max_samples: int,
     background_weight: float = 0.0,
     background_scale: float = 3.0,
+    orientation_covariance_floor: float | None = None,
 ) -> tuple[Mixture, dict]:
     """Fit the gating mixture (see the module docstring).
 
@@ -168,6 +169,10 @@ def fit_mixture(
     q_att : ndarray, shape (4,) or None
         Orientation attractor (needed with ``quat``).
 
+    orientation_covariance_floor : float, optional
+        Floor of the orientation block's standard deviations (as a fraction of its RMS
+        spread) in the component covariances, when it differs from ``covariance_floor``
+        (the clustering itself uses ``covariance_floor``).
     background_weight : float
         When positive, a last component is appended: centred on the data (mean position,
         Frechet mean orientation), with the data's covariance (block-diagonal: position and
@@ -222,7 +227,10 @@ def fit_mixture(
         if best is None or bic < best[0]:
             best = (bic, gmm, c)
     labels = best[1].predict(feats)
-    floor = np.concatenate([np.full(3, (covariance_floor * s) ** 2) for s in spreads])
+    floors = [covariance_floor] * len(spreads)
+    if quat is not None and orientation_covariance_floor is not None:
+        floors[-1] = orientation_covariance_floor  # the orientation block comes last
+    floor = np.concatenate([np.full(3, (f * s) ** 2) for f, s in zip(floors, spreads, strict=True)])
     if quat is not None:
         q_hemi = np.where((quat @ q_att < 0.0)[:, None], -quat, quat)
     w, mp, mq, cov = [], [], [], []

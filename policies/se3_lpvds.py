@@ -29,7 +29,14 @@ class SE3LPVDS(GatedLPVDS):
         Weight of the orientation block against the position block in the clustering features
         (each block first divided by its RMS spread, so 1 weighs them equally).
     covariance_floor : float
-        Smallest component standard deviation, as a fraction of each block's RMS spread.
+        Smallest component standard deviation, as a fraction of each block's RMS spread
+        (the position block's, and the clustering's).
+    orientation_covariance_floor : float
+        The same for the orientation block of the gating covariances. Larger than the
+        position's by default: the gates then tolerate an orientation that lags its demos
+        (which the orientation system must do wherever the demos first turn away from
+        ``q*``), instead of handing the position to components that never saw that pose
+        (measured: sim BoxOpening DTW 7.4 m -> 2.2 m, RoboTasks9 1575 -> 1565, BENCHMARKS.md).
     stability_margin : float
         Guaranteed exponential rate ``r`` of ``V``, in units of 1 / (mean demo duration).
     position_lyapunov : {"learned", "identity"}
@@ -94,6 +101,7 @@ class SE3LPVDS(GatedLPVDS):
         *,
         orientation_weight=1.0,
         covariance_floor=0.1,
+        orientation_covariance_floor=0.5,
         stability_margin=0.1,
         position_lyapunov="learned",
         orientation_lyapunov="identity",
@@ -107,6 +115,7 @@ class SE3LPVDS(GatedLPVDS):
         self.n_components = n_components
         self.orientation_weight = orientation_weight
         self.covariance_floor = covariance_floor
+        self.orientation_covariance_floor = orientation_covariance_floor
         self.stability_margin = stability_margin
         self.position_lyapunov = position_lyapunov
         self.orientation_lyapunov = orientation_lyapunov

@@ -49,6 +49,29 @@ def test_gamma_is_the_same_on_both_covers_including_far_orientations(fitted, rng
         np.testing.assert_allclose(g, gamma_reference(fitted, pos, quat), atol=1e-7)
 
 
+def test_the_orientation_block_can_have_its_own_floor(demos):
+    """The floor added to the covariances is per block; the clustering does not change."""
+    pos = np.concatenate([d.pos for d in demos])
+    quat = np.concatenate([d.quat for d in demos])
+    q_att = demos[0].quat[-1]
+    kw = dict(n_components=3, orientation_weight=1.0, covariance_floor=0.1, random_state=0,
+              max_samples=1000)  # fmt: skip
+    same, info_same = fit_mixture(pos, quat, q_att, **kw)
+    wide, info_wide = fit_mixture(pos, quat, q_att, orientation_covariance_floor=0.5, **kw)
+    np.testing.assert_array_equal(info_same["labels"], info_wide["labels"])
+    np.testing.assert_allclose(info_wide["floor"][:3], info_same["floor"][:3])
+    np.testing.assert_allclose(info_wide["floor"][3:], 25.0 * info_same["floor"][3:])
+    np.testing.assert_allclose(
+        wide.covariances - same.covariances,
+        np.broadcast_to(np.diag(info_wide["floor"] - info_same["floor"]), same.covariances.shape),
+        atol=1e-12,
+    )
+    # SE3LPVDS uses it (default 0.5); LPVDS and QuaternionDS have one block and no such knob.
+    assert SE3LPVDS().orientation_covariance_floor == 0.5
+    assert "orientation_covariance_floor" not in LPVDS().get_params()
+    assert "orientation_covariance_floor" not in QuaternionDS().get_params()
+
+
 def test_components_have_riemannian_means_and_tangent_covariances(demos):
     pos = np.concatenate([d.pos for d in demos])
     quat = np.concatenate([d.quat for d in demos])

@@ -111,6 +111,7 @@ def test_a_single_two_sample_demo_fails_clearly():
         ({"smoothing_window": -0.1}, "smoothing_window"),
         ({"background_weight": 1.0}, r"background_weight: expected a number in \[0, 1\)"),
         ({"orientation_weight": 0}, "orientation_weight"),
+        ({"orientation_covariance_floor": 0.0}, "orientation_covariance_floor"),
         ({"random_state": 1.5}, "random_state"),
         ({"align_attractor": "yes"}, "align_attractor: expected a bool"),
     ],
