@@ -166,16 +166,6 @@ class BookShelvingEnv(TwistPandaEnv):
         self._book_id = self.model.body("book").id
 
     # ------------------------------------------------------------------ episode
-    def _sample_initial_eef_pose(self, rng):
-        pos = np.asarray(self.nominal_eef_pos) + rng.uniform(
-            -self.start_pos_halfwidth_m, self.start_pos_halfwidth_m, size=3
-        )
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        angle = rng.uniform(0.0, self.start_rot_max_rad)
-        quat = quat_multiply(quat_from_rotvec(axis * angle), np.asarray(self.nominal_eef_quat))
-        return pos, quat
-
     def _reset_task(self) -> None:
         pass  # the framework puts the book in the gripper; the shelf is fixed
 

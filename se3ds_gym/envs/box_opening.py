@@ -123,16 +123,6 @@ class BoxOpeningEnv(TwistPandaEnv):
         self._edge_site = m.site("box_lid_edge").id
 
     # ------------------------------------------------------------------ episode
-    def _sample_initial_eef_pose(self, rng):
-        pos = np.asarray(self.nominal_eef_pos) + rng.uniform(
-            -self.start_pos_halfwidth_m, self.start_pos_halfwidth_m, size=3
-        )
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        angle = rng.uniform(0.0, self.start_rot_max_rad)
-        quat = quat_multiply(quat_from_rotvec(axis * angle), np.asarray(self.nominal_eef_quat))
-        return pos, quat
-
     def _reset_task(self) -> None:
         self.data.qpos[self._lid_qadr] = 0.0
         self.data.qvel[self._lid_dadr] = 0.0

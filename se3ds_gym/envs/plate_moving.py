@@ -179,16 +179,6 @@ class PlateMovingEnv(TwistPandaEnv):
         self._released = False
 
     # ------------------------------------------------------------------ episode
-    def _sample_initial_eef_pose(self, rng):
-        pos = np.asarray(self.nominal_eef_pos) + rng.uniform(
-            -self.start_pos_halfwidth_m, self.start_pos_halfwidth_m, size=3
-        )
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        angle = rng.uniform(0.0, self.start_rot_max_rad)
-        quat = quat_multiply(quat_from_rotvec(axis * angle), np.asarray(self.nominal_eef_quat))
-        return pos, quat
-
     def _reset_task(self) -> None:
         self._released = False  # the framework has put the plate in the gripper again
 

@@ -155,16 +155,6 @@ class PouringEnv(TwistPandaEnv):
         self._particle_ids = np.array([m.body(f"particle{i}").id for i in range(_N_PARTICLES)])
 
     # ------------------------------------------------------------------ episode
-    def _sample_initial_eef_pose(self, rng):
-        pos = np.asarray(self.nominal_eef_pos) + rng.uniform(
-            -self.start_pos_halfwidth_m, self.start_pos_halfwidth_m, size=3
-        )
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        angle = rng.uniform(0.0, self.start_rot_max_rad)
-        quat = quat_multiply(quat_from_rotvec(axis * angle), np.asarray(self.nominal_eef_quat))
-        return pos, quat
-
     def _reset_task(self) -> None:
         # The framework has put the mug in the gripper; fill it layer by layer.
         cup_pos, cup_quat = self.body_pose(self._cup_id)

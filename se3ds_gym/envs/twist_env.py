@@ -21,7 +21,7 @@ from robosuite.controllers import load_composite_controller_config
 from se3ds_gym.envs._ik import ArmIK
 from se3ds_gym.envs._scene import SceneEnv
 from se3ds_gym.envs.reference import ReferenceTracker
-from se3ds_gym.quaternion import matrix_from_quat, quat_multiply
+from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply
 from se3ds_gym.s3 import s3_interpolate
 from se3ds_gym.validation import check_array, check_quat_wxyz
 
@@ -124,7 +124,8 @@ class TwistPandaEnv(gym.Env):
     ``_task_observation_space() -> dict[str, Box]`` and ``_task_observation() -> dict``
         Task entries of the observation (float64).
     ``_sample_initial_eef_pose(rng) -> (pos (3,), quat wxyz (4,))``
-        The default initial-pose distribution (draw only from ``rng``).
+        The default initial-pose distribution (draw only from ``rng``); the base class draws
+        around the nominal pose within ``start_pos_halfwidth_m`` / ``start_rot_max_rad``.
     ``_setup_task()``
         Look up ids once the MuJoCo model exists.
     ``_reset_task()``
@@ -164,6 +165,9 @@ class TwistPandaEnv(gym.Env):
     #: Nominal initial pose (m, wxyz); IK starts from the posture found for it.
     nominal_eef_pos: ClassVar[tuple[float, float, float]] = (-0.1, 0.0, 1.0)
     nominal_eef_quat: ClassVar[tuple[float, float, float, float]] = (0.0, 1.0, 0.0, 0.0)
+    #: Default initial-pose distribution (see ``_sample_initial_eef_pose``).
+    start_pos_halfwidth_m: ClassVar[float] = 0.03
+    start_rot_max_rad: ClassVar[float] = 0.15
     #: Body welded to the gripper at reset (None: nothing held) and its pose in the grip-site
     #: frame (m, wxyz).
     held_body: ClassVar[str | None] = None
@@ -590,7 +594,18 @@ class TwistPandaEnv(gym.Env):
         raise NotImplementedError
 
     def _sample_initial_eef_pose(self, rng: np.random.Generator):
-        raise NotImplementedError
+        """The default initial-pose distribution: ``nominal_eef_pos`` plus a uniform offset in
+        a cube of half-width ``start_pos_halfwidth_m``, and ``nominal_eef_quat`` rotated by a
+        world-frame rotation vector with a uniformly random axis and an angle uniform in
+        ``[0, start_rot_max_rad]``. Draws only from ``rng``."""
+        pos = np.asarray(self.nominal_eef_pos) + rng.uniform(
+            -self.start_pos_halfwidth_m, self.start_pos_halfwidth_m, size=3
+        )
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = rng.uniform(0.0, self.start_rot_max_rad)
+        quat = quat_multiply(quat_from_rotvec(axis * angle), np.asarray(self.nominal_eef_quat))
+        return pos, quat
 
     def _setup_task(self) -> None:
         raise NotImplementedError
