@@ -9,28 +9,28 @@ is fitted on the blocks the model has, and the same ``gamma_k`` gates each syste
 
 Fitting (``fit``):
 
-1. Velocity targets. Each demonstration is smoothed (Savitzky-Golay, cubic, a window of
-   ``smoothing_window`` s, positions per axis and orientations in a tangent space, see
-   :func:`se3ds_gym.smooth_savgol`) and differentiated forward (the last sample of a demo gets
-   zero velocity: demonstrations end at rest). Smoothing matters for orientation: RoboTasks9
-   orientations are held for several samples and then jump, so raw finite differences are
-   mostly noise.
-2. Attractor: the mean of the (smoothed) end positions and the Frechet mean of the end
-   orientations. With ``align_attractor`` every demo is brought to end exactly there by a
-   correction that grows linearly from zero at its first sample
-   (:func:`se3ds_gym.align_attractors` with ``ramp=True``). Without it, demos that end at rest
-   a little away from the mean orientation (up to 0.1 rad in RoboTasks9) teach the systems
-   near the attractor to stand still, and the approach to ``q*`` slows to the margin rate.
+1. Preparation: :func:`se3ds_gym.prepare_demos` with the estimator's ``smoothing_window`` and
+   ``align_attractor``, nothing else. It smooths each demonstration (Savitzky-Golay), brings
+   the demos to end at their common attractor ``(p*, q*)`` (mean end position, Frechet mean
+   end orientation) with a correction ramped from zero at the first sample, and gives the
+   forward-difference velocity targets (zero at each demo's last sample: demos end at rest).
+   Smoothing matters for orientation: RoboTasks9 orientations are held for several samples and
+   then jump, so raw finite differences are mostly noise. Without alignment, demos that end
+   at rest a little away from the mean orientation teach the systems near the attractor to
+   stand still, and the approach to ``q*`` slows to the margin rate.
+2. The orientation targets: forward differences of the chart coordinates
+   (:func:`policies._chart.chart_velocity`) of the prepared demos.
 3. The mixture, with K chosen by BIC (``policies._mixture``).
 4. ``P`` (learned or the identity, per block) and the systems ``A_k`` (``policies._sdp``), with the
    margin ``A_k^T P + P A_k <= -2 r P``, ``r = stability_margin / T`` (``T`` the mean demo
    duration).
+
+Saving and loading: :mod:`policies._persistence`.
 """
 
 from __future__ import annotations
 
 import numbers
-from pathlib import Path
 
 import cvxpy as cp
 import numpy as np
@@ -38,13 +38,13 @@ from sklearn.base import BaseEstimator
 
 from policies import _kernels
 from policies._chart import chart, chart_velocity
-from policies._mixture import Mixture, candidate_components, fit_mixture
+from policies._mixture import candidate_components, fit_mixture
+from policies._persistence import ModelFileMixin
 from policies._sdp import learn_lyapunov, solve_linear_systems_joint
-from se3ds_gym.errors import ModelFileError, NotFittedError
-from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
-from se3ds_gym.preprocessing import align_attractors, smooth_savgol
+from se3ds_gym.errors import NotFittedError
+from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
-from se3ds_gym.s3 import s3_frechet_mean, s3_tangent_basis
+from se3ds_gym.s3 import s3_tangent_basis
 from se3ds_gym.validation import QUAT_NORM_TOL, check_demos, check_pose_batch
 
 __all__ = ["GatedLPVDS"]
@@ -55,7 +55,6 @@ MAX_CONDITION = 100.0
 #: Subsample sizes that keep the clustering and the P program independent of N.
 MAX_CLUSTER_SAMPLES = 1000
 MAX_LYAPUNOV_SAMPLES = 500
-FILE_VERSION = 1
 #: Rate (in 1 / mean demo duration) of the background component's fixed systems
 #: ``A = -rate I``: far-away states return within a few demo durations.
 BACKGROUND_MARGIN = 1.0
@@ -83,20 +82,7 @@ def _check_solver(solver):
     return solver.upper()
 
 
-def _smoothed(demo, window_s):
-    if window_s == 0:
-        return demo
-    dt = float(np.median(demo.dt))
-    w = round(window_s / dt)
-    w = min(w, demo.n_samples if demo.n_samples % 2 else demo.n_samples - 1)
-    if w % 2 == 0:
-        w -= 1
-    if w <= 3:
-        return demo
-    return smooth_savgol(demo, window_length=w, polyorder=3)
-
-
-class GatedLPVDS(BaseEstimator):
+class GatedLPVDS(ModelFileMixin, BaseEstimator):
     """Base class; use :class:`policies.LPVDS`, :class:`policies.QuaternionDS` or
     :class:`policies.SE3LPVDS`."""
 
@@ -111,18 +97,14 @@ class GatedLPVDS(BaseEstimator):
             "covariance_floor": _check_positive("covariance_floor", self.covariance_floor),
             "stability_margin": _check_positive("stability_margin", self.stability_margin),
             "ridge": _check_positive("ridge", self.ridge, allow_zero=True),
-            "smoothing_window": _check_positive(
-                "smoothing_window", self.smoothing_window, allow_zero=True
-            ),
+            "smoothing_window": check_smoothing_window(self.smoothing_window),
             "solver": _check_solver(self.solver),
             "background_weight": _check_positive(
                 "background_weight", self.background_weight, allow_zero=True
             ),
             "random_state": self.random_state,
-            "align_attractor": self.align_attractor,
+            "align_attractor": check_align_attractor(self.align_attractor),
         }
-        if not isinstance(self.align_attractor, (bool, np.bool_)):
-            raise ValueError(f"align_attractor: expected a bool, got {self.align_attractor!r}")
         if self.random_state is not None and not isinstance(self.random_state, numbers.Integral):
             raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
         h["orientation_weight"] = 1.0
@@ -149,8 +131,11 @@ class GatedLPVDS(BaseEstimator):
         Parameters
         ----------
         demos : sequence of se3ds_gym.Demonstration
-            One or more demonstrations in one position unit and one frame. Their twists, if
-            any, are not used (velocities are estimated from the smoothed poses).
+            One or more demonstrations in one position unit and one frame, prepared by
+            :func:`se3ds_gym.prepare_demos` with ``smoothing_window`` and ``align_attractor``
+            (pass them unsmoothed: ``fit`` smooths them itself unless ``smoothing_window=0``).
+            Their twists, if any, are not used (velocities are estimated from the prepared
+            poses).
         y : None
             Ignored (scikit-learn convention).
 
@@ -169,22 +154,12 @@ class GatedLPVDS(BaseEstimator):
         """
         demos = check_demos(demos)
         h = self._hyper()
-        sm = [_smoothed(d, h["smoothing_window"]) for d in demos]
-        if h["align_attractor"]:
-            sm = align_attractors(sm, ramp=True)
-        pos = np.concatenate([d.pos for d in sm])
-        lin_t = []
-        for d in sm:
-            v = np.zeros((d.n_samples, 3))
-            v[:-1] = np.diff(d.pos, axis=0) / d.dt[:, None]
-            lin_t.append(v)
-        lin_t = np.concatenate(lin_t)
-        ends = np.stack([d.quat[-1] for d in sm])
-        ends = np.where((ends @ ends[0] < 0.0)[:, None], -ends, ends)
-        q_att = s3_frechet_mean(ends).mean
-        p_att = np.mean([d.pos[-1] for d in sm], axis=0)
-        quat = np.concatenate([d.quat for d in sm])
-        time_scale = float(np.mean([d.duration for d in sm]))
+        prep = prepare_demos(
+            demos, smoothing_window=h["smoothing_window"], align_attractor=h["align_attractor"]
+        )
+        pos, quat, lin_t = prep.pos, prep.quat, prep.lin_vel
+        p_att, q_att = prep.attractor_pos, prep.attractor_quat
+        time_scale = prep.time_scale
         margin = h["stability_margin"]
         if h["background_weight"] >= 1.0:
             raise ValueError(
@@ -212,14 +187,11 @@ class GatedLPVDS(BaseEstimator):
         self.n_components_ = k
         self.bic_ = dict(zip(info["candidates"], info["bic"], strict=True))
         self.time_scale_ = time_scale
-        self.dt_ = float(np.median(np.concatenate([d.dt for d in demos])))
-        self.pos_unit_ = demos[0].pos_unit
-        self.frame_ = demos[0].frame
+        self.dt_ = prep.dt
+        self.pos_unit_ = prep.pos_unit
+        self.frame_ = prep.frame
         self.pos_bounds_ = np.stack([pos.min(axis=0), pos.max(axis=0)])
-        self.A_pos_ = np.zeros((k, 3, 3))
-        self.A_quat_ = np.zeros((k, 3, 3))
-        self.P_pos_ = np.eye(3)
-        self.P_quat_ = np.eye(3)
+        self._init_systems(k)
         self._build_kernel()
         gamma = self._gamma_raw(pos, quat)
         status = {}
@@ -228,7 +200,7 @@ class GatedLPVDS(BaseEstimator):
         if self._HAS_POS:
             blocks.append(("position", pos - p_att, lin_t))
         if self._HAS_QUAT:
-            xd = np.concatenate([chart_velocity(q_att, d.quat, d.t) for d in sm])
+            xd = np.concatenate([chart_velocity(q_att, d.quat, d.t) for d in prep.demos])
             blocks.append(("orientation", chart(q_att, quat), xd))
         program = []
         for name, x, y in blocks:
@@ -367,136 +339,3 @@ class GatedLPVDS(BaseEstimator):
         p, q, single = self._states(pos, quat)
         g = self._gamma_raw(p, q)
         return g[0] if single else g
-
-    # ------------------------------------------------------------------ persistence
-    def _arrays(self) -> dict[str, np.ndarray]:
-        m = self.mixture_
-        out = {
-            "weights": m.weights,
-            "covariances": m.covariances,
-            "attractor_pos": self.attractor_pos_,
-            "attractor_quat": self.attractor_quat_,
-            "pos_bounds": self.pos_bounds_,
-        }
-        if self._HAS_POS:
-            out.update(means_pos=m.means_pos, A_pos=self.A_pos_, P_pos=self.P_pos_)
-        if self._HAS_QUAT:
-            out.update(means_quat=m.means_quat, A_quat=self.A_quat_, P_quat=self.P_quat_)
-        return out
-
-    def _meta(self) -> dict:
-        return {
-            "params": {
-                k: (list(v) if isinstance(v, range | tuple) else v)
-                for k, v in self.get_params().items()
-            },
-            "n_components": int(self.n_components_),
-            "background": bool(self.background_),
-            "n_params": int(self.n_params_),
-            "time_scale": float(self.time_scale_),
-            "dt": float(self.dt_),
-            "pos_unit": self.pos_unit_,
-            "frame": self.frame_,
-            "solver_status": dict(self.solver_status_),
-            "bic": {str(k): v for k, v in self.bic_.items()},
-            "training_mse": dict(self.training_mse_),
-        }
-
-    def save(self, path) -> Path:
-        """Write the fitted model to a versioned, code-free ``.npz`` model file.
-
-        The file has the layout of :mod:`se3ds_gym.model_file` (kind = the class name, version
-        1). Arrays: ``weights`` (K,), ``covariances`` (K, D, D), ``attractor_pos`` (3,),
-        ``attractor_quat`` (4,), ``pos_bounds`` (2, 3), and per modelled block ``means_pos``
-        (K, 3), ``A_pos`` (K, 3, 3), ``P_pos`` (3, 3) / ``means_quat`` (K, 4), ``A_quat``
-        (K, 3, 3), ``P_quat`` (3, 3). Header meta: the hyperparameters, K, whether the last
-        component is the background, ``n_params``, the time scale and step, the unit and frame,
-        the solver statuses, the BIC values and the training errors.
-
-        Parameters
-        ----------
-        path : str or Path
-            Destination; ``.npz`` is appended when missing.
-
-        Returns
-        -------
-        Path
-            The file written.
-        """
-        self._check_fitted()
-        return save_model_file(
-            path,
-            kind=type(self).__name__,
-            version=FILE_VERSION,
-            arrays=self._arrays(),
-            meta=self._meta(),
-        )
-
-    @classmethod
-    def load(cls, path):
-        """Read a model written by :meth:`save` (predictions are identical).
-
-        Raises
-        ------
-        FileNotFoundError
-            No such file.
-        se3ds_gym.ModelFileError
-            Not a model file, another model kind, an unsupported version, or arrays of the wrong
-            shape.
-        """
-        arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
-        return cls._from_arrays(arrays, meta, path)
-
-    @classmethod
-    def _from_arrays(cls, arrays: dict, meta: dict, path):
-        try:
-            k = int(meta["n_components"])
-            params = dict(meta["params"])
-            d = 3 * (cls._HAS_POS + cls._HAS_QUAT)
-            expected = {
-                "weights": (k,),
-                "covariances": (k, d, d),
-                "attractor_pos": (3,),
-                "attractor_quat": (4,),
-                "pos_bounds": (2, 3),
-            }
-            if cls._HAS_POS:
-                expected.update(means_pos=(k, 3), A_pos=(k, 3, 3), P_pos=(3, 3))
-            if cls._HAS_QUAT:
-                expected.update(means_quat=(k, 4), A_quat=(k, 3, 3), P_quat=(3, 3))
-            check_model_arrays(path, arrays, expected)
-            model = cls(**params)
-            weights = arrays["weights"].astype(np.float64)
-            if not np.isclose(np.sum(weights), 1.0) or np.any(weights <= 0):
-                raise ModelFileError(f"{path}: mixture weights must be positive and sum to one")
-            model.mixture_ = Mixture(
-                weights=weights,
-                means_pos=arrays["means_pos"] if cls._HAS_POS else np.zeros((k, 0)),
-                means_quat=arrays["means_quat"] if cls._HAS_QUAT else np.zeros((k, 0)),
-                covariances=arrays["covariances"].astype(np.float64),
-            )
-            model.attractor_pos_ = arrays["attractor_pos"].astype(np.float64)
-            model.attractor_quat_ = arrays["attractor_quat"].astype(np.float64)
-            model.pos_bounds_ = arrays["pos_bounds"].astype(np.float64)
-            model.A_pos_ = arrays["A_pos"] if cls._HAS_POS else np.zeros((k, 3, 3))
-            model.P_pos_ = arrays["P_pos"] if cls._HAS_POS else np.eye(3)
-            model.A_quat_ = arrays["A_quat"] if cls._HAS_QUAT else np.zeros((k, 3, 3))
-            model.P_quat_ = arrays["P_quat"] if cls._HAS_QUAT else np.eye(3)
-            model.n_components_ = k
-            model.background_ = bool(meta["background"])
-            model.n_params_ = int(meta["n_params"])
-            model.time_scale_ = float(meta["time_scale"])
-            model.dt_ = float(meta["dt"])
-            model.pos_unit_ = str(meta["pos_unit"])
-            model.frame_ = str(meta["frame"])
-            model.solver_status_ = dict(meta["solver_status"])
-            model.bic_ = {int(a): float(b) for a, b in meta["bic"].items()}
-            model.training_mse_ = dict(meta["training_mse"])
-            model._build_kernel()
-        except ModelFileError:
-            raise
-        except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
-            raise ModelFileError(
-                f"{path}: inconsistent {cls.__name__} model file ({exc})"
-            ) from None
-        return model

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.base import BaseEstimator, clone
 
-from policies._base import FILE_VERSION
+from policies._persistence import FILE_VERSION
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
 from se3ds_gym.errors import ModelFileError, NotFittedError

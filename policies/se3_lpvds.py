@@ -53,10 +53,12 @@ class SE3LPVDS(GatedLPVDS):
         nearest fitted systems extrapolate better (RoboTasks9 ``unmodeled`` DTW 6961 instead of
         18704, see BENCHMARKS.md).
     smoothing_window : float
-        Savitzky-Golay window in s used to estimate velocity targets (0: no smoothing).
+        Savitzky-Golay window in s applied to the demos before the velocity targets are
+        estimated (0: no smoothing); passed to :func:`se3ds_gym.prepare_demos`.
     align_attractor : bool
         Bring every demo to end exactly at the common attractor before fitting (a correction
-        ramped linearly from zero at its first sample, see ``se3ds_gym.align_attractors``).
+        ramped linearly from zero at its first sample); passed to
+        :func:`se3ds_gym.prepare_demos`.
     solver : str
         cvxpy solver name.
     random_state : int or None

@@ -29,8 +29,10 @@ from se3ds_gym.metrics import (
     quat_error_dtw,
     time_to_converge,
 )
+from se3ds_gym.preparation import PreparedDemos, prepare_demos
 from se3ds_gym.preprocessing import (
     align_attractors,
+    demo_attractor,
     finite_difference_twist,
     resample,
     smooth_savgol,
@@ -82,6 +84,7 @@ __all__ = [
     "ModelFileError",
     "NotFittedError",
     "PosePolicy",
+    "PreparedDemos",
     "Rollout",
     "SE3DSError",
     "SolverError",
@@ -89,6 +92,7 @@ __all__ = [
     "align_attractors",
     "angular_velocity_body",
     "angular_velocity_world",
+    "demo_attractor",
     "dtw_distance",
     "dtw_path",
     "final_pos_error",
@@ -99,6 +103,7 @@ __all__ = [
     "load_demos_hdf5",
     "load_robotasks9",
     "matrix_from_quat",
+    "prepare_demos",
     "quat_angle_error",
     "quat_canonical",
     "quat_conjugate",

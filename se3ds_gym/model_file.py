@@ -16,14 +16,22 @@ from __future__ import annotations
 
 import json
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from se3ds_gym.errors import ModelFileError
 
-__all__ = ["MODEL_FORMAT", "check_model_arrays", "load_model_file", "save_model_file"]
+__all__ = [
+    "MODEL_FORMAT",
+    "ArraySpec",
+    "check_model_arrays",
+    "expected_shapes",
+    "load_model_file",
+    "save_model_file",
+]
 
 MODEL_FORMAT = "se3ds-gym-model"
 
@@ -137,3 +145,26 @@ def check_model_arrays(path, arrays: Mapping[str, np.ndarray], expected: Mapping
             )
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ModelFileError(f"{path}: array {name!r} contains non-finite values")
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """One array of a model's file layout: the row of a model's declarative state table.
+
+    Attributes
+    ----------
+    name : str
+        Array name in the file.
+    shape : tuple of (int or str or None)
+        An int is a fixed size, a str names a model dimension (e.g. ``"k"``, resolved by
+        :func:`expected_shapes`), None matches any size.
+    """
+
+    name: str
+    shape: tuple[int | str | None, ...]
+
+
+def expected_shapes(specs: Iterable[ArraySpec], dims: Mapping[str, int]) -> dict[str, tuple]:
+    """The ``expected`` table of :func:`check_model_arrays` for ``specs``, with each named
+    dimension replaced by ``dims[name]``."""
+    return {s.name: tuple(dims[e] if isinstance(e, str) else e for e in s.shape) for s in specs}

@@ -1,11 +1,15 @@
-"""Explicit, composable preprocessing steps for demonstrations.
+"""Composable preprocessing steps for demonstrations.
 
-Nothing here runs implicitly inside a policy's ``fit``: each step takes demonstrations and
-returns new ones, so a pipeline is visible in the calling code, e.g.::
+Each step takes demonstrations and returns new ones, so a pipeline is visible in the calling
+code, e.g.::
 
     demos = [smooth_savgol(d) for d in demos]
     demos = align_attractors([trim_stationary(d) for d in demos])
     demos = [with_velocities(d) for d in demos]
+
+The estimators' ``fit`` runs exactly one of these pipelines, :func:`se3ds_gym.prepare_demos`
+(smoothing and alignment as the estimator's hyperparameters say), and nothing else.
+:func:`demo_attractor` is the one definition of a task's goal pose.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from se3ds_gym.validation import check_demos
 
 __all__ = [
     "align_attractors",
+    "demo_attractor",
     "finite_difference_twist",
     "resample",
     "smooth_savgol",
@@ -154,13 +159,39 @@ def resample(demo: Demonstration, n_samples: int | None = None, dt: float | None
     return demo.replace(t=t_new, pos=pos, quat=quat, twist=None)
 
 
+def demo_attractor(demos: Sequence[Demonstration]) -> tuple[np.ndarray, np.ndarray]:
+    """The demonstrations' common goal pose: mean end position, Frechet mean end orientation.
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration
+        One or more demonstrations (not re-validated).
+
+    Returns
+    -------
+    pos_att : ndarray, shape (3,)
+        Mean of the end positions, in the demos' unit and frame.
+    quat_att : ndarray, shape (4,)
+        wxyz: the Frechet mean (:func:`se3ds_gym.s3_frechet_mean`) of the end orientations
+        after putting them on the hemisphere of the first demo's end orientation.
+    """
+    ends_q = _end_quats(demos)
+    return np.mean([d.pos[-1] for d in demos], axis=0), s3_frechet_mean(ends_q).mean
+
+
+def _end_quats(demos) -> np.ndarray:
+    """End orientations (D, 4) wxyz, each on the hemisphere of the first one."""
+    ends_q = np.stack([d.quat[-1] for d in demos])
+    return np.where((ends_q @ ends_q[0] < 0)[:, None], -ends_q, ends_q)
+
+
 def align_attractors(demos: Sequence[Demonstration], *, ramp: bool = False) -> list[Demonstration]:
     """Make all demonstrations end at one common pose.
 
-    The common end position is the mean of the end positions; the common end orientation is
-    the Frechet mean of the end orientations (after putting them on the hemisphere of the
-    first). Each demo is translated by ``p_att - p_end`` and its orientations are rotated in the
-    world frame by ``r = q_att * conj(q_end)`` (``q <- r * q``).
+    The common end pose is :func:`demo_attractor` (mean end position, Frechet mean end
+    orientation on the hemisphere of the first demo's end orientation). Each demo is
+    translated by ``p_att - p_end`` and its orientations are rotated in the world frame by
+    ``r = q_att * conj(q_end)`` (``q <- r * q``).
 
     With ``ramp=True`` the correction grows linearly in time from zero at the first sample to
     the full correction at the last (translation ``s(t) (p_att - p_end)``, rotation
@@ -170,10 +201,8 @@ def align_attractors(demos: Sequence[Demonstration], *, ramp: bool = False) -> l
     hemisphere ends at ``-q_att``, the same rotation). ``twist`` is dropped (recompute it).
     """
     demos = check_demos(demos)
-    ends_q = np.stack([d.quat[-1] for d in demos])
-    ends_q = np.where((ends_q @ ends_q[0] < 0)[:, None], -ends_q, ends_q)
-    q_att = s3_frechet_mean(ends_q).mean
-    p_att = np.mean([d.pos[-1] for d in demos], axis=0)
+    ends_q = _end_quats(demos)
+    p_att, q_att = demo_attractor(demos)
     out = []
     for d, q_end in zip(demos, ends_q, strict=True):
         r = quat_multiply(q_att, quat_conjugate(q_end))
