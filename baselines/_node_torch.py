@@ -13,6 +13,7 @@ times. One solver call then serves a whole batch of windows.
 from __future__ import annotations
 
 import copy
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ __all__ = [
     "ACTIVATIONS",
     "ADAPTIVE_METHODS",
     "FIXED_GRID_METHODS",
+    "LOG_INTERVAL_S",
     "SELECT_RULES",
     "TrainResult",
     "VectorField",
@@ -41,6 +43,51 @@ ACTIVATIONS = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "softplus": nn.S
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_GRID_METHODS = ("euler", "midpoint", "rk4")
 SELECT_RULES = ("demos", "windows")
+#: Least time in s between two progress lines when stderr is not a terminal (a log file).
+LOG_INTERVAL_S = 10.0
+
+
+class _Progress:
+    """Training progress on stderr: a tqdm bar on a terminal; elsewhere (a log file, a pipe) a
+    plain line at most every :data:`LOG_INTERVAL_S` s and one at the end, never carriage
+    returns."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.stream = sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        tty = bool(isatty()) if callable(isatty) else False
+        self.enabled = enabled
+        self.total = total
+        self.done = 0
+        self.postfix = ""
+        self.bar = None
+        if enabled and tty:
+            self.bar = tqdm(total=total, desc="NODE fit", leave=False, file=self.stream)
+        self.t0 = self.last = time.perf_counter()
+
+    def set_postfix(self, **values: str) -> None:
+        self.postfix = ", ".join(f"{k}={v}" for k, v in values.items())
+        if self.bar is not None:
+            self.bar.set_postfix(**values)
+
+    def update(self) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update(1)
+        elif self.enabled and time.perf_counter() - self.last >= LOG_INTERVAL_S:
+            self._line()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif self.enabled:
+            self._line()
+
+    def _line(self) -> None:
+        self.last = time.perf_counter()
+        text = f"NODE fit: {self.done}/{self.total} iterations, {self.last - self.t0:.1f} s"
+        self.stream.write(text + (f", {self.postfix}" if self.postfix else "") + "\n")
+        self.stream.flush()
 
 
 class VectorField(nn.Module):
@@ -277,7 +324,7 @@ def train_vector_field(
     t_start = time.perf_counter()
     stopped_by_time = False
     done = 0
-    bar = tqdm(total=n_iter, desc="NODE fit", disable=not progress, leave=False)
+    bar = _Progress(n_iter, progress)
     try:
         for it in range(1, n_iter + 1):
             if batch_size is None:
@@ -312,7 +359,7 @@ def train_vector_field(
                     on_eval(it, field)
                 bar.set_postfix(loss=f"{losses[it - 1]:.3g}", eval=f"{ev:.3g}",
                                 best=f"{best_loss:.3g}")  # fmt: skip
-            bar.update(1)
+            bar.update()
             if out_of_time:
                 stopped_by_time = it < n_iter
                 break

@@ -6,86 +6,32 @@ learned state ending in ``_``, ``predict(pos, quat) -> (lin_vel, ang_vel)`` (wor
 ``n_params_``, ``save`` / ``load``.
 
 State, vector field and frame conversion: :mod:`baselines._node_state`; training:
-:mod:`baselines._node_torch`.
+:mod:`baselines._node_torch`; hyperparameter presets and validation:
+:mod:`baselines._node_params`; model files: :mod:`baselines._node_file`.
 """
 
 from __future__ import annotations
 
 import time
-import warnings
-from numbers import Integral, Real
 from pathlib import Path
 
 import numpy as np
 import torch
 from sklearn.base import BaseEstimator
 
-from baselines._node_state import log_coordinates, state_from_pose, twist_from_state_velocity
-from baselines._node_torch import (
-    ACTIVATIONS,
-    ADAPTIVE_METHODS,
-    FIXED_GRID_METHODS,
-    SELECT_RULES,
-    VectorField,
-    WindowData,
-    train_vector_field,
+from baselines._node_data import training_data
+from baselines._node_file import load_policy, save_policy
+from baselines._node_params import (
+    NODE_PRESETS,
+    act_numpy,
+    checked_params,
 )
-from se3ds_gym.demonstration import POS_UNITS
-from se3ds_gym.errors import ModelFileError, NotFittedError
-from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
-from se3ds_gym.s3 import s3_frechet_mean
+from baselines._node_state import state_from_pose, twist_from_state_velocity
+from baselines._node_torch import VectorField, train_vector_field
+from se3ds_gym.errors import NotFittedError
 from se3ds_gym.validation import check_array, check_demos, check_pose_batch
 
 __all__ = ["NODE_PRESETS", "NODEPolicy"]
-
-_FILE_KIND = "NODEPolicy"
-_FILE_VERSION = 1
-
-#: Relative spread of a demo's sample periods above which ``fit`` refuses it.
-_UNIFORM_DT_TOL = 1e-2
-#: Per-axis position scales are floored at this fraction of the largest one ...
-_POS_SCALE_FLOOR = 0.1
-#: ... and at this length in metres (1 mm), so that noise is never blown up.
-_POS_SCALE_MIN_M = 1e-3
-#: ``ori_scale="auto"``: the log-map coordinates' RMS is floored at this value in rad (a half
-#: rotation angle: 0.01 rad is 1.15 degrees of rotation).
-_ORI_STD_MIN = 0.01
-
-#: Hyperparameter presets (``NODEPolicy.from_preset``). ``"default"`` is the signature's
-#: defaults (sized for a CPU); ``"paper"`` is the configuration the baseline's authors ran.
-NODE_PRESETS: dict[str, dict] = {
-    "default": {},
-    "paper": {
-        "hidden_sizes": (1500, 1500, 1500),
-        "activation": "elu",
-        "time_input": True,
-        "window": 20,
-        "batch_size": None,
-        "n_iter": 50_000,
-        "lr": 1e-4,
-        "lr_final": 1e-4,
-        "method": "dopri5",
-        "rtol": 1e-6,
-        "atol": 1e-7,
-        "ori_scale": 100.0,
-        "select": "windows",
-        "n_threads": None,
-    },
-}
-
-
-def _act_numpy(name: str, z: np.ndarray) -> np.ndarray:
-    if name == "elu":
-        return np.where(z > 0, z, np.expm1(np.minimum(z, 0.0)))
-    if name == "tanh":
-        return np.tanh(z)
-    if name == "relu":
-        return np.maximum(z, 0.0)
-    if name == "softplus":
-        return np.logaddexp(0.0, z)
-    if name == "silu":
-        return z / (1.0 + np.exp(-z))
-    raise AssertionError(name)  # pragma: no cover - names are validated in fit / load
 
 
 class NODEPolicy(BaseEstimator):
@@ -140,10 +86,8 @@ class NODEPolicy(BaseEstimator):
         length (explicit Euler, one step per sample period, as :func:`se3ds_gym.rollout`
         does). "windows": the mean-squared state error of windows tiling every demo,
         integrated like the training windows. Training only sees windows, and the long horizon
-        of a field trained on them swings widely between iterations (measured on openbox: a
-        position DTW of 800 at one check, 1e7 a hundred iterations later), which "windows"
-        does not see. (A mean-squared error of whole demos was tried and rejected: it prefers
-        slow fields that hedge in time; it kept iteration 100 of 2500 on openbox, DTW 2293.)
+        of a field trained on them can swing widely between iterations, which "windows" does
+        not see (BENCHMARKS.md, "NODE baseline").
     max_time_s : float or None
         Wall-time budget of the training loop in s; training stops early when it runs out
         (then the result depends on the machine's speed, not only on ``seed``).
@@ -154,9 +98,18 @@ class NODEPolicy(BaseEstimator):
         torch intra-op threads during ``fit`` (the caller's setting is restored afterwards);
         None uses the current ``torch.get_num_threads()``. A small network gains nothing from
         more threads, and on a shared, loaded machine several threads busy-wait on each other
-        (measured here: 25 times slower with 2 threads than with 1).
+        (BENCHMARKS.md, "NODE baseline").
     progress : bool
-        Show a tqdm progress bar with the loss during ``fit``.
+        Report progress with the loss on stderr during ``fit``: a tqdm bar on a terminal, a
+        plain line at most every few seconds otherwise (a log file).
+    smoothing_window : float
+        Savitzky-Golay window in s applied to the demos before fitting (0: none); passed to
+        :func:`se3ds_gym.prepare_demos`. Off by default: the baseline's authors train on the
+        raw demos.
+    align_attractor : bool
+        Bring every demo to end exactly at the common goal pose before fitting (a correction
+        ramped from zero at its first sample); passed to :func:`se3ds_gym.prepare_demos`.
+        Off by default, as the authors ran it.
 
     Attributes
     ----------
@@ -166,7 +119,8 @@ class NODEPolicy(BaseEstimator):
         Per-axis position scale (demo unit): the standard deviation, floored at 0.1 times the
         largest one and at 1 mm.
     quat_att_ : ndarray, shape (4,)
-        Attractor orientation wxyz: Frechet mean of the demos' final orientations.
+        Attractor orientation wxyz: the goal orientation of the prepared demos
+        (:func:`se3ds_gym.demo_attractor`).
     ori_mean_, ori_std_ : ndarray, shape (3,)
         Normalisation of the log-map coordinates, in rad.
     time_scale_ : float
@@ -221,6 +175,8 @@ class NODEPolicy(BaseEstimator):
         seed: int = 0,
         n_threads: int | None = 1,
         progress: bool = True,
+        smoothing_window: float = 0.0,
+        align_attractor: bool = False,
     ) -> None:
         self.hidden_sizes = hidden_sizes
         self.activation = activation
@@ -241,6 +197,8 @@ class NODEPolicy(BaseEstimator):
         self.seed = seed
         self.n_threads = n_threads
         self.progress = progress
+        self.smoothing_window = smoothing_window
+        self.align_attractor = align_attractor
 
     # ------------------------------------------------------------------ presets
     @classmethod
@@ -250,57 +208,9 @@ class NODEPolicy(BaseEstimator):
             raise ValueError(f'Invalid preset "{name}". Must be one of {tuple(NODE_PRESETS)}')
         return cls(**{**NODE_PRESETS[name], **overrides})
 
-    # ------------------------------------------------------------------ validation
     def _checked_params(self) -> dict:
         """Validated hyperparameters (never written back onto ``self``)."""
-
-        def is_int(v):
-            return isinstance(v, Integral) and not isinstance(v, bool)
-
-        def is_pos(v):
-            return isinstance(v, Real) and not isinstance(v, bool) and np.isfinite(v) and v > 0
-
-        hs = self.hidden_sizes
-        if isinstance(hs, Integral) or not all(is_int(h) and h >= 1 for h in hs) or not hs:
-            raise ValueError(
-                f"hidden_sizes: expected a non-empty tuple of positive ints, got {hs!r}"
-            )
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(
-                f'Invalid activation "{self.activation}". Must be one of {tuple(ACTIVATIONS)}'
-            )
-        if self.select not in SELECT_RULES:
-            raise ValueError(f'Invalid select "{self.select}". Must be one of {SELECT_RULES}')
-        methods = ADAPTIVE_METHODS + FIXED_GRID_METHODS
-        if self.method not in methods:
-            raise ValueError(f'Invalid method "{self.method}". Must be one of {methods}')
-        for name in ("window",):
-            v = getattr(self, name)
-            if not (is_int(v) and v >= 2):
-                raise ValueError(f"{name}: expected an int >= 2, got {v!r}")
-        if self.batch_size is not None and not (is_int(self.batch_size) and self.batch_size >= 1):
-            raise ValueError(f"batch_size: expected an int >= 1 or None, got {self.batch_size!r}")
-        for name in ("n_iter", "seed"):
-            v = getattr(self, name)
-            if not (is_int(v) and v >= 0):
-                raise ValueError(f"{name}: expected an int >= 0, got {v!r}")
-        if not (is_int(self.eval_every) and self.eval_every >= 1):
-            raise ValueError(f"eval_every: expected an int >= 1, got {self.eval_every!r}")
-        for name in ("lr", "lr_final", "rtol", "atol", "step_size"):
-            v = getattr(self, name)
-            if not is_pos(v):
-                raise ValueError(f"{name}: expected a finite number > 0, got {v!r}")
-        if not (self.ori_scale == "auto" or is_pos(self.ori_scale)):
-            raise ValueError(f'ori_scale: expected "auto" or a number > 0, got {self.ori_scale!r}')
-        if self.max_time_s is not None and not is_pos(self.max_time_s):
-            raise ValueError(f"max_time_s: expected a number > 0 or None, got {self.max_time_s!r}")
-        if self.n_threads is not None and not (is_int(self.n_threads) and self.n_threads >= 1):
-            raise ValueError(f"n_threads: expected an int >= 1 or None, got {self.n_threads!r}")
-        params = self.get_params()
-        params["hidden_sizes"] = tuple(int(h) for h in hs)
-        params["time_input"] = bool(self.time_input)
-        params["progress"] = bool(self.progress)
-        return params
+        return checked_params(self)
 
     # ------------------------------------------------------------------ fit
     def fit(self, demos) -> NODEPolicy:
@@ -311,7 +221,8 @@ class NODEPolicy(BaseEstimator):
         demos : list of Demonstration
             One position unit and frame for all; each uniformly sampled (sample periods within
             1 % of their mean; use :func:`se3ds_gym.resample` first otherwise). Demos may have
-            different sample periods.
+            different sample periods. They are prepared by :func:`se3ds_gym.prepare_demos` with
+            ``smoothing_window`` and ``align_attractor`` (by default: used as they are).
 
         Returns
         -------
@@ -320,60 +231,9 @@ class NODEPolicy(BaseEstimator):
         t_fit = time.perf_counter()
         demos = check_demos(demos)
         params = self._checked_params()
-        periods = []
-        for i, d in enumerate(demos):
-            dt = d.dt
-            spread = float(np.max(np.abs(dt - dt.mean())) / dt.mean())
-            if spread > _UNIFORM_DT_TOL:
-                raise ValueError(
-                    f"demos[{i}] ({d.name!r}): NODEPolicy needs uniformly sampled demos, but its "
-                    f"sample periods vary by {100 * spread:.3g} % of their mean (tolerance "
-                    f"{100 * _UNIFORM_DT_TOL:g} %); resample it first "
-                    "(se3ds_gym.resample(demo, dt=...))"
-                )
-            periods.append(float(d.duration / (d.n_samples - 1)))
-        window = min(params["window"], min(d.n_samples for d in demos))
-        if window < params["window"]:
-            warnings.warn(
-                f"NODEPolicy: window shortened from {params['window']} to {window} samples "
-                "(the shortest demo)",
-                UserWarning,
-                stacklevel=2,
-            )
-
-        # Normalisation of the state.
-        pos_all = np.concatenate([d.pos for d in demos])
-        pos_mean = pos_all.mean(axis=0)
-        std = pos_all.std(axis=0)
-        min_scale = _POS_SCALE_MIN_M / POS_UNITS[demos[0].pos_unit]
-        pos_scale = np.maximum(std, max(_POS_SCALE_FLOOR * std.max(), min_scale))
-        ends = np.stack([d.quat[-1] for d in demos])
-        ends = np.where((ends @ ends[0] < 0)[:, None], -ends, ends)
-        quat_att = s3_frechet_mean(ends).mean
-        if params["ori_scale"] == "auto":
-            u = np.concatenate([log_coordinates(d.quat, quat_att) for d in demos])
-            ori_mean = np.zeros(3)
-            ori_std = np.full(3, max(float(np.sqrt(np.mean(u**2))), _ORI_STD_MIN))
-        else:
-            ori_mean = np.zeros(3)
-            ori_std = np.full(3, 1.0 / float(params["ori_scale"]))
-        time_scale = float(np.mean([d.duration for d in demos]))
-        norm = {
-            "pos_mean": pos_mean,
-            "pos_scale": pos_scale,
-            "quat_att": quat_att,
-            "ori_mean": ori_mean,
-            "ori_std": ori_std,
-        }
-        states = [state_from_pose(d.pos, d.quat, **norm).astype(np.float32) for d in demos]
-        period = np.asarray(periods)
-        data = WindowData(
-            states=states,
-            period=period,
-            tau0=[((d.t - d.t[0]) / time_scale).astype(np.float32) for d in demos],
-            tau_rate=period / time_scale,
-            window=window,
-        )
+        data, norm, prep = training_data(demos, params)
+        window, time_scale = data.window, prep.time_scale
+        demos = list(prep.demos)
 
         n_threads_before = torch.get_num_threads()
         if params["n_threads"] is not None:
@@ -405,11 +265,11 @@ class NODEPolicy(BaseEstimator):
             torch.set_num_threads(n_threads_before)
         field.load_state_dict(result.best_state)
 
-        self.pos_mean_ = pos_mean
-        self.pos_scale_ = pos_scale
-        self.quat_att_ = quat_att
-        self.ori_mean_ = ori_mean
-        self.ori_std_ = ori_std
+        self.pos_mean_ = norm["pos_mean"]
+        self.pos_scale_ = norm["pos_scale"]
+        self.quat_att_ = norm["quat_att"]
+        self.ori_mean_ = norm["ori_mean"]
+        self.ori_std_ = norm["ori_std"]
         self.time_scale_ = time_scale
         self.window_ = window
         self.weights_ = [
@@ -454,7 +314,7 @@ class NODEPolicy(BaseEstimator):
         for i, (w, b) in enumerate(self.weights_):
             z = z @ w.T.astype(np.float64) + b
             if i < n - 1:
-                z = _act_numpy(self.activation, z)
+                z = act_numpy(self.activation, z)
         return z
 
     def predict(self, pos, quat, t=None):
@@ -508,39 +368,12 @@ class NODEPolicy(BaseEstimator):
 
     # ------------------------------------------------------------------ persistence
     def save(self, path) -> Path:
-        """Write the fitted policy to a code-free ``.npz`` model file; returns its path."""
+        """Write the fitted policy to a code-free ``.npz`` model file; returns its path.
+
+        The layout is the table of :mod:`baselines._node_file`.
+        """
         self._check_fitted()
-        arrays = {
-            "pos_mean": self.pos_mean_,
-            "pos_scale": self.pos_scale_,
-            "quat_att": self.quat_att_,
-            "ori_mean": self.ori_mean_,
-            "ori_std": self.ori_std_,
-            "loss_curve": self.loss_curve_,
-            "eval_iters": self.eval_iters_,
-            "eval_losses": self.eval_losses_,
-        }
-        for i, (w, b) in enumerate(self.weights_):
-            arrays[f"W{i}"] = w
-            arrays[f"b{i}"] = b
-        params = self.get_params()
-        params["hidden_sizes"] = [int(h) for h in params["hidden_sizes"]]
-        meta = {
-            "params": params,
-            "time_scale": float(self.time_scale_),
-            "window": int(self.window_),
-            "n_params": int(self.n_params_),
-            "best_iter": int(self.best_iter_),
-            "best_loss": float(self.best_loss_),
-            "n_iter": int(self.n_iter_),
-            "stopped_by_time": bool(self.stopped_by_time_),
-            "n_threads": int(self.n_threads_),
-            "fit_time_s": float(self.fit_time_s_),
-            "pos_unit": self.pos_unit_,
-            "frame": self.frame_,
-        }
-        return save_model_file(path, kind=_FILE_KIND, version=_FILE_VERSION, arrays=arrays,
-                               meta=meta)  # fmt: skip
+        return save_policy(self, path)
 
     @classmethod
     def load(cls, path) -> NODEPolicy:
@@ -554,51 +387,4 @@ class NODEPolicy(BaseEstimator):
             Not a NODEPolicy file, unsupported version, bad hyperparameters, or a missing or
             mis-shaped array.
         """
-        arrays, meta, _ = load_model_file(path, kind=_FILE_KIND, versions=(_FILE_VERSION,))
-        try:
-            params = dict(meta["params"])
-            params["hidden_sizes"] = tuple(params["hidden_sizes"])
-            policy = cls(**params)
-            policy._checked_params()
-            scalars = {k: meta[k] for k in ("time_scale", "window", "n_params",
-                                            "best_iter", "best_loss", "n_iter",
-                                            "stopped_by_time", "n_threads", "fit_time_s",
-                                            "pos_unit", "frame")}  # fmt: skip
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelFileError(f"{path}: bad NODEPolicy metadata ({exc})") from None
-        sizes = [6 + int(policy.time_input), *policy.hidden_sizes, 6]
-        expected: dict[str, tuple] = {"pos_mean": (3,), "pos_scale": (3,), "quat_att": (4,),
-                                      "ori_mean": (3,), "ori_std": (3,)}  # fmt: skip
-        for name in ("loss_curve", "eval_iters", "eval_losses"):
-            expected[name] = (None,)
-        for i in range(len(sizes) - 1):
-            expected[f"W{i}"] = (sizes[i + 1], sizes[i])
-            expected[f"b{i}"] = (sizes[i + 1],)
-        check_model_arrays(path, arrays, expected)
-        policy.pos_mean_ = arrays["pos_mean"]
-        policy.pos_scale_ = arrays["pos_scale"]
-        policy.quat_att_ = arrays["quat_att"]
-        policy.ori_mean_ = arrays["ori_mean"]
-        policy.ori_std_ = arrays["ori_std"]
-        policy.time_scale_ = float(scalars["time_scale"])
-        policy.window_ = int(scalars["window"])
-        policy.weights_ = [(arrays[f"W{i}"], arrays[f"b{i}"]) for i in range(len(sizes) - 1)]
-        policy.n_params_ = int(scalars["n_params"])
-        policy.loss_curve_ = arrays["loss_curve"]
-        policy.eval_iters_ = arrays["eval_iters"]
-        policy.eval_losses_ = arrays["eval_losses"]
-        policy.best_iter_ = int(scalars["best_iter"])
-        policy.best_loss_ = float(scalars["best_loss"])
-        policy.n_iter_ = int(scalars["n_iter"])
-        policy.stopped_by_time_ = bool(scalars["stopped_by_time"])
-        policy.n_threads_ = int(scalars["n_threads"])
-        policy.fit_time_s_ = float(scalars["fit_time_s"])
-        policy.pos_unit_ = str(scalars["pos_unit"])
-        policy.frame_ = str(scalars["frame"])
-        n_stored = sum(w.size + b.size for w, b in policy.weights_)
-        if n_stored != policy.n_params_:
-            raise ModelFileError(
-                f"{path}: n_params {policy.n_params_} does not match the stored weights "
-                f"({n_stored})"
-            )
-        return policy
+        return load_policy(cls, path)

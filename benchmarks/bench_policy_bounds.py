@@ -24,7 +24,7 @@ from scipy.spatial import cKDTree
 
 from benchmarks.bench_policy_accuracy import DEFAULT_DATA, evaluate_task
 from policies._chart import chart
-from se3ds_gym import load_robotasks9, s3_frechet_mean, smooth_savgol, with_velocities
+from se3ds_gym import demo_attractor, load_robotasks9, smooth_savgol, with_velocities
 
 
 class NadarayaWatsonFlow:
@@ -37,8 +37,7 @@ class NadarayaWatsonFlow:
 
     def fit(self, demos):
         demos = [with_velocities(smooth_savgol(d, 31)) for d in demos]
-        ends = np.stack([d.quat[-1] for d in demos])
-        self.q_att = s3_frechet_mean(np.where((ends @ ends[0] < 0)[:, None], -ends, ends)).mean
+        self.q_att = demo_attractor(demos)[1]
         pos = np.concatenate([d.pos for d in demos])
         quat = np.concatenate([d.quat for d in demos])
         self.twist = np.concatenate([d.twist for d in demos])

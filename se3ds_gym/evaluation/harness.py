@@ -35,9 +35,9 @@ from se3ds_gym.metrics import (
     quat_error_dtw,
     time_to_converge,
 )
+from se3ds_gym.preprocessing import demo_attractor
 from se3ds_gym.quaternion import rotvec_from_quat
 from se3ds_gym.rollout import Displacement, rollout
-from se3ds_gym.s3 import s3_frechet_mean
 
 __all__ = [
     "CommandedPush",
@@ -52,7 +52,7 @@ __all__ = [
 
 
 def task_attractor(demos: Sequence[Demonstration]) -> tuple[np.ndarray, np.ndarray]:
-    """The task's goal pose: mean end position and Frechet mean end orientation of the demos.
+    """The task's goal pose: :func:`se3ds_gym.demo_attractor` of the demos.
 
     Returns
     -------
@@ -60,9 +60,7 @@ def task_attractor(demos: Sequence[Demonstration]) -> tuple[np.ndarray, np.ndarr
     quat_att : ndarray, shape (4,)
         wxyz, on the hemisphere of the first demo's end orientation.
     """
-    ends_q = np.stack([d.quat[-1] for d in demos])
-    ends_q = np.where((ends_q @ ends_q[0] < 0)[:, None], -ends_q, ends_q)
-    return np.mean([d.pos[-1] for d in demos], axis=0), s3_frechet_mean(ends_q).mean
+    return demo_attractor(demos)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,131 @@
+"""Model files of the NODE baseline: one table of learned state drives save and load.
+
+:data:`LEARNED_ARRAYS` (the normalisation and the training curves) and :data:`LAYER_ARRAYS`
+(``W{i}``, ``b{i}`` of each linear layer ``i``) are the arrays of the file; :data:`LEARNED_META`
+the learned scalars of its header. :func:`save_policy` writes exactly these;
+:func:`load_policy` checks their shapes against the tables
+(:func:`se3ds_gym.model_file.check_model_arrays`) and restores exactly these. The layout is file
+version 1 (unchanged since the first release).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from baselines._node_params import checked_params
+from se3ds_gym.errors import ModelFileError
+from se3ds_gym.model_file import (
+    ArraySpec,
+    check_model_arrays,
+    expected_shapes,
+    load_model_file,
+    save_model_file,
+)
+
+__all__ = [
+    "FILE_KIND",
+    "FILE_VERSION",
+    "LAYER_ARRAYS",
+    "LEARNED_ARRAYS",
+    "LEARNED_META",
+    "load_policy",
+    "save_policy",
+]
+
+FILE_KIND = "NODEPolicy"
+FILE_VERSION = 1
+
+#: Arrays held by the policy as the attribute ``name + "_"``.
+LEARNED_ARRAYS: tuple[ArraySpec, ...] = (
+    ArraySpec("pos_mean", (3,)),
+    ArraySpec("pos_scale", (3,)),
+    ArraySpec("quat_att", (4,)),
+    ArraySpec("ori_mean", (3,)),
+    ArraySpec("ori_std", (3,)),
+    ArraySpec("loss_curve", (None,)),
+    ArraySpec("eval_iters", (None,)),
+    ArraySpec("eval_losses", (None,)),
+)
+#: Per linear layer ``i`` (``{i}`` formatted), the pair ``weights_[i]``; ``out`` / ``in`` are
+#: the layer's output and input sizes.
+LAYER_ARRAYS: tuple[ArraySpec, ...] = (
+    ArraySpec("W{i}", ("out{i}", "in{i}")),
+    ArraySpec("b{i}", ("out{i}",)),
+)
+#: Header entries: name -> type; the policy holds each as the attribute ``name + "_"``.
+LEARNED_META: dict[str, type] = {
+    "time_scale": float,
+    "window": int,
+    "n_params": int,
+    "best_iter": int,
+    "best_loss": float,
+    "n_iter": int,
+    "stopped_by_time": bool,
+    "n_threads": int,
+    "fit_time_s": float,
+    "pos_unit": str,
+    "frame": str,
+}
+
+
+def _layer_specs(n_layers: int) -> list[ArraySpec]:
+    return [
+        ArraySpec(s.name.format(i=i), tuple(e.format(i=i) for e in s.shape))
+        for i in range(n_layers)
+        for s in LAYER_ARRAYS
+    ]
+
+
+def save_policy(policy, path) -> Path:
+    """Write a fitted :class:`baselines.NODEPolicy` to ``path`` (``.npz`` appended when
+    missing); returns the path written."""
+    arrays = {s.name: getattr(policy, s.name + "_") for s in LEARNED_ARRAYS}
+    for i, (w, b) in enumerate(policy.weights_):
+        arrays[f"W{i}"] = w
+        arrays[f"b{i}"] = b
+    params = policy.get_params()
+    params["hidden_sizes"] = [int(h) for h in params["hidden_sizes"]]
+    meta = {"params": params}
+    for name, kind in LEARNED_META.items():
+        meta[name] = kind(getattr(policy, name + "_"))
+    return save_model_file(path, kind=FILE_KIND, version=FILE_VERSION, arrays=arrays, meta=meta)
+
+
+def load_policy(cls, path):
+    """Read a policy of class ``cls`` written by :func:`save_policy` (never executes code
+    from the file).
+
+    Raises
+    ------
+    FileNotFoundError
+        Missing file.
+    ModelFileError
+        Not a NODEPolicy file, unsupported version, bad hyperparameters, or a missing or
+        mis-shaped array.
+    """
+    arrays, meta, _ = load_model_file(path, kind=FILE_KIND, versions=(FILE_VERSION,))
+    try:
+        params = dict(meta["params"])
+        params["hidden_sizes"] = tuple(params["hidden_sizes"])
+        policy = cls(**params)
+        checked_params(policy)
+        scalars = {name: kind(meta[name]) for name, kind in LEARNED_META.items()}
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{path}: bad NODEPolicy metadata ({exc})") from None
+    sizes = [6 + int(policy.time_input), *policy.hidden_sizes, 6]
+    n_layers = len(sizes) - 1
+    dims = {f"in{i}": sizes[i] for i in range(n_layers)}
+    dims.update({f"out{i}": sizes[i + 1] for i in range(n_layers)})
+    specs = [*LEARNED_ARRAYS, *_layer_specs(n_layers)]
+    check_model_arrays(path, arrays, expected_shapes(specs, dims))
+    for s in LEARNED_ARRAYS:
+        setattr(policy, s.name + "_", arrays[s.name])
+    policy.weights_ = [(arrays[f"W{i}"], arrays[f"b{i}"]) for i in range(n_layers)]
+    for name, value in scalars.items():
+        setattr(policy, name + "_", value)
+    n_stored = sum(w.size + b.size for w, b in policy.weights_)
+    if n_stored != policy.n_params_:
+        raise ModelFileError(
+            f"{path}: n_params {policy.n_params_} does not match the stored weights ({n_stored})"
+        )
+    return policy
