@@ -92,17 +92,8 @@ def save_policy(policy, path) -> Path:
 
 
 def load_policy(cls, path):
-    """Read a policy of class ``cls`` written by :func:`save_policy` (never executes code
-    from the file).
-
-    Raises
-    ------
-    FileNotFoundError
-        Missing file.
-    ModelFileError
-        Not a NODEPolicy file, unsupported version, bad hyperparameters, or a missing or
-        mis-shaped array.
-    """
+    """Read a policy of class ``cls`` written by :func:`save_policy` (the errors are those of
+    :meth:`baselines.NODEPolicy.load`)."""
     arrays, meta, _ = load_model_file(path, kind=FILE_KIND, versions=(FILE_VERSION,))
     try:
         params = dict(meta["params"])

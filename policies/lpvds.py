@@ -31,8 +31,7 @@ class LPVDS(GatedLPVDS):
         disables it) whose systems are fixed to ``-I / (mean demo duration)``: it takes over
         everywhere beyond a few component widths from the demonstrations (the Gaussians' tails
         fall faster than its), which gives a known but slow return. Off by default: the
-        nearest fitted systems extrapolate better (RoboTasks9 ``unmodeled`` DTW 6961 instead of
-        18704, see BENCHMARKS.md).
+        nearest fitted systems extrapolate better (BENCHMARKS.md, "Scenarios").
     smoothing_window : float
         Savitzky-Golay window in s applied to the demos before the velocity targets are
         estimated (0: no smoothing); passed to :func:`se3ds_gym.prepare_demos`.

@@ -36,7 +36,7 @@ class SE3LPVDS(GatedLPVDS):
         position's by default: the gates then tolerate an orientation that lags its demos
         (which the orientation system must do wherever the demos first turn away from
         ``q*``), instead of handing the position to components that never saw that pose
-        (measured: sim BoxOpening DTW 7.4 m -> 2.2 m, RoboTasks9 1575 -> 1565, BENCHMARKS.md).
+        (BENCHMARKS.md, "Policies": lower DTW on RoboTasks9 and on the simulated datasets).
     stability_margin : float
         Guaranteed exponential rate ``r`` of ``V``, in units of 1 / (mean demo duration).
     position_lyapunov : {"learned", "identity"}
@@ -50,8 +50,7 @@ class SE3LPVDS(GatedLPVDS):
         disables it) whose systems are fixed to ``-I / (mean demo duration)``: it takes over
         everywhere beyond a few component widths from the demonstrations (the Gaussians' tails
         fall faster than its), which gives a known but slow return. Off by default: the
-        nearest fitted systems extrapolate better (RoboTasks9 ``unmodeled`` DTW 6961 instead of
-        18704, see BENCHMARKS.md).
+        nearest fitted systems extrapolate better (BENCHMARKS.md, "Scenarios").
     smoothing_window : float
         Savitzky-Golay window in s applied to the demos before the velocity targets are
         estimated (0: no smoothing); passed to :func:`se3ds_gym.prepare_demos`.
