@@ -180,22 +180,26 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         )
         k = mixture.n_components
         has_bg = h["background_weight"] > 0
-        self.mixture_ = mixture
-        self.background_ = bool(has_bg)
-        self.attractor_pos_ = p_att
-        self.attractor_quat_ = q_att
-        self.n_components_ = k
-        self.bic_ = dict(zip(info["candidates"], info["bic"], strict=True))
-        self.time_scale_ = time_scale
-        self.dt_ = prep.dt
-        self.pos_unit_ = prep.pos_unit
-        self.frame_ = prep.frame
-        self.pos_bounds_ = np.stack([pos.min(axis=0), pos.max(axis=0)])
-        self._init_systems(k)
-        self._build_kernel()
-        gamma = self._gamma_raw(pos, quat)
+        # Learned state is computed into ``learned`` and assigned only once every step has
+        # succeeded, so that a failed refit leaves the previous fit intact.
+        learned = {
+            "mixture_": mixture,
+            "background_": bool(has_bg),
+            "attractor_pos_": p_att,
+            "attractor_quat_": q_att,
+            "n_components_": k,
+            "bic_": dict(zip(info["candidates"], info["bic"], strict=True)),
+            "time_scale_": time_scale,
+            "dt_": prep.dt,
+            "pos_unit_": prep.pos_unit,
+            "frame_": prep.frame,
+            "pos_bounds_": np.stack([pos.min(axis=0), pos.max(axis=0)]),
+            **self._initial_systems(k),
+        }
+        kernel = self._kernel_arrays(mixture, p_att, q_att, learned["A_pos_"], learned["A_quat_"])
+        gamma = self._gamma_raw(pos, quat, kernel)
         status = {}
-        self.training_mse_ = {}
+        training_mse = {}
         blocks = []
         if self._HAS_POS:
             blocks.append(("position", pos - p_att, lin_t))
@@ -225,7 +229,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
                 ridge=h["ridge"],
                 time_scale=time_scale,
                 what=f"{name} systems",
-                step_s=self.dt_,
+                step_s=prep.dt,
             )
             program.append((name, p, (g, x, y, p, opts)))
         sols = solve_linear_systems_joint(
@@ -237,12 +241,15 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             if has_bg:
                 a[-1] = -(max(margin, BACKGROUND_MARGIN) / time_scale) * np.eye(3)
             status[f"{name}_systems"] = sol.status
-            self.training_mse_[name] = sol.objective
+            training_mse[name] = sol.objective
             if name == "position":
-                self.A_pos_, self.P_pos_ = a, p
+                learned["A_pos_"], learned["P_pos_"] = a, p
             else:
-                self.A_quat_, self.P_quat_ = a, p
-        self.solver_status_ = status
+                learned["A_quat_"], learned["P_quat_"] = a, p
+        learned["solver_status_"] = status
+        learned["training_mse_"] = training_mse
+        for attr, value in learned.items():
+            setattr(self, attr, value)
         self.n_params_ = self._count_params()
         self._build_kernel()
         return self
@@ -261,23 +268,33 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         return not np.array_equal(p, np.eye(3))
 
     # ------------------------------------------------------------------ evaluation
-    def _build_kernel(self) -> None:
-        arrays = self.mixture_.kernel_arrays()
+    @classmethod
+    def _kernel_arrays(cls, mixture, attractor_pos, attractor_quat, a_pos, a_quat) -> dict:
+        """The arrays of :mod:`policies._kernels` for these parameters."""
+        arrays = mixture.kernel_arrays()
         arrays.update(
-            has_pos=bool(self._HAS_POS),
-            has_quat=bool(self._HAS_QUAT),
-            a_pos=np.ascontiguousarray(self.A_pos_),
-            p_att=np.ascontiguousarray(self.attractor_pos_),
-            a_quat=np.ascontiguousarray(self.A_quat_),
-            q_att=np.ascontiguousarray(self.attractor_quat_),
-            basis_att=np.ascontiguousarray(s3_tangent_basis(self.attractor_quat_)),
-            r_att=np.ascontiguousarray(matrix_from_quat(self.attractor_quat_)),
+            has_pos=bool(cls._HAS_POS),
+            has_quat=bool(cls._HAS_QUAT),
+            a_pos=np.ascontiguousarray(a_pos),
+            p_att=np.ascontiguousarray(attractor_pos),
+            a_quat=np.ascontiguousarray(a_quat),
+            q_att=np.ascontiguousarray(attractor_quat),
+            basis_att=np.ascontiguousarray(s3_tangent_basis(attractor_quat)),
+            r_att=np.ascontiguousarray(matrix_from_quat(attractor_quat)),
         )
-        self._kernel = arrays
+        return arrays
 
-    def _gamma_raw(self, pos, quat):
+    def _build_kernel(self) -> None:
+        self._kernel = self._kernel_arrays(
+            self.mixture_, self.attractor_pos_, self.attractor_quat_, self.A_pos_, self.A_quat_
+        )
+
+    def _gamma_raw(self, pos, quat, kernel=None):
         _, _, g = _kernels.evaluate(
-            self._kernel, np.ascontiguousarray(pos), np.ascontiguousarray(quat), want_gamma=True
+            self._kernel if kernel is None else kernel,
+            np.ascontiguousarray(pos),
+            np.ascontiguousarray(quat),
+            want_gamma=True,
         )
         return g
 

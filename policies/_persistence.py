@@ -117,12 +117,15 @@ class ModelFileMixin:
         """The values of the rows this model does not have, for K = ``k``."""
         return {s.name: s.absent(k) for s in LEARNED_ARRAYS if s not in cls._learned_arrays()}
 
-    def _init_systems(self, k: int) -> None:
-        """Every block's systems and Lyapunov matrix at their ``absent`` values (``fit``
-        overwrites those of the blocks the model has)."""
-        for s in LEARNED_ARRAYS:
-            if s.owner == "model" and s.absent is not None:
-                setattr(self, s.name + "_", s.absent(k))
+    @classmethod
+    def _initial_systems(cls, k: int) -> dict[str, np.ndarray]:
+        """Every block's systems and Lyapunov matrix at their ``absent`` values, by attribute
+        name (``fit`` replaces those of the blocks the model has)."""
+        return {
+            s.name + "_": s.absent(k)
+            for s in LEARNED_ARRAYS
+            if s.owner == "model" and s.absent is not None
+        }
 
     def _arrays(self) -> dict[str, np.ndarray]:
         out = {}

@@ -112,3 +112,25 @@ def test_node_uses_the_same_preparation(demos):
     np.testing.assert_array_equal(aligned.pos_mean_, prep.pos.mean(axis=0))
     with pytest.raises(ValueError, match="smoothing_window"):
         NODEPolicy(**kw, smoothing_window=-1.0).fit(demos)
+
+
+def test_a_failed_refit_leaves_the_previous_fit_intact(demos, monkeypatch):
+    import policies._base as base
+    from se3ds_gym.errors import SolverError
+
+    model = SE3LPVDS(n_components=3).fit(demos)
+    pos, quat = model.attractor_pos_ + 0.5, model.attractor_quat_
+    before = model.predict(pos, quat)
+    att, mixture = model.attractor_pos_.copy(), model.mixture_
+
+    def fail(*args, **kwargs):
+        raise SolverError("linear systems", "infeasible")
+
+    monkeypatch.setattr(base, "solve_linear_systems_joint", fail)
+    other = [d.replace(pos=d.pos + 10.0) for d in demos]
+    with pytest.raises(SolverError, match="infeasible"):
+        model.fit(other)
+    assert model.mixture_ is mixture
+    np.testing.assert_array_equal(model.attractor_pos_, att)
+    for x, y in zip(model.predict(pos, quat), before, strict=True):
+        np.testing.assert_array_equal(x, y)
