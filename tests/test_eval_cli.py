@@ -51,6 +51,16 @@ def dataset(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="module")
+def robotasks9_like(tmp_path_factory):
+    """A folder in the RoboTasks9 layout (``<task>.npy`` of shape (demos, samples, 7), columns
+    px, py, pz, qw, qx, qy, qz) holding one synthetic task, ``openbox``."""
+    folder = tmp_path_factory.mktemp("robotasks9_like")
+    demos = synthetic_demos(n_demos=3, n_samples=40, unit="cm")
+    np.save(folder / "openbox.npy", np.stack([np.hstack([d.pos, d.quat]) for d in demos]))
+    return folder
+
+
 def _run(argv, capsys):
     code = main(argv)
     out = capsys.readouterr()
@@ -104,11 +114,11 @@ def test_missing_and_empty_data_folders(tmp_path, capsys):
     assert code == 2 and "holds no <task>.npy files" in err
 
 
-def test_unknown_task_lists_the_tasks_there(robotasks9_dir, tmp_path, capsys):
+def test_unknown_task_lists_the_tasks_there(robotasks9_like, tmp_path, capsys):
     code, _, err = _run(
         [
             "--robotasks9",
-            str(robotasks9_dir),
+            str(robotasks9_like),
             "--tasks",
             "openbox,scoop",
             "--out",
@@ -156,13 +166,13 @@ def test_unwritable_output_folder(dataset, fake_env, tmp_path, capsys):
     assert CountingDS.n_fits == 0
 
 
-def test_nothing_to_do_and_sim_without_env(robotasks9_dir, tmp_path, capsys):
+def test_nothing_to_do_and_sim_without_env(robotasks9_like, tmp_path, capsys):
     code, _, err = _run(["--out", str(tmp_path)], capsys)
     assert code == 2 and "nothing to evaluate" in err
     code, _, err = _run(
         [
             "--robotasks9",
-            str(robotasks9_dir),
+            str(robotasks9_like),
             "--modes",
             "sim",
             "--out",

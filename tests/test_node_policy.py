@@ -14,21 +14,22 @@ import baselines
 from baselines import NODE_PRESETS, NODEPolicy
 from baselines._node_state import pose_from_state
 from baselines._node_torch import VectorField, WindowData
-from se3ds_gym import Demonstration, load_robotasks9, resample, rollout
+from se3ds_gym import Demonstration, resample, rollout
+from se3ds_gym.envs import load_default_demos
 from se3ds_gym.errors import ModelFileError, NotFittedError
 from se3ds_gym.kinematics import angular_velocity_world
 from se3ds_gym.metrics import dtw_distance
 from se3ds_gym.quaternion import quat_normalize
 
-# Small and fast, but a real task: 3 demos of openbox at 120 samples each (dt ~ 0.084 s).
+# Small and fast, but a real task: 3 of the shipped BoxOpening demos (98 samples each, m,
+# dt 0.05 s).
 FAST = {"hidden_sizes": (32, 32), "n_iter": 30, "batch_size": 16, "eval_every": 10,
         "method": "rk4", "progress": False, "seed": 3, "n_threads": 1}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
-def demos(robotasks9_dir):
-    full = load_robotasks9(robotasks9_dir, "openbox")
-    return [resample(d, n_samples=120) for d in full[:3]]
+def demos():
+    return load_default_demos("se3ds_gym/BoxOpening-v0")[:3]
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +67,7 @@ def test_fit_returns_self_and_sets_learned_attributes(demos):
     assert p.best_loss_ == p.eval_losses_.min()
     assert p.eval_losses_[list(p.eval_iters_).index(p.best_iter_)] == p.best_loss_
     assert p.n_iter_ == FAST["n_iter"] and not p.stopped_by_time_
-    assert p.pos_unit_ == "cm" and p.frame_ == "robot_base"
+    assert p.pos_unit_ == "m" and p.frame_ == "world"
     assert p.window_ == 20
     np.testing.assert_allclose(np.linalg.norm(p.quat_att_), 1.0)
     assert p.fit_time_s_ > 0
@@ -335,9 +336,9 @@ def test_fit_bad_demos(demos):
     with pytest.raises(ValueError, match=r"demos\[1\]: expected a Demonstration"):
         p.fit([demos[0], np.zeros((10, 7))])
     with pytest.raises(ValueError, match="share one position unit"):
-        p.fit([demos[0], demos[1].to_unit("m")])
+        p.fit([demos[0], demos[1].to_unit("cm")])
     with pytest.raises(ValueError, match="share one frame"):
-        p.fit([demos[0], demos[1].replace(frame="world")])
+        p.fit([demos[0], demos[1].replace(frame="robot_base")])
     d = demos[0]
     t = d.t.copy()
     t[50:] += 0.5  # a pause in the time stamps
@@ -484,6 +485,8 @@ def test_demo_without_motion_is_handled(demos):
                           frame=d.frame)  # fmt: skip
     p = NODEPolicy(**{**FAST, "n_iter": 3}).fit([still])
     np.testing.assert_allclose(p.pos_scale_, 0.1)  # the 1 mm floor, in cm
+    p_m = NODEPolicy(**{**FAST, "n_iter": 0}).fit([still.to_unit("m")])
+    np.testing.assert_allclose(p_m.pos_scale_, 1e-3)  # the same floor, in m
     np.testing.assert_allclose(p.ori_std_, 0.01)  # the floor, in rad
     v, w = p.predict(d.pos[0], d.quat[0])
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(w))
@@ -494,7 +497,14 @@ def test_state_standardisation(demos, fitted):
 
     x = np.concatenate([state_from_pose(d.pos, d.quat, **fitted._norm()) for d in demos])
     np.testing.assert_allclose(x[:, :3].mean(axis=0), 0.0, atol=1e-9)
-    np.testing.assert_allclose(x[:, :3].std(axis=0), 1.0, rtol=1e-9)  # no floor on openbox
+    # Per axis the demos' standard deviation, floored at a tenth of the largest one (and 1 mm).
+    # On these demos the lid's hinge axis (x) barely moves: floored; y and z are not.
+    std = np.concatenate([d.pos for d in demos]).std(axis=0)
+    assert std[0] < 0.1 * std.max() and std[0] > 1e-3 and np.all(std[1:] >= 0.1 * std.max())
+    np.testing.assert_allclose(fitted.pos_scale_[1:], std[1:], rtol=1e-9)
+    np.testing.assert_allclose(fitted.pos_scale_[0], 0.1 * std.max(), rtol=1e-9)
+    np.testing.assert_allclose(x[:, 1:3].std(axis=0), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(x[:, 0].std(), std[0] / (0.1 * std.max()), rtol=1e-9)
     # Orientation: not centred (the goal orientation is 0), one scale for the three axes
     # (isotropic), mean square 1 per coordinate.
     np.testing.assert_array_equal(fitted.ori_mean_, 0.0)

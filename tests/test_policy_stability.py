@@ -15,7 +15,8 @@ from policies import (
     check_stability,
 )
 from policies._sdp import _parametrisation
-from se3ds_gym import load_robotasks9, rollout
+from se3ds_gym import rollout
+from se3ds_gym.envs import load_default_demos
 
 
 @pytest.fixture(scope="module")
@@ -97,9 +98,11 @@ def test_start_at_minus_q_follows_the_same_rotations(demos):
     np.testing.assert_allclose(b.ang_vel, a.ang_vel, atol=1e-9)
 
 
-def test_random_starts_reach_the_attractor_on_a_robotasks9_task(robotasks9_dir):
-    demos = load_robotasks9(robotasks9_dir, "pouring")
+def test_random_starts_reach_the_attractor_on_a_real_task():
+    demos = load_default_demos("se3ds_gym/Pouring-v0")
     m = SE3LPVDS().fit(demos)
-    rep = check_convergence(m, n_starts=100, random_state=3)
+    # Starts are uniform on SO(3), far from these demos' nearly constant orientation: the
+    # slowest needs about 40 demo durations to come within 0.01 rad, hence 60.
+    rep = check_convergence(m, n_starts=100, horizon_factor=60.0, random_state=3)
     assert rep.frac_converged == 1.0, rep
     assert rep.max_time <= rep.horizon
