@@ -240,6 +240,7 @@ def _check_outputs(out: Path, n_rows: int, modes: set[str]):
     return rows, doc
 
 
+@pytest.mark.slow
 def test_end_to_end_env_offline_and_sim(dataset, fake_env, tmp_path, capsys):
     out = tmp_path / "run"
     code, stdout, err = _run(
