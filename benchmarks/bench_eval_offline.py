@@ -1,6 +1,6 @@
 """Offline evaluation speed: one policy on the four shared RoboTasks9 tasks x three scenarios.
 
-Target (issue 6): <= 30 s for SE(3) LPV-DS, fit included. Prints the time of each stage, the
+Target: <= 30 s for SE(3) LPV-DS, fit included. Prints the time of each stage, the
 ratio to the target, and the load average around the run (the machine is shared).
 
     python benchmarks/bench_eval_offline.py [--policy se3-lpvds] [--data DIR] [--report DIR]

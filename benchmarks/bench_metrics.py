@@ -1,4 +1,4 @@
-"""Metric speed: DTW on 1000 x 1000 positions (issue 6: well under 50 ms) and the quaternion
+"""Metric speed: DTW on 1000 x 1000 positions (target: well under 50 ms) and the quaternion
 errors on 1000 samples. Prints the ratio to the target, measured in this run.
 
     python benchmarks/bench_metrics.py

@@ -1,6 +1,8 @@
-"""Reproduction accuracy of the policies on the RoboTasks9 tasks (issue 3 targets).
+"""Reproduction accuracy of the policies on the RoboTasks9 tasks, against the accuracy targets.
 
-Protocol (issue 3): fit on all demos of a task; from each demo's first pose integrate the
+Targets: DTW <= 560 and quaternion error <= 0.024 rad, averaged over the tasks.
+
+Protocol: fit on all demos of a task; from each demo's first pose integrate the
 predicted twist with the demo's own time step for the demo's length
 (:func:`se3ds_gym.rollout`); DTW on positions (data units, mean over demos), quaternion error
 ``arccos(|q_ref . q|)`` time-aligned and along the positions' DTW path (rad, median over demos).

@@ -1,4 +1,4 @@
-"""How local must a first-order flow be to reach the issue-3 accuracy targets?
+"""How local must a first-order flow be to reach the accuracy targets of bench_policy_accuracy?
 
 A reference, not a policy: a Nadaraya-Watson (Gaussian-kernel) regression of the demonstrated
 velocities on the state, with no stability guarantee, rolled out with the protocol of

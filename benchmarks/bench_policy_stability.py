@@ -1,4 +1,4 @@
-"""Stability of the fitted policies on the RoboTasks9 tasks (issue 3 target).
+"""Stability of the fitted policies on the RoboTasks9 tasks (target: every start converges).
 
 For each task: :func:`policies.check_stability` (constraint eigenvalues, Lyapunov decrease at
 sampled states on both covers) and :func:`policies.check_convergence` from 1000 random starts

@@ -316,7 +316,7 @@ def test_end_to_end_robotasks9(robotasks9_dir, tmp_path, capsys):
     assert code == 0, err
     _, doc = _check_outputs(out, 3 * 9, {"offline"})
     refs = {(r["task"], r["reference"]): r for r in doc["data_references"]}
-    # The medoid / mean-trajectory reference points of METHOD.md, recomputed from the data.
+    # The medoid / mean-trajectory reference points of the paper's data, recomputed.
     assert refs[("openbox", "medoid demo")]["dtw"] == pytest.approx(1255, abs=1)
     assert refs[("openbox", "mean trajectory")]["quat_error"] == pytest.approx(0.054, abs=1e-3)
     assert "paper's RoboTasks9 figures" in (out / "report.md").read_text()

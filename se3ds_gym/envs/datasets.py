@@ -1,7 +1,7 @@
 """Demonstration datasets of the simulated tasks: collection with the scripted experts, and the
 small default datasets shipped in ``se3ds_gym/data/``.
 
-The shipped files were written by ``scripts/collect_demos.py`` (see :data:`DEFAULT_DATASETS`
+The shipped files were written by ``se3ds-collect-demos`` (see :data:`DEFAULT_DATASETS`
 for each file's command); :func:`collect_demos` is deterministic, so the command regenerates
 them exactly on the same software versions.
 """

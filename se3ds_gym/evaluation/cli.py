@@ -6,7 +6,7 @@ Examples::
     se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 --out results/main
 
     # RoboTasks9 (all tasks in the folder, or --tasks openbox,pouring), offline.
-    se3ds-eval --robotasks9 ../shared/data/robotasks9 --out results/robotasks9
+    se3ds-eval --robotasks9 clfd-snode/datasets/robottasks/pos_ori --out results/robotasks9
 
 Every name, folder, env id and the output folder are checked before the first fit.
 """

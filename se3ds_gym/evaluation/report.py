@@ -17,7 +17,7 @@ from se3ds_gym.evaluation.results import Comparison, SummaryRow, TaskScore
 
 __all__ = ["format_summary_table", "write_report"]
 
-#: The paper's figures (approx., from the authors' plotting script; METHOD.md), RoboTasks9, cm.
+#: The paper's figures (approx., from the authors' plotting script), RoboTasks9, cm.
 PAPER_REFERENCE = (
     ("initial", 700, 900, 0.03, 0.045),
     ("unmodeled", 900, 1150, 0.05, 0.07),

@@ -2,9 +2,9 @@
 
 Per episode (one policy reproducing one demo in one scenario, mode and seed) an
 :class:`EpisodeResult` keeps the metrics and the trajectory. Aggregation follows the RoboTasks9
-baseline's authors (``../shared/docs/METHOD.md``): a task's DTW score is the **mean** over its
-episodes, its quaternion-error score the **median**; the paper's table then gives, per mode,
-scenario and policy, the mean, median and quartiles of the task scores across tasks.
+baseline's authors (Auddy et al.): a task's DTW score is the **mean** over its episodes, its
+quaternion-error score the **median**; the paper's table then gives, per mode, scenario and
+policy, the mean, median and quartiles of the task scores across tasks.
 """
 
 from __future__ import annotations
