@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,6 +23,7 @@ from se3ds_gym.evaluation import (
     EpisodeResult,
     EvaluationError,
     FitResult,
+    SimPush,
     Tolerances,
     Trajectory,
     WrenchPush,
@@ -246,6 +248,52 @@ def test_commanded_push_displaces_by_the_offset(demos):
     traj, _, n_clipped = run_sim_episode(Still(), env, s, 200, env_seed=0, push=CommandedPush(0.3))
     np.testing.assert_allclose(traj.pos[-1], demos[0].pos[0] + s.perturb_pos, atol=1e-12)
     assert n_clipped == 0
+
+
+def test_a_push_is_anything_with_the_sim_push_protocol(demos):
+    """The sim loop uses only describe, check_env and apply: a user-defined push that holds
+    the hand still (zero twist) for three steps from the push step replaces exactly those
+    actions, and an object without the protocol is rejected by name."""
+
+    class Hold:
+        def describe(self):
+            return {"kind": "hold"}
+
+        def check_env(self, env):
+            pass
+
+        def apply(self, env, start):
+            return env, {start.perturb_step - 1 + j: np.zeros(6) for j in range(3)}
+
+    assert isinstance(Hold(), SimPush)
+    assert isinstance(CommandedPush(), SimPush) and isinstance(WrenchPush(), SimPush)
+    env = KinematicPoseEnv(dt=0.05, max_lin=10.0, max_ang=10.0)
+    lin = LinearPoseDS().fit(demos)
+    s = scenario_start(demos, 0, "perturbed", seed=0, task="t")
+    held, _, _ = run_sim_episode(lin, env, s, 40, env_seed=0, push=Hold())
+    k = s.perturb_step
+    free, _, _ = run_sim_episode(lin, env, replace(s, perturb_step=None), 40, env_seed=0)
+    np.testing.assert_array_equal(held.pos[:k], free.pos[:k])
+    np.testing.assert_array_equal(held.pos[k - 1 : k + 3], np.repeat(held.pos[k - 1 : k], 4, 0))
+    assert not np.allclose(held.pos[k + 3], held.pos[k + 2])
+
+    class DescribeOnly:
+        def describe(self):
+            return {}
+
+    with pytest.raises(TypeError, match=r"expected a SimPush.*without check_env, apply"):
+        run_sim_episode(lin, env, s, 40, env_seed=0, push=DescribeOnly())
+    with pytest.raises(TypeError, match="expected a SimPush"):
+        evaluate_sim(
+            lin, env, demos, policy_name="l", task="t", scenarios=["perturbed"], push="wrench"
+        )
+
+
+def test_evaluation_all_names_exist():
+    import se3ds_gym.evaluation as ev
+
+    for name in ev.__all__:
+        assert hasattr(ev, name), f"se3ds_gym.evaluation.{name} listed in __all__ but missing"
 
 
 def test_sim_clipping_is_counted_and_success_reported(demos, linear):

@@ -6,6 +6,10 @@ One harness scores every policy the same way (:func:`evaluate_offline`, :func:`e
 (:mod:`se3ds_gym.evaluation.cli`).
 """
 
+from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
+from se3ds_gym.evaluation._pushes import CommandedPush, SimPush, WrenchPush
+from se3ds_gym.evaluation._scoring import Tolerances, score_episode, task_attractor
+from se3ds_gym.evaluation._sim import evaluate_sim, run_sim_episode
 from se3ds_gym.evaluation.compare import (
     TaskSource,
     check_env_ids,
@@ -17,17 +21,6 @@ from se3ds_gym.evaluation.compare import (
     run_comparison,
 )
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
-from se3ds_gym.evaluation.harness import (
-    CommandedPush,
-    Tolerances,
-    WrenchPush,
-    evaluate_offline,
-    evaluate_sim,
-    fit_policy,
-    run_sim_episode,
-    score_episode,
-    task_attractor,
-)
 from se3ds_gym.evaluation.references import DataReference, data_references
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
@@ -73,6 +66,7 @@ __all__ = [
     "PolicySpec",
     "ScenarioConfig",
     "ScenarioStart",
+    "SimPush",
     "SummaryRow",
     "TaskScore",
     "TaskSource",

@@ -18,6 +18,8 @@ import shlex
 import sys
 import time
 
+from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
+from se3ds_gym.evaluation._scoring import Tolerances
 from se3ds_gym.evaluation.compare import (
     check_modes,
     check_output_dir,
@@ -27,7 +29,6 @@ from se3ds_gym.evaluation.compare import (
     run_comparison,
 )
 from se3ds_gym.evaluation.errors import EvaluationError
-from se3ds_gym.evaluation.harness import CommandedPush, Tolerances, WrenchPush
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
     check_policies,

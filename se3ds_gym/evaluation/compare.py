@@ -15,15 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
+from se3ds_gym.evaluation._pushes import SimPush, WrenchPush, check_push
+from se3ds_gym.evaluation._scoring import Tolerances
+from se3ds_gym.evaluation._sim import evaluate_sim
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
-from se3ds_gym.evaluation.harness import (
-    CommandedPush,
-    Tolerances,
-    WrenchPush,
-    evaluate_offline,
-    evaluate_sim,
-    fit_policy,
-)
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import MODES, Comparison
 from se3ds_gym.evaluation.scenarios import ScenarioConfig, check_scenarios
@@ -203,7 +199,7 @@ def run_comparison(
     config: ScenarioConfig | None = None,
     tolerances: Tolerances | None = None,
     sim_demos: int | None = None,
-    push: CommandedPush | WrenchPush | None = None,
+    push: SimPush | None = None,
     cost_sizes: Sequence[int] = (),
     progress: bool = False,
 ) -> Comparison:
@@ -222,8 +218,9 @@ def run_comparison(
     tolerances : Tolerances, optional
     sim_demos : int, optional
         In simulation, evaluate only the first ``sim_demos`` demos of each task (all offline).
-    push : WrenchPush or CommandedPush, optional
-        How the simulated ``perturbed`` scenario pushes the hand (default ``WrenchPush()``).
+    push : SimPush, optional
+        How the simulated ``perturbed`` scenario pushes the hand (default ``WrenchPush()``;
+        or ``CommandedPush()``).
     cost_sizes : sequence of int
         Total sample counts of the cost-against-data-size sweep: every policy is also fitted
         on the first task's demos resampled to each total (fit time and parameter count only).
@@ -238,6 +235,7 @@ def run_comparison(
         raise EvaluationError("mode 'sim' needs at least one env task (--env)")
     if sim_demos is not None and sim_demos < 1:
         raise EvaluationError(f"sim_demos must be >= 1, got {sim_demos}")
+    push = WrenchPush() if push is None else check_push(push)
     seeds = [int(s) for s in seeds]
     if not seeds or any(s < 0 for s in seeds):
         raise EvaluationError(f"seeds must be non-empty integers >= 0, got {seeds}")
@@ -268,7 +266,7 @@ def run_comparison(
             "scenario_config": vars(config or ScenarioConfig()),
             "tolerances": vars(tolerances or Tolerances()),
             "sim_demos": sim_demos,
-            "push": None if "sim" not in modes else (push or WrenchPush()).describe(),
+            "push": None if "sim" not in modes else push.describe(),
             "cost_sizes": list(cost_sizes),
         },
     )
