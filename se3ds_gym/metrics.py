@@ -1,5 +1,11 @@
 """Trajectory metrics, as the RoboTasks9 baseline's authors define them.
 
+Angles: a name with ``half_angle`` (and the quaternion errors below, as the authors define
+them) is ``arccos(|q_ref . q|)``, half the relative rotation angle;
+:func:`se3ds_gym.rotation_angle` and the scenarios' ``angle_offset_deg`` are full rotation
+angles. ``2 * quat_half_angle_error(a, b)`` is the angle of the rotation from ``a`` to ``b``.
+
+- :func:`quat_half_angle_error`: per sample ``arccos(|q_ref . q|)`` (rad).
 - :func:`dtw_distance`: dynamic time warping on positions with Euclidean cost,
   ``D[i, j] = |a_i - b_j| + min(D[i-1, j], D[i, j-1], D[i-1, j-1])``, result ``D[n, m]`` (not
   divided by the length), in the positions' unit.
@@ -12,7 +18,7 @@
 - :func:`time_to_converge`: the first time from which a trajectory stays within tolerances of
   the attractor.
 
-Pure functions; DTW runs in a numba kernel (about 3 ms for 1000 x 1000 here).
+Pure functions; DTW runs in a numba kernel (its speed: BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -27,9 +33,9 @@ __all__ = [
     "dtw_path",
     "final_pos_error",
     "final_quat_error",
-    "quat_angle_error",
     "quat_error",
     "quat_error_dtw",
+    "quat_half_angle_error",
     "time_to_converge",
 ]
 
@@ -132,8 +138,21 @@ def dtw_path(traj_ref, traj):
     return float(d[-1, -1]), _backtrack(d)
 
 
-def quat_angle_error(q_ref, q):
-    """Per-sample ``arccos(|q_ref . q|)`` (...,) in rad (half the relative rotation angle)."""
+def quat_half_angle_error(q_ref, q):
+    """Half the angle of the rotation between ``q_ref`` and ``q``, per sample, in rad.
+
+    ``arccos(|q_ref . q|)``, in [0, pi/2], the same for ``q`` and ``-q``; twice it is the
+    full rotation angle (:func:`se3ds_gym.rotation_angle` of ``q q_ref^-1``).
+
+    Parameters
+    ----------
+    q_ref, q : array_like, shape (..., 4)
+        Unit quaternions wxyz (broadcast against each other).
+
+    Returns
+    -------
+    ndarray, shape (...,)
+    """
     q_ref = check_quat_wxyz(q_ref, "q_ref")
     q = check_quat_wxyz(q, "q")
     return np.arccos(np.clip(np.abs(np.sum(q_ref * q, axis=-1)), 0.0, 1.0))
@@ -148,7 +167,7 @@ def quat_error(q_ref, q):
             f"q_ref and q: expected two (N, 4) sequences of equal length, got {q_ref.shape} "
             f"and {q.shape}"
         )
-    return float(np.mean(quat_angle_error(q_ref, q)))
+    return float(np.mean(quat_half_angle_error(q_ref, q)))
 
 
 def quat_error_dtw(pos_ref, q_ref, pos, q, *, path=None):
@@ -184,7 +203,7 @@ def quat_error_dtw(pos_ref, q_ref, pos, q, *, path=None):
             raise ValueError(
                 f"path: expected integer index pairs (L, 2) from (0, 0) to ({n - 1}, {m - 1})"
             )
-    return float(np.mean(quat_angle_error(q_ref[path[:, 0]], q[path[:, 1]])))
+    return float(np.mean(quat_half_angle_error(q_ref[path[:, 0]], q[path[:, 1]])))
 
 
 def final_pos_error(pos, pos_att) -> float:
@@ -216,7 +235,7 @@ def final_quat_error(quat, quat_att) -> float:
     if quat.ndim != 2 or quat.shape[0] == 0:
         raise ValueError(f"quat: expected shape (N, 4) with N >= 1, got {quat.shape}")
     q_att = check_quat_wxyz(check_array(quat_att, "quat_att", (4,)), "quat_att")
-    return float(quat_angle_error(q_att, quat[-1]))
+    return float(quat_half_angle_error(q_att, quat[-1]))
 
 
 def time_to_converge(t, pos, quat, pos_att, quat_att, *, pos_tol: float, quat_tol: float):
@@ -260,7 +279,7 @@ def time_to_converge(t, pos, quat, pos_att, quat_att, *, pos_tol: float, quat_to
         if not (np.isfinite(tol) and tol >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {tol}")
     ok = (np.linalg.norm(pos - pos_att, axis=1) <= pos_tol) & (
-        quat_angle_error(q_att, quat) <= quat_tol
+        quat_half_angle_error(q_att, quat) <= quat_tol
     )
     if not ok[-1]:
         return float("nan")

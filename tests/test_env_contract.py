@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 import se3ds_gym  # noqa: F401  (registers the ids)
 from se3ds_gym.envs import ENV_IDS, UnreachablePoseError
-from se3ds_gym.metrics import quat_angle_error
+from se3ds_gym.metrics import quat_half_angle_error
 from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
 
 pytestmark = pytest.mark.sim
@@ -111,7 +111,7 @@ def test_default_initial_pose_distribution(env):
         obs, _ = env.reset(seed=seed)
         dp = np.abs(obs["eef_pos"] - nominal_p)
         assert np.all(dp <= u.start_pos_halfwidth_m + 0.005)
-        angle = 2.0 * quat_angle_error(nominal_q, obs["eef_quat"])  # rotation angle
+        angle = 2.0 * quat_half_angle_error(nominal_q, obs["eef_quat"])  # rotation angle
         assert angle <= u.start_rot_max_rad + 0.05
 
 
@@ -129,13 +129,13 @@ def test_reset_options_reach_the_requested_pose(env):
         quat = quat_multiply(quat_from_rotvec(axis), nominal_q)
         obs, _ = env.reset(seed=1, options={"eef_pos": pos, "eef_quat": quat})
         assert np.linalg.norm(obs["eef_pos"] - pos) < 0.005
-        assert 2.0 * quat_angle_error(quat, obs["eef_quat"]) < 0.05
+        assert 2.0 * quat_half_angle_error(quat, obs["eef_quat"]) < 0.05
     # Outside it: 4 cm above a default start, which is free space in every task.
     obs0, _ = env.reset(seed=0)
     pos = obs0["eef_pos"] + np.array([0.0, 0.0, 0.04])
     obs, _ = env.reset(seed=1, options={"eef_pos": pos, "eef_quat": obs0["eef_quat"]})
     assert np.linalg.norm(obs["eef_pos"] - pos) < 0.005
-    assert 2.0 * quat_angle_error(obs0["eef_quat"], obs["eef_quat"]) < 0.05
+    assert 2.0 * quat_half_angle_error(obs0["eef_quat"], obs["eef_quat"]) < 0.05
     # Only one of the two: the other is drawn from the default distribution.
     obs, _ = env.reset(seed=2, options={"eef_pos": pos})
     assert np.linalg.norm(obs["eef_pos"] - pos) < 0.005

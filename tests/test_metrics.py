@@ -15,10 +15,13 @@ from se3ds_gym import (
     dtw_path,
     final_pos_error,
     final_quat_error,
-    quat_angle_error,
+    quat_conjugate,
     quat_error,
     quat_error_dtw,
     quat_from_rotvec,
+    quat_half_angle_error,
+    quat_multiply,
+    rotation_angle,
     time_to_converge,
 )
 
@@ -117,8 +120,17 @@ def test_quat_error_hand_computed():
     # A rotation of angle theta about any axis scores theta / 2.
     q_ref = np.tile([1.0, 0.0, 0.0, 0.0], (3, 1))
     q = quat_from_rotvec(np.array([[0.2, 0.0, 0.0], [0.0, 0.4, 0.0], [0.0, 0.0, 0.6]]))
-    np.testing.assert_allclose(quat_angle_error(q_ref, q), [0.1, 0.2, 0.3], atol=1e-12)
+    np.testing.assert_allclose(quat_half_angle_error(q_ref, q), [0.1, 0.2, 0.3], atol=1e-12)
     assert quat_error(q_ref, q) == pytest.approx(0.2)
+
+
+def test_twice_the_half_angle_is_the_rotation_angle(rng):
+    # Independent computation: the angle of the relative rotation q q_ref^-1.
+    q_ref = quat_from_rotvec(rng.normal(size=(50, 3)))
+    q = quat_from_rotvec(rng.normal(size=(50, 3)))
+    full = rotation_angle(quat_multiply(q, quat_conjugate(q_ref)))
+    np.testing.assert_allclose(2.0 * quat_half_angle_error(q_ref, q), full, atol=1e-9)
+    np.testing.assert_allclose(2.0 * quat_half_angle_error(q_ref, -q), full, atol=1e-9)
 
 
 def test_quat_error_q_and_minus_q_score_the_same(rng):
