@@ -51,8 +51,9 @@ class Tolerances:
     pos_fraction : float
         Convergence: position tolerance as a fraction of the demos' spatial extent.
     quat_rad : float
-        Convergence: orientation tolerance on ``arccos(|q_att . q|)`` in rad (0.05 rad is a
-        5.7 degree rotation).
+        Convergence: orientation tolerance in rad on the half-angle ``arccos(|q_att . q|)``
+        (:func:`se3ds_gym.quat_half_angle_error`): a rotation of up to ``2 * quat_rad`` from
+        the attractor counts as converged.
     diverge_factor : float
         Divergence: the trajectory went further from the attractor than this many spatial
         extents (or left the finite numbers).
