@@ -3,7 +3,12 @@
 One harness scores every policy the same way (:func:`evaluate_offline`, :func:`evaluate_sim`);
 :func:`run_comparison` fits a set of policies on the same demos and evaluates them all;
 :func:`write_report` writes the tables and figures. The command line is ``se3ds-eval``
-(:mod:`se3ds_gym.evaluation.cli`).
+(:mod:`se3ds_gym.evaluation.cli`). In simulation the ``perturbed`` scenario pushes the hand
+with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your own).
+
+Everything public is importable from here; the scoring, the offline and simulated
+reproductions and the pushes live in private modules (``_scoring``, ``_offline``, ``_sim``,
+``_pushes``).
 """
 
 from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy

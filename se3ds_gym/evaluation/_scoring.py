@@ -1,7 +1,8 @@
 """How a reproduction is scored: the task's attractor, the tolerances, the metrics per episode.
 
-Both the offline and the simulated reproductions (:mod:`._offline`, :mod:`._sim`) are scored
-here, by the same function, against the demo they started from.
+The offline and the simulated reproductions (:func:`~se3ds_gym.evaluation.evaluate_offline`,
+:func:`~se3ds_gym.evaluation.evaluate_sim`) are scored by the same function, against the demo
+they started from.
 """
 
 from __future__ import annotations
