@@ -6,7 +6,7 @@ Examples::
     se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 --out results/main
 
     # RoboTasks9 (all tasks in the folder, or --tasks openbox,pouring), offline.
-    se3ds-eval --robotasks9 ../shared/data/robotasks9 --out results/robotasks9
+    se3ds-eval --robotasks9 clfd-snode/datasets/robottasks/pos_ori --out results/robotasks9
 
 Every name, folder, env id and the output folder are checked before the first fit.
 """
@@ -18,6 +18,8 @@ import shlex
 import sys
 import time
 
+from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
+from se3ds_gym.evaluation._scoring import Tolerances
 from se3ds_gym.evaluation.compare import (
     check_modes,
     check_output_dir,
@@ -27,7 +29,6 @@ from se3ds_gym.evaluation.compare import (
     run_comparison,
 )
 from se3ds_gym.evaluation.errors import EvaluationError
-from se3ds_gym.evaluation.harness import CommandedPush, Tolerances, WrenchPush
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
     check_policies,
