@@ -1,8 +1,12 @@
 """se3ds-gym: SE(3) pose demonstrations, their math, metrics, and twist-controlled envs.
 
 Public names are re-exported here; conventions (wxyz quaternions, world-frame twists
-``[v, omega]``, units in names) are listed in the README.
+``[v, omega]``, units in names) are listed in the README. Importing the package registers the
+Gymnasium ids of the simulated tasks and does nothing else: robosuite and MuJoCo load on
+``gym.make``, h5py on the first use of the HDF5 functions.
 """
+
+import importlib
 
 from se3ds_gym.demonstration import POS_UNITS, Demonstration, DemonstrationWarning
 from se3ds_gym.errors import (
@@ -12,7 +16,6 @@ from se3ds_gym.errors import (
     SE3DSError,
     SolverError,
 )
-from se3ds_gym.hdf5_io import load_demos_hdf5, save_demos_hdf5
 from se3ds_gym.kinematics import (
     angular_velocity_body,
     angular_velocity_world,
@@ -72,6 +75,12 @@ __version__ = "0.1.0"
 from se3ds_gym.envs.registration import register_envs as _register_envs
 
 _register_envs()
+
+# name -> module that defines it, imported on first access (h5py is slow to import).
+_LAZY = {
+    "load_demos_hdf5": "se3ds_gym.hdf5_io",
+    "save_demos_hdf5": "se3ds_gym.hdf5_io",
+}
 
 __all__ = [
     "POS_UNITS",
@@ -134,3 +143,15 @@ __all__ = [
     "trim_stationary",
     "with_velocities",
 ]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'se3ds_gym' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

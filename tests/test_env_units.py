@@ -1,9 +1,5 @@
-"""Env package pieces that need no simulator: registration, imports, the twist-to-goal law,
+"""Env package pieces that need no simulator: registration, the twist-to-goal law,
 the expert's SE(3) path, dataset look-up."""
-
-import subprocess
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -18,28 +14,6 @@ from se3ds_gym.quaternion import quat_wxyz_from_xyzw, quat_xyzw_from_wxyz
 
 def _rot(q_wxyz):
     return Rotation.from_quat(quat_xyzw_from_wxyz(q_wxyz))
-
-
-def test_import_registers_ids_without_robosuite():
-    code = (
-        "import sys, gymnasium as gym, se3ds_gym\n"
-        "ids = sorted(k for k in gym.registry if k.startswith('se3ds_gym/'))\n"
-        "print(ids, 'robosuite' in sys.modules, 'mujoco' in sys.modules)\n"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=Path(__file__).resolve().parents[1],
-    ).stdout.strip()
-    ids = [
-        "se3ds_gym/BookShelving-v0",
-        "se3ds_gym/BoxOpening-v0",
-        "se3ds_gym/PlateMoving-v0",
-        "se3ds_gym/Pouring-v0",
-    ]
-    assert out == f"{ids} False False"
 
 
 @pytest.mark.parametrize("env_id", envs.ENV_IDS)

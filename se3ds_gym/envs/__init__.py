@@ -1,8 +1,9 @@
 """Twist-controlled robosuite Franka Panda environments, their scripted experts and datasets.
 
 ``import se3ds_gym`` registers the ids of :data:`ENV_IDS` with Gymnasium (string entry
-points: robosuite is imported by ``gym.make``, not before). The env classes and the push
-wrapper are importable from here too; accessing them imports robosuite / MuJoCo.
+points: robosuite is imported by ``gym.make``, not before). Every other name is importable
+from here too and loads its module on first access: the env classes and the push wrapper
+import robosuite / MuJoCo, the datasets h5py.
 
 ======================  ==========================================================
 name                    what
@@ -23,26 +24,22 @@ name                    what
 
 from __future__ import annotations
 
-import os
+import importlib
 
-# MuJoCo picks its OpenGL backend when it is first imported. Headless (no DISPLAY) and with
-# nothing chosen, pick EGL as robosuite does, so that render_mode="rgb_array" works even when
-# mujoco is imported before robosuite. Set MUJOCO_GL yourself to override (egl, osmesa, glfw).
-if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-    os.environ["MUJOCO_GL"] = "egl"
-
-from se3ds_gym.envs.datasets import (
-    DEFAULT_DATASETS,
-    DemoCollection,
-    collect_demos,
-    default_dataset_path,
-    load_default_demos,
-    write_demo_dataset,
-)
-from se3ds_gym.envs.experts import Keyframe, ScriptedExpert, SE3Path
 from se3ds_gym.envs.registration import ENV_IDS, ENV_SPECS, register_envs
 
+# name -> module that defines it; imported on first access, so that importing this package
+# loads neither robosuite / MuJoCo nor h5py.
 _LAZY = {
+    "DEFAULT_DATASETS": "se3ds_gym.envs.datasets",
+    "DemoCollection": "se3ds_gym.envs.datasets",
+    "collect_demos": "se3ds_gym.envs.datasets",
+    "default_dataset_path": "se3ds_gym.envs.datasets",
+    "load_default_demos": "se3ds_gym.envs.datasets",
+    "write_demo_dataset": "se3ds_gym.envs.datasets",
+    "Keyframe": "se3ds_gym.envs.experts",
+    "ScriptedExpert": "se3ds_gym.envs.experts",
+    "SE3Path": "se3ds_gym.envs.experts",
     "TwistPandaEnv": "se3ds_gym.envs.twist_env",
     "UnreachablePoseError": "se3ds_gym.envs.twist_env",
     "BoxOpeningEnv": "se3ds_gym.envs.box_opening",
@@ -81,7 +78,11 @@ __all__ = [
 
 def __getattr__(name: str):
     if name in _LAZY:
-        import importlib
-
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'se3ds_gym.envs' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -1,0 +1,110 @@
+"""Importing the packages registers names and does nothing else: no simulator, no HDF5, no
+deep-learning or plotting library is loaded, and ``MUJOCO_GL`` is left as the user set it.
+
+Each check runs in a fresh interpreter (this process has long imported everything).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+HEAVY = ("robosuite", "mujoco", "h5py", "torch", "matplotlib")
+
+_PROBE = """
+import json, os, sys
+{statement}
+print(json.dumps({{
+    "MUJOCO_GL": os.environ.get("MUJOCO_GL"),
+    "loaded": sorted(m for m in {heavy!r} if m in sys.modules),
+}}))
+"""
+
+
+def _run(statement: str, **env_overrides: str | None) -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.pop("MUJOCO_GL", None)
+    for key, value in env_overrides.items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    code = _PROBE.format(statement=statement, heavy=HEAVY)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize(
+    "statement",
+    [
+        "import policies",
+        "import se3ds_gym",
+        "import se3ds_gym.envs",
+        "from se3ds_gym.envs import ENV_IDS",
+    ],
+)
+def test_import_has_no_side_effects(statement):
+    result = _run(statement, DISPLAY=None)
+    assert result["MUJOCO_GL"] is None, f"{statement} set MUJOCO_GL={result['MUJOCO_GL']!r}"
+    assert result["loaded"] == [], f"{statement} imported {result['loaded']}"
+
+
+def test_import_registers_the_ids():
+    result = _run(
+        "import gymnasium as gym\n"
+        "import se3ds_gym\n"
+        "ids = sorted(k for k in gym.registry if k.startswith('se3ds_gym/'))\n"
+        "assert ids == ['se3ds_gym/BookShelving-v0', 'se3ds_gym/BoxOpening-v0', "
+        "'se3ds_gym/PlateMoving-v0', 'se3ds_gym/Pouring-v0'], ids"
+    )
+    assert result["loaded"] == []
+
+
+def test_import_leaves_a_user_choice_of_gl_backend_alone():
+    assert _run("import policies", MUJOCO_GL="osmesa")["MUJOCO_GL"] == "osmesa"
+
+
+def test_lazy_names_load_their_module_on_first_use():
+    result = _run(
+        "import se3ds_gym, se3ds_gym.envs\n"
+        "from se3ds_gym import load_demos_hdf5\n"
+        "assert se3ds_gym.save_demos_hdf5.__module__ == 'se3ds_gym.hdf5_io'\n"
+        "assert se3ds_gym.envs.collect_demos.__module__ == 'se3ds_gym.envs.datasets'\n"
+        "assert set(se3ds_gym.__all__) <= set(dir(se3ds_gym))\n"
+        "assert set(se3ds_gym.envs.__all__) <= set(dir(se3ds_gym.envs))"
+    )
+    assert result["loaded"] == ["h5py"]
+
+
+def test_unknown_attribute_raises_attribute_error():
+    import se3ds_gym
+    import se3ds_gym.envs
+
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        se3ds_gym.nope  # noqa: B018
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        se3ds_gym.envs.nope  # noqa: B018
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_gym_make_works_after_a_bare_import():
+    result = _run(
+        "import gymnasium as gym\n"
+        "import se3ds_gym\n"
+        "env = gym.make('se3ds_gym/BoxOpening-v0')\n"
+        "obs, info = env.reset(seed=0)\n"
+        "assert obs['eef_pos'].shape == (3,)\n"
+        "env.close()"
+    )
+    assert "robosuite" in result["loaded"] and "mujoco" in result["loaded"]
