@@ -8,9 +8,11 @@ import mink
 import mujoco
 import numpy as np
 
+from se3ds_gym.envs._mj_pose import quat_wxyz_from_mat
 from se3ds_gym.quaternion import quat_conjugate, quat_multiply, rotvec_from_quat
+from se3ds_gym.s3 import s3_interpolate
 
-__all__ = ["ArmIK", "IKResult"]
+__all__ = ["ArmIK", "IKResult", "solve_by_continuation"]
 
 
 @dataclass(frozen=True)
@@ -128,3 +130,35 @@ class ArmIK:
         pos_err = np.linalg.norm(data.site_xpos[self.site_id] - pos)
         rot_err = np.linalg.norm(rotvec_from_quat(quat_multiply(quat_wxyz, quat_conjugate(quat))))
         return pos_err, rot_err
+
+
+def solve_by_continuation(ik: ArmIK, pos, quat_wxyz, n_steps: int) -> IKResult:
+    """IK for a pose far from ``ik``'s nominal posture, reached in ``n_steps`` stages.
+
+    With ``n_steps > 1`` the pose is reached by continuation: IK to poses along the straight
+    line and the geodesic from the nominal posture's site pose to ``pos`` (m), ``quat_wxyz``,
+    each solved from (and regularised towards) the previous solution, which becomes ``ik``'s
+    nominal posture. Solved in one go, a large reorientation (the gripper turned sideways)
+    ends in a flipped posture next to the joint limits.
+    """
+    target_p = np.asarray(pos, dtype=np.float64)
+    target_q = np.asarray(quat_wxyz, dtype=np.float64)
+    n = int(n_steps)
+    if n > 1:
+        data = mujoco.MjData(ik.model)
+        data.qpos[:] = ik.model.qpos0
+        data.qpos[ik.arm_qpos_adr] = ik.qpos_nominal
+        mujoco.mj_kinematics(ik.model, data)
+        p0 = data.site_xpos[ik.site_id].copy()
+        q0 = quat_wxyz_from_mat(data.site_xmat[ik.site_id])
+        q_end = target_q if np.dot(q0, target_q) >= 0.0 else -target_q
+    for k in range(1, n + 1):
+        if k < n:
+            s = k / n
+            pos_k, quat_k = (1.0 - s) * p0 + s * target_p, s3_interpolate(q0, q_end, s)
+        else:
+            pos_k, quat_k = target_p, target_q
+        result = ik.solve(pos_k, quat_k, max_iters=1000)
+        if k < n:
+            ik.set_nominal(result.qpos_arm)
+    return result

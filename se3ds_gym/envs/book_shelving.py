@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from se3ds_gym.envs._grip import QUAT_DOWN_CLOSING_Y_WXYZ, grip_closing_y
 from se3ds_gym.envs._scene import TABLE_TOP_Z
 from se3ds_gym.envs.experts import Keyframe
 from se3ds_gym.envs.twist_env import TwistPandaEnv
-from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply
+from se3ds_gym.quaternion import matrix_from_quat
 
 __all__ = ["BookShelvingEnv"]
 
@@ -30,21 +31,14 @@ _UPRIGHT_MAX_RAD = np.deg2rad(15.0)
 # Slack (m) on the slot bounds for contact penetration.
 _SLOT_TOL = 0.003
 
-# Gripper pointing down with the fingers closing along world y; tilting it about world +x by
-# a positive angle points the fingertips towards +y.
-_QUAT_DOWN = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 # The book's frame in the grip-site frame (site z is the approach direction, site x the
 # fingers' closing direction): the fingers hold the middle of the top edge, which is 25 mm
 # above the fingertips' plane (below the hand); the book hangs upright when the gripper
 # points down. The fingers' inner faces are 2 mm clear of the 30 mm thick book.
 _BOOK_IN_EEF_POS = (0.0, 0.0, _BOOK_HALF[2] - 0.025)
-_BOOK_IN_EEF_QUAT = tuple(_QUAT_DOWN)  # book x = site y, book y = site x, book z = -site z
+# Book x = site y, book y = site x, book z = -site z.
+_BOOK_IN_EEF_QUAT = tuple(QUAT_DOWN_CLOSING_Y_WXYZ)
 _GRIPPER_CLOSURE = 1.0 - (_BOOK_HALF[1] + 0.002) / 0.02
-
-
-def _tilted(deg: float) -> np.ndarray:
-    """Gripper orientation tilted by ``deg`` about world +x from pointing down."""
-    return quat_multiply(quat_from_rotvec(np.array([np.deg2rad(deg), 0.0, 0.0])), _QUAT_DOWN)
 
 
 class BookShelvingEnv(TwistPandaEnv):
@@ -102,7 +96,7 @@ class BookShelvingEnv(TwistPandaEnv):
     """
 
     nominal_eef_pos = (_SHELF_X, -0.14, TABLE_TOP_Z + 0.26)
-    nominal_eef_quat = tuple(_tilted(90.0))
+    nominal_eef_quat = tuple(grip_closing_y(90.0))
     gripper_closure = _GRIPPER_CLOSURE
     held_body = "book"
     held_pose_in_eef = (_BOOK_IN_EEF_POS, _BOOK_IN_EEF_QUAT)
@@ -201,7 +195,9 @@ class BookShelvingEnv(TwistPandaEnv):
             return np.array([_SHELF_X, _SLOT_Y, _FLOOR_Z + clear + drop])
 
         return [
-            Keyframe(1.2, above(_DIVIDER_H + 0.09) + np.array([0.0, -0.10, 0.0]), _tilted(45.0)),
-            Keyframe(2.2, above(_DIVIDER_H + 0.03), _tilted(0.0)),
-            Keyframe(3.2, above(0.008), _tilted(0.0)),
+            Keyframe(
+                1.2, above(_DIVIDER_H + 0.09) + np.array([0.0, -0.10, 0.0]), grip_closing_y(45.0)
+            ),
+            Keyframe(2.2, above(_DIVIDER_H + 0.03), grip_closing_y(0.0)),
+            Keyframe(3.2, above(0.008), grip_closing_y(0.0)),
         ]

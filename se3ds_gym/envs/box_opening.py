@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from se3ds_gym.envs._grip import grip_closing_x
 from se3ds_gym.envs._scene import TABLE_TOP_Z
 from se3ds_gym.envs.experts import Keyframe
 from se3ds_gym.envs.twist_env import TwistPandaEnv
-from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
 
 __all__ = ["BoxOpeningEnv"]
 
@@ -27,16 +27,10 @@ _LID_MAX_RAD = 1.9
 _LID_MASS = 0.2
 _SUCCESS_RAD = np.deg2rad(60.0)
 
-# Gripper pointing down, fingers closing along world x; tilting it about +x points the
-# fingertips towards +y (towards the box).
-_QUAT_DOWN = np.array([0.0, 1.0, 0.0, 0.0])
+# The gripper points down with the fingers closing along world x, along the lid's lip (see
+# QUAT_DOWN_CLOSING_X_WXYZ).
 # Closed fingers extend ~14 mm from the grip site along the site's y axis.
 _FINGER_HALF_THICK = 0.014
-
-
-def _tilted(deg: float) -> np.ndarray:
-    """Gripper orientation tilted by ``deg`` about world +x from pointing down."""
-    return quat_multiply(quat_from_rotvec(np.array([np.deg2rad(deg), 0.0, 0.0])), _QUAT_DOWN)
 
 
 class BoxOpeningEnv(TwistPandaEnv):
@@ -75,7 +69,7 @@ class BoxOpeningEnv(TwistPandaEnv):
     """
 
     nominal_eef_pos = (_BOX_X, _BASE_Y[0] - _LIP - 0.13, _BASE_TOP_Z + 0.04)
-    nominal_eef_quat = tuple(_tilted(30.0))
+    nominal_eef_quat = tuple(grip_closing_x(30.0))
     gripper_closure = 1.0
     start_pos_halfwidth_m = 0.03
     start_rot_max_rad = 0.15
@@ -150,7 +144,10 @@ class BoxOpeningEnv(TwistPandaEnv):
         y_tip = _BASE_Y[0] - 0.012
         at_lip = np.array([_BOX_X, y_tip, _BASE_TOP_Z - 0.003]) - up
         below = at_lip + np.array([0.0, -0.04, -0.01])
-        keys = [Keyframe(1.3, below, _tilted(tilt0)), Keyframe(2.0, at_lip, _tilted(tilt0))]
+        keys = [
+            Keyframe(1.3, below, grip_closing_x(tilt0)),
+            Keyframe(2.0, at_lip, grip_closing_x(tilt0)),
+        ]
         rel = at_lip - _HINGE
         t = 2.0
         for deg in (20.0, 40.0, 60.0, 80.0):
@@ -159,5 +156,5 @@ class BoxOpeningEnv(TwistPandaEnv):
             # Rotation about -x by ph: y -> y cos + z sin, z -> -y sin + z cos.
             p = _HINGE + np.array([0.0, c * rel[1] + s * rel[2], -s * rel[1] + c * rel[2]])
             t += 0.6
-            keys.append(Keyframe(t, p, _tilted(tilt0 - 0.5 * deg)))
+            keys.append(Keyframe(t, p, grip_closing_x(tilt0 - 0.5 * deg)))
         return keys

@@ -93,9 +93,9 @@ class HandPush(gym.Wrapper):
     ``stop_*`` threshold is reached first: after every step of the push the measured offset,
     extrapolated by half of its last change, is compared with it, so the push ends at the
     step nearest the threshold. The push also ends with the episode. The controller resists
-    like a spring (measured about 2 N/mm and 160 N m/rad at the hand); beyond
-    ``max_reference_error_m`` (3 cm) the twist-integrated reference is dragged along, so a
-    force well above 60 N (120 N) keeps moving the hand for as long as it acts, unless
+    like a spring (BENCHMARKS.md gives its measured stiffness); beyond
+    ``max_reference_error_m`` the twist-integrated reference is dragged along, so a force
+    large enough to push the hand that far keeps moving it for as long as it acts, unless
     something blocks it.
 
     When the push ends the wrench is removed and, with ``reanchor=True``, the twist
@@ -103,8 +103,8 @@ class HandPush(gym.Wrapper):
     (:meth:`~se3ds_gym.envs.twist_env.TwistPandaEnv.reset_reference_to_measured`): the
     policy continues from where the push left the hand instead of being pulled back to its
     old reference (the paper's "pushed away" scenario); with ``reanchor=False`` the hand
-    springs back. Once re-anchored the hand overshoots for about 0.1 s (by 0.5-1 cm after a
-    120 N push) and settles within about 1 mm of the offset recorded at the end of the push.
+    springs back. Once re-anchored the hand overshoots briefly and settles near the offset
+    recorded at the end of the push (BENCHMARKS.md: the transient and the final offsets).
 
     A zero wrench (both ``force_world`` and ``torque_world`` zero) leaves the env and the
     policy's actions untouched (no re-anchoring, no pause either): it is the control

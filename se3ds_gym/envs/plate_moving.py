@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from se3ds_gym.envs._grip import grip_closing_y
 from se3ds_gym.envs._scene import TABLE_TOP_Z, ring_geoms
 from se3ds_gym.envs.experts import Keyframe
 from se3ds_gym.envs.twist_env import TwistPandaEnv
-from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply
+from se3ds_gym.quaternion import matrix_from_quat
 
 __all__ = ["PlateMovingEnv"]
 
@@ -35,9 +36,6 @@ _RELEASE_HEIGHT_M = 0.015  # the plate is let go when its lowest point is this l
 _ON_TABLE_TOL_M = 0.005
 _AT_REST_SPEED = 0.05  # m/s
 
-# Gripper pointing down with the fingers closing along world y; tilting it about world +x by
-# a positive angle points the fingertips towards +y.
-_QUAT_DOWN = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 # The fingers pinch the rim wall at the plate's +x edge, 2 mm clear of its faces: the grip
 # site sits on the wall's mid-line, the fingertips (9 mm beyond the site along the approach
 # axis, site z) 6 mm above the floor. Plate axes in the site frame: x = site x (the closing
@@ -47,11 +45,6 @@ _GRIP_IN_PLATE = np.array([_PLATE_R - 0.5 * _RIM_WALL, 0.0, _FLOOR_HALF_THICK + 
 _PLATE_IN_EEF_POS = (-_GRIP_IN_PLATE[0], 0.0, _GRIP_IN_PLATE[2])
 _PLATE_IN_EEF_QUAT = (0.0, 1.0, 0.0, 0.0)
 _GRIPPER_CLOSURE = 1.0 - (0.5 * _RIM_WALL + 0.002) / 0.02
-
-
-def _tilted(deg: float) -> np.ndarray:
-    """Gripper orientation tilted by ``deg`` about world +x from pointing down."""
-    return quat_multiply(quat_from_rotvec(np.array([np.deg2rad(deg), 0.0, 0.0])), _QUAT_DOWN)
 
 
 class PlateMovingEnv(TwistPandaEnv):
@@ -113,7 +106,7 @@ class PlateMovingEnv(TwistPandaEnv):
         _RACK_Y - (_GRIP_IN_PLATE[2] - 0.5 * _RIM_H),
         TABLE_TOP_Z + _RACK_BASE_THICK + _RACK_CLEARANCE + _PLATE_R + _GRIP_IN_PLATE[0],
     )
-    nominal_eef_quat = tuple(_tilted(90.0))
+    nominal_eef_quat = tuple(grip_closing_y(90.0))
     gripper_closure = _GRIPPER_CLOSURE
     held_body = "plate"
     held_pose_in_eef = (_PLATE_IN_EEF_POS, _PLATE_IN_EEF_QUAT)
@@ -243,8 +236,10 @@ class PlateMovingEnv(TwistPandaEnv):
 
         lift = start + np.array([0.0, 0.0, _TINE_H + 0.02 - _RACK_CLEARANCE])
         return [
-            Keyframe(0.9, lift, _tilted(90.0)),
-            Keyframe(2.0, 0.5 * (lift + over(0.10)) + np.array([0.0, 0.0, 0.04]), _tilted(40.0)),
-            Keyframe(2.8, over(0.05), _tilted(0.0)),
-            Keyframe(3.6, over(0.003), _tilted(0.0)),
+            Keyframe(0.9, lift, grip_closing_y(90.0)),
+            Keyframe(
+                2.0, 0.5 * (lift + over(0.10)) + np.array([0.0, 0.0, 0.04]), grip_closing_y(40.0)
+            ),
+            Keyframe(2.8, over(0.05), grip_closing_y(0.0)),
+            Keyframe(3.6, over(0.003), grip_closing_y(0.0)),
         ]

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from se3ds_gym.envs._grip import QUAT_DOWN_CLOSING_Y_WXYZ, grip_closing_y
 from se3ds_gym.envs._scene import TABLE_TOP_Z, ring_geoms
 from se3ds_gym.envs.experts import Keyframe
 from se3ds_gym.envs.twist_env import TwistPandaEnv
-from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply
+from se3ds_gym.quaternion import matrix_from_quat
 
 __all__ = ["PouringEnv"]
 
@@ -32,18 +33,12 @@ _BOWL_FLOOR = 0.015  # thick, so that falling spheres (~2 m/s, 1 cm per physics 
 _BOWL_H = 0.05
 _SUCCESS_FRACTION = 0.5
 
-# Gripper pointing down with the fingers closing along world y (across the handle); tilting it
-# about world +x by a positive angle turns the mug's opening towards -y (the bowl).
-_QUAT_DOWN = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
+# The gripper points down with the fingers closing across the handle (along world y); tilting
+# it about world +x by a positive angle turns the mug's opening towards -y (the bowl).
 # The mug's frame in the grip-site frame: the fingertips hold the outer half of the handle,
 # 5 mm below its top; the mug is then upright when the gripper points down.
 _CUP_IN_EEF_POS = (0.0, _CUP_R_IN + _CUP_WALL + 0.02, _HANDLE_Z + _HANDLE[2] - 0.005)
-_CUP_IN_EEF_QUAT = tuple(_QUAT_DOWN)  # a half-turn: its own inverse
-
-
-def _tilted(deg: float) -> np.ndarray:
-    """Gripper orientation tilted by ``deg`` about world +x from pointing down."""
-    return quat_multiply(quat_from_rotvec(np.array([np.deg2rad(deg), 0.0, 0.0])), _QUAT_DOWN)
+_CUP_IN_EEF_QUAT = tuple(QUAT_DOWN_CLOSING_Y_WXYZ)  # a half-turn: its own inverse
 
 
 class PouringEnv(TwistPandaEnv):
@@ -91,7 +86,7 @@ class PouringEnv(TwistPandaEnv):
     """
 
     nominal_eef_pos = (-0.06, 0.10, TABLE_TOP_Z + 0.17 + _CUP_IN_EEF_POS[2])
-    nominal_eef_quat = tuple(_QUAT_DOWN)
+    nominal_eef_quat = tuple(QUAT_DOWN_CLOSING_Y_WXYZ)
     # Fingers on the 16 mm handle: 0.02 (1 - c) = 8 mm per finger.
     gripper_closure = 0.6
     held_body = "cup"
@@ -221,7 +216,7 @@ class PouringEnv(TwistPandaEnv):
         # With the mug turned, its opening is ~3 cm on the -y side of the grip site.
         over = np.array([_BOWL_XY[0] - 0.052, _BOWL_XY[1] + 0.085, TABLE_TOP_Z + 0.20])
         return [
-            Keyframe(1.6, over + np.array([0.0, 0.02, 0.02]), _tilted(20.0)),
-            Keyframe(2.5, over, _tilted(75.0)),
-            Keyframe(3.3, over + np.array([0.0, -0.01, -0.01]), _tilted(115.0)),
+            Keyframe(1.6, over + np.array([0.0, 0.02, 0.02]), grip_closing_y(20.0)),
+            Keyframe(2.5, over, grip_closing_y(75.0)),
+            Keyframe(3.3, over + np.array([0.0, -0.01, -0.01]), grip_closing_y(115.0)),
         ]
