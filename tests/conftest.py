@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from se3ds_gym.envs.registration import ENV_IDS
+
 ROOT = Path(__file__).resolve().parents[1]
 ROBOTASKS9_DIR = Path(
     os.environ.get("SE3DS_ROBOTASKS9", ROOT.parent / "shared" / "data" / "robotasks9")
@@ -38,3 +40,49 @@ def robotasks9_dir() -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+# ---------------------------------------------------------------- simulated envs
+# Building an env compiles its MuJoCo model and solves IK for the nominal posture (about a
+# second), so a test module shares one instance per id, closed when the module ends.
+
+
+@pytest.fixture(scope="module")
+def env_cache():
+    """``env_cache(env_id)``: the module's instance of ``gym.make(env_id)``."""
+    import gymnasium as gym
+
+    import se3ds_gym  # noqa: F401  (registers the ids)
+
+    envs = {}
+
+    def get(env_id: str):
+        if env_id not in envs:
+            envs[env_id] = gym.make(env_id)
+        return envs[env_id]
+
+    yield get
+    for e in envs.values():
+        e.close()
+
+
+@pytest.fixture(scope="module", params=ENV_IDS)
+def env(request, env_cache):
+    """Each registered id in turn (one instance per id and module)."""
+    return env_cache(request.param)
+
+
+@pytest.fixture(scope="module")
+def box_env(env_cache):
+    """BoxOpening, the cheapest env; its hand starts in free space."""
+    return env_cache("se3ds_gym/BoxOpening-v0")
+
+
+@pytest.fixture(scope="module")
+def book_env(env_cache):
+    return env_cache("se3ds_gym/BookShelving-v0")
+
+
+@pytest.fixture(scope="module")
+def plate_env(env_cache):
+    return env_cache("se3ds_gym/PlateMoving-v0")

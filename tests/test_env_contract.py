@@ -9,25 +9,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import se3ds_gym  # noqa: F401  (registers the ids)
-from se3ds_gym.envs import ENV_IDS, UnreachablePoseError
+from se3ds_gym.envs import UnreachablePoseError
 from se3ds_gym.metrics import quat_half_angle_error
 from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
 
 pytestmark = pytest.mark.sim
-
-_ENVS = {}
-
-
-@pytest.fixture(scope="module", params=ENV_IDS)
-def env(request):
-    if request.param not in _ENVS:
-        _ENVS[request.param] = gym.make(request.param)
-    yield _ENVS[request.param]
-
-
-def teardown_module():
-    for e in _ENVS.values():
-        e.close()
 
 
 def _rollout(e, seed, n_steps):
@@ -70,6 +56,7 @@ def test_spaces_and_dtypes(env):
     assert info["is_success"] is False
 
 
+@pytest.mark.slow
 def test_same_seed_same_rollout_two_instances(env):
     other = gym.make(env.spec.id)
     try:
@@ -200,6 +187,7 @@ def test_quaternion_is_sign_continuous_within_an_episode(env):
         prev = obs["eef_quat"]
 
 
+@pytest.mark.slow
 def test_rgb_array_render_headless(env):
     e = gym.make(env.spec.id, render_mode="rgb_array", render_width=160, render_height=120)
     try:

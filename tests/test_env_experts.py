@@ -6,23 +6,9 @@ import pytest
 
 import se3ds_gym  # noqa: F401  (registers the ids)
 from se3ds_gym import load_demos_hdf5
-from se3ds_gym.envs import ENV_IDS, ScriptedExpert, collect_demos, write_demo_dataset
+from se3ds_gym.envs import ScriptedExpert, collect_demos, write_demo_dataset
 
 pytestmark = pytest.mark.sim
-
-_ENVS = {}
-
-
-@pytest.fixture(scope="module", params=ENV_IDS)
-def env(request):
-    if request.param not in _ENVS:
-        _ENVS[request.param] = gym.make(request.param)
-    yield _ENVS[request.param]
-
-
-def teardown_module():
-    for e in _ENVS.values():
-        e.close()
 
 
 def _run_expert(env, seed):
@@ -85,10 +71,8 @@ _ORIENTATION_MEASURE = {
 
 
 @pytest.mark.parametrize("env_id", sorted(_ORIENTATION_MEASURE))
-def test_position_only_expert_fails(env_id):
-    if env_id not in _ENVS:
-        _ENVS[env_id] = gym.make(env_id)
-    env = _ENVS[env_id]
+def test_position_only_expert_fails(env_cache, env_id):
+    env = env_cache(env_id)
     expert = ScriptedExpert(env.unwrapped)
     obs, info = env.reset(seed=104)
     expert.reset(obs)

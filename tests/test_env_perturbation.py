@@ -13,13 +13,6 @@ pytestmark = pytest.mark.sim
 _ID = "se3ds_gym/BoxOpening-v0"  # the cheapest env; the hand starts in free space
 
 
-@pytest.fixture(scope="module")
-def env():
-    e = gym.make(_ID)
-    yield e
-    e.close()
-
-
 def _twists(seed, n):
     rng = np.random.default_rng(seed)
     return rng.uniform(-1.0, 1.0, size=(n, 6)) * np.array([0.03] * 3 + [0.2] * 3)
@@ -35,16 +28,16 @@ def _rollout(e, actions, seed=0):
     return trace, infos
 
 
-def test_zero_push_changes_nothing(env):
+def test_zero_push_changes_nothing(box_env):
     actions = _twists(0, 30)
-    bare, _ = _rollout(env, actions)
-    wrapped = HandPush(env, start_step=5, duration_s=0.5)
+    bare, _ = _rollout(box_env, actions)
+    wrapped = HandPush(box_env, start_step=5, duration_s=0.5)
     pushed, infos = _rollout(wrapped, actions)
     for a, b in zip(bare, pushed, strict=True):
         for key in a:
             assert np.array_equal(a[key], b[key]), key
     # Nor does the zero offset of by_offset (whose pushes pause the policy).
-    control, _ = _rollout(HandPush.by_offset(env, np.zeros(3), start_step=5), actions)
+    control, _ = _rollout(HandPush.by_offset(box_env, np.zeros(3), start_step=5), actions)
     for a, b in zip(bare, control, strict=True):
         for key in a:
             assert np.array_equal(a[key], b[key]), key
@@ -60,9 +53,9 @@ def test_zero_push_changes_nothing(env):
     assert np.linalg.norm(rec.offset_m) < 2e-3
 
 
-def test_push_displaces_the_hand_and_reanchors(env):
+def test_push_displaces_the_hand_and_reanchors(box_env):
     force = np.array([0.0, -40.0, 0.0])  # away from the box
-    w = HandPush(env, force_world=force, start_step=2, duration_s=0.5)
+    w = HandPush(box_env, force_world=force, start_step=2, duration_s=0.5)
     trace, infos = _rollout(w, np.zeros((32, 6)))
     rec = w.record
     assert (rec.start_step, rec.end_step, rec.stopped_early) == (2, 11, False)
@@ -75,29 +68,31 @@ def test_push_displaces_the_hand_and_reanchors(env):
         assert info["push_active"] == (2 <= k <= 11)
         want = force if info["push_active"] else np.zeros(3)
         assert np.array_equal(info["push_force_world"], want)
-    assert not np.any(env.unwrapped.data.xfrc_applied)  # cleared when the push ended
+    assert not np.any(box_env.unwrapped.data.xfrc_applied)  # cleared when the push ended
     # Re-anchored: the policy (here a zero twist) continues from the pushed pose.
     assert np.linalg.norm(trace[-1]["eef_pos"] - rec.pos_end) < 0.004
     assert np.allclose(infos[-1]["push_offset_m"], rec.offset_m)  # frozen after the push
 
 
-def test_push_without_reanchoring_springs_back(env):
-    w = HandPush(env, force_world=[0.0, -40.0, 0.0], start_step=2, duration_s=0.5, reanchor=False)
+def test_push_without_reanchoring_springs_back(box_env):
+    w = HandPush(
+        box_env, force_world=[0.0, -40.0, 0.0], start_step=2, duration_s=0.5, reanchor=False
+    )
     trace, _ = _rollout(w, np.zeros((32, 6)))
     assert np.linalg.norm(w.record.offset_m) > 0.012
     assert np.linalg.norm(trace[-1]["eef_pos"] - trace[0]["eef_pos"]) < 0.002
 
 
-def test_torque_push_turns_the_hand(env):
-    w = HandPush(env, torque_world=[0.0, 0.0, 8.0], start_step=1, duration_s=0.4)
+def test_torque_push_turns_the_hand(box_env):
+    w = HandPush(box_env, torque_world=[0.0, 0.0, 8.0], start_step=1, duration_s=0.4)
     _rollout(w, np.zeros((12, 6)))
     rot = w.record.rotation_rad
     assert np.linalg.norm(rot) > 0.04  # ~120 N m/rad at the wrist
     assert rot[2] / np.linalg.norm(rot) > 0.9
 
 
-def test_by_offset_reaches_the_requested_displacement(env):
-    w = HandPush.by_offset(env, [0.0, -0.05, 0.0], start_step=2)
+def test_by_offset_reaches_the_requested_displacement(box_env):
+    w = HandPush.by_offset(box_env, [0.0, -0.05, 0.0], start_step=2)
     assert w.pause_policy and w.stop_offset_m == pytest.approx(0.05)
     assert np.allclose(w.force_world, [0.0, -120.0, 0.0])
     # A policy pushing the other way is paused during the push.
@@ -126,13 +121,13 @@ def test_push_ends_with_the_episode():
         e.close()
 
 
-def test_start_window_is_seeded_and_independent_of_the_env(env):
-    w = HandPush(env, force_world=[0, 0, 30.0], start_window=(10, 40))
+def test_start_window_is_seeded_and_independent_of_the_env(box_env):
+    w = HandPush(box_env, force_world=[0, 0, 30.0], start_window=(10, 40))
     starts = []
     for seed in range(6):
         obs, info = w.reset(seed=seed)
         starts.append(info["push_start_step"])
-        obs_bare, _ = env.reset(seed=seed)
+        obs_bare, _ = box_env.reset(seed=seed)
         assert np.array_equal(obs["eef_pos"], obs_bare["eef_pos"])  # env stream untouched
     assert all(10 <= s <= 40 for s in starts) and len(set(starts)) > 1
     again = [w.reset(seed=seed)[1]["push_start_step"] for seed in range(6)]
@@ -158,9 +153,9 @@ def test_start_window_is_seeded_and_independent_of_the_env(env):
         ({"start_step": 0, "stop_offset_m": -0.1}, r"stop_offset_m: expected None or"),
     ],
 )
-def test_bad_parameters_raise(env, kwargs, match):
+def test_bad_parameters_raise(box_env, kwargs, match):
     with pytest.raises(ValueError, match=match):
-        HandPush(env, **kwargs)
+        HandPush(box_env, **kwargs)
 
 
 def test_needs_a_twist_env():

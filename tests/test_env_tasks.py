@@ -2,7 +2,6 @@
 through the expert): upright / flat means the right side up, in the slot / on the target
 means inside the stated bounds."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -20,20 +19,6 @@ def _place_and_settle(env, body_id, pos, quat, n_steps=4):
     for _ in range(n_steps):
         obs, _, terminated, _, info = env.step(np.zeros(6))
     return obs, terminated, info
-
-
-@pytest.fixture(scope="module")
-def book_env():
-    e = gym.make("se3ds_gym/BookShelving-v0")
-    yield e
-    e.close()
-
-
-@pytest.fixture(scope="module")
-def plate_env():
-    e = gym.make("se3ds_gym/PlateMoving-v0")
-    yield e
-    e.close()
 
 
 def _book_slot(pos_offset=(0.0, 0.0, 0.0)):

@@ -1,7 +1,6 @@
 """The twist is executed faithfully: constant twists along / about each world axis reach the
 commanded displacement within 2 %, with cross-axis drift under 3 mm and 0.01 rad."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -14,18 +13,11 @@ pytestmark = pytest.mark.sim
 _START = {"eef_pos": np.array([-0.06, -0.28, 1.06])}
 
 
-@pytest.fixture(scope="module")
-def env():
-    e = gym.make("se3ds_gym/BoxOpening-v0")
-    yield e
-    e.close()
-
-
 @pytest.mark.parametrize("axis", [0, 1, 2])
-def test_linear_velocity_is_tracked(env, axis):
+def test_linear_velocity_is_tracked(box_env, axis):
     twist = np.zeros(6)
     twist[axis] = 0.05
-    r = measure_twist_tracking(env, twist, 2.0, options=_START)
+    r = measure_twist_tracking(box_env, twist, 2.0, options=_START)
     assert np.allclose(r.commanded[axis], 0.1)
     assert abs(r.rel_error) < 0.02
     assert r.cross_pos_m < 0.003
@@ -34,10 +26,10 @@ def test_linear_velocity_is_tracked(env, axis):
 
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
-def test_angular_velocity_is_tracked(env, axis):
+def test_angular_velocity_is_tracked(box_env, axis):
     twist = np.zeros(6)
     twist[3 + axis] = 0.5
-    r = measure_twist_tracking(env, twist, 1.0, options=_START)
+    r = measure_twist_tracking(box_env, twist, 1.0, options=_START)
     assert np.allclose(r.commanded[3 + axis], 0.5)
     assert abs(r.rel_error) < 0.02
     assert r.cross_pos_m < 0.003
@@ -45,6 +37,6 @@ def test_angular_velocity_is_tracked(env, axis):
     assert abs(r.lag_s) < 0.05
 
 
-def test_measurement_rejects_mixed_twists(env):
+def test_measurement_rejects_mixed_twists(box_env):
     with pytest.raises(ValueError, match="pure translation or a pure rotation"):
-        measure_twist_tracking(env, [0.01, 0, 0, 0.1, 0, 0], 0.5)
+        measure_twist_tracking(box_env, [0.01, 0, 0, 0.1, 0, 0], 0.5)

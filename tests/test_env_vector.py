@@ -11,7 +11,7 @@ import pytest
 import se3ds_gym  # noqa: F401  (registers the ids)
 from se3ds_gym.envs import ENV_IDS, HandPush
 
-pytestmark = pytest.mark.sim
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
 _N_STEPS = 3  # episode length of the vector envs here, so that autoreset happens quickly
 

@@ -415,6 +415,7 @@ def test_wrench_push_needs_a_pushable_env(demos, linear):
     )
 
 
+@pytest.mark.sim
 def test_wrench_push_moves_the_simulated_hand_by_the_offset():
     import gymnasium as gym
 

@@ -20,6 +20,8 @@ from policies import SE3LPVDS, DecoupledSE3DS
 from se3ds_gym.envs.datasets import load_default_demos
 from se3ds_gym.evaluation import run_sim_episode, scenario_start
 
+pytestmark = [pytest.mark.sim, pytest.mark.slow]
+
 ENV_IDS = (
     "se3ds_gym/BoxOpening-v0",
     "se3ds_gym/Pouring-v0",
