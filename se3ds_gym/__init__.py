@@ -3,19 +3,14 @@
 Public names are re-exported here; conventions (wxyz quaternions, world-frame twists
 ``[v, omega]``, units in names) are listed in the README. Importing the package registers the
 Gymnasium ids of the simulated tasks and does nothing else: robosuite and MuJoCo load on
-``gym.make``, h5py on the first use of the HDF5 functions.
+``gym.make``, h5py on the first use of the HDF5 functions, scikit-learn with
+:class:`NotFittedError` (or with the policies).
 """
 
 import importlib
 
 from se3ds_gym.demonstration import POS_UNITS, Demonstration, DemonstrationWarning
-from se3ds_gym.errors import (
-    DataFormatError,
-    ModelFileError,
-    NotFittedError,
-    SE3DSError,
-    SolverError,
-)
+from se3ds_gym.errors import DataFormatError, ModelFileError, SE3DSError, SolverError
 from se3ds_gym.kinematics import (
     angular_velocity_body,
     angular_velocity_world,
@@ -76,8 +71,10 @@ from se3ds_gym.envs.registration import register_envs as _register_envs
 
 _register_envs()
 
-# name -> module that defines it, imported on first access (h5py is slow to import).
+# name -> module that defines it, imported on first access (h5py and scikit-learn are slow
+# to import).
 _LAZY = {
+    "NotFittedError": "se3ds_gym.errors",
     "load_demos_hdf5": "se3ds_gym.hdf5_io",
     "save_demos_hdf5": "se3ds_gym.hdf5_io",
 }

@@ -1,6 +1,8 @@
 """Env package pieces that need no simulator: registration, the twist-to-goal law,
 the expert's SE(3) path, dataset look-up."""
 
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -142,3 +144,19 @@ def test_path_rejects_bad_keyframe_times():
         SE3Path(np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), [k[1], k[0]])
     with pytest.raises(ValueError, match="quat0"):
         SE3Path(np.zeros(3), np.array([2.0, 0.0, 0.0, 0.0]), k)
+
+
+def test_gl_backend_is_chosen_only_when_nobody_chose_one(monkeypatch):
+    from mujoco.rendering.classic import gl_context
+
+    from se3ds_gym.envs import _rendering
+
+    monkeypatch.setattr(gl_context, "_MUJOCO_GL", "osmesa")  # MUJOCO_GL at MuJoCo's import
+    monkeypatch.delenv("DISPLAY", raising=False)
+    assert _rendering._headless_gl_context() is None
+    monkeypatch.setattr(gl_context, "_MUJOCO_GL", "")
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert _rendering._headless_gl_context() is None
+    if sys.platform.startswith("linux"):
+        monkeypatch.delenv("DISPLAY")
+        assert _rendering._headless_gl_context().__module__.startswith("mujoco.egl")

@@ -59,6 +59,16 @@ def test_import_has_no_side_effects(statement):
     assert result["loaded"] == [], f"{statement} imported {result['loaded']}"
 
 
+def test_se3ds_gym_does_not_import_scikit_learn():
+    # policies need it (their estimators are scikit-learn's); the data package does not
+    result = _run("import se3ds_gym\nimport sys\nassert 'sklearn' not in sys.modules")
+    assert result["loaded"] == []
+    _run(
+        "from se3ds_gym import NotFittedError\nimport sklearn.exceptions as e\n"
+        "assert issubclass(NotFittedError, e.NotFittedError)"
+    )
+
+
 def test_import_registers_the_ids():
     result = _run(
         "import gymnasium as gym\n"
