@@ -3,8 +3,9 @@
 Public names are re-exported here; conventions (wxyz quaternions, world-frame twists
 ``[v, omega]``, units in names) are listed in the README. Importing the package registers the
 Gymnasium ids of the simulated tasks and does nothing else: robosuite and MuJoCo load on
-``gym.make``, h5py on the first use of the HDF5 functions, scikit-learn with
-:class:`NotFittedError` (or with the policies).
+``gym.make``; the metrics, the preprocessing and preparation, the HDF5 functions and
+:class:`NotFittedError` load their modules (numba, scipy.signal, h5py, scikit-learn) on
+first use.
 """
 
 import importlib
@@ -16,26 +17,6 @@ from se3ds_gym.kinematics import (
     angular_velocity_world,
     integrate_pose,
     integrate_quat_world,
-)
-from se3ds_gym.metrics import (
-    dtw_distance,
-    dtw_path,
-    final_pos_error,
-    final_quat_error,
-    quat_error,
-    quat_error_dtw,
-    quat_half_angle_error,
-    time_to_converge,
-)
-from se3ds_gym.preparation import PreparedDemos, prepare_demos
-from se3ds_gym.preprocessing import (
-    align_attractors,
-    demo_attractor,
-    finite_difference_twist,
-    resample,
-    smooth_savgol,
-    trim_stationary,
-    with_velocities,
 )
 from se3ds_gym.quaternion import (
     matrix_from_quat,
@@ -71,12 +52,29 @@ from se3ds_gym.envs.registration import register_envs as _register_envs
 
 _register_envs()
 
-# name -> module that defines it, imported on first access (h5py and scikit-learn are slow
-# to import).
+# name -> module that defines it, imported on first access: h5py (HDF5), numba (metrics),
+# scipy.signal (preprocessing) and scikit-learn (NotFittedError) are slow to import.
 _LAZY = {
     "NotFittedError": "se3ds_gym.errors",
     "load_demos_hdf5": "se3ds_gym.hdf5_io",
     "save_demos_hdf5": "se3ds_gym.hdf5_io",
+    "dtw_distance": "se3ds_gym.metrics",
+    "dtw_path": "se3ds_gym.metrics",
+    "final_pos_error": "se3ds_gym.metrics",
+    "final_quat_error": "se3ds_gym.metrics",
+    "quat_error": "se3ds_gym.metrics",
+    "quat_error_dtw": "se3ds_gym.metrics",
+    "quat_half_angle_error": "se3ds_gym.metrics",
+    "time_to_converge": "se3ds_gym.metrics",
+    "PreparedDemos": "se3ds_gym.preparation",
+    "prepare_demos": "se3ds_gym.preparation",
+    "align_attractors": "se3ds_gym.preprocessing",
+    "demo_attractor": "se3ds_gym.preprocessing",
+    "finite_difference_twist": "se3ds_gym.preprocessing",
+    "resample": "se3ds_gym.preprocessing",
+    "smooth_savgol": "se3ds_gym.preprocessing",
+    "trim_stationary": "se3ds_gym.preprocessing",
+    "with_velocities": "se3ds_gym.preprocessing",
 }
 
 __all__ = [

@@ -59,14 +59,20 @@ def test_import_has_no_side_effects(statement):
     assert result["loaded"] == [], f"{statement} imported {result['loaded']}"
 
 
-def test_se3ds_gym_does_not_import_scikit_learn():
-    # policies need it (their estimators are scikit-learn's); the data package does not
-    result = _run("import se3ds_gym\nimport sys\nassert 'sklearn' not in sys.modules")
-    assert result["loaded"] == []
-    _run(
-        "from se3ds_gym import NotFittedError\nimport sklearn.exceptions as e\n"
-        "assert issubclass(NotFittedError, e.NotFittedError)"
+def test_se3ds_gym_loads_its_slow_modules_on_first_use():
+    # The policies need these (scikit-learn's estimators, numba kernels); the data package
+    # loads them with the names that use them.
+    result = _run(
+        "import sys, se3ds_gym\n"
+        "slow = ('sklearn', 'numba', 'scipy.signal')\n"
+        "assert not [m for m in slow if m in sys.modules], [m for m in slow if m in sys.modules]\n"
+        "from se3ds_gym import NotFittedError, dtw_distance, smooth_savgol\n"
+        "import sklearn.exceptions\n"
+        "assert issubclass(NotFittedError, sklearn.exceptions.NotFittedError)\n"
+        "assert dtw_distance.__module__ == 'se3ds_gym.metrics'\n"
+        "assert smooth_savgol.__module__ == 'se3ds_gym.preprocessing'"
     )
+    assert result["loaded"] == []
 
 
 def test_import_registers_the_ids():
