@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-HEAVY = ("robosuite", "mujoco", "h5py", "torch", "matplotlib")
+HEAVY = ("robosuite", "mujoco", "gymnasium_robotics", "h5py", "torch", "matplotlib")
 
 _PROBE = """
 import json, os, sys
@@ -80,8 +80,8 @@ def test_import_registers_the_ids():
         "import gymnasium as gym\n"
         "import se3ds_gym\n"
         "ids = sorted(k for k in gym.registry if k.startswith('se3ds_gym/'))\n"
-        "assert ids == ['se3ds_gym/BookShelving-v0', 'se3ds_gym/BoxOpening-v0', "
-        "'se3ds_gym/PlateMoving-v0', 'se3ds_gym/Pouring-v0'], ids"
+        "tasks = ['BookShelving', 'BoxOpening', 'PlateMoving', 'Pouring']\n"
+        "assert ids == sorted(f'se3ds_gym/{t}{g}-v0' for t in tasks for g in ('', 'Goal')), ids"
     )
     assert result["loaded"] == []
 

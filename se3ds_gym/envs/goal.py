@@ -1,0 +1,239 @@
+"""Goal-conditioned variants of the tasks on Gymnasium-Robotics' ``GoalEnv`` API.
+
+A goal variant is the plain task (same scene, same twist action, same physics) whose
+observation is the ``Dict`` that ``gymnasium_robotics.core.GoalEnv`` requires:
+
+================  ==============================================================
+key               what
+================  ==============================================================
+``observation``   the plain observation as one float64 vector, in the order of
+                  ``observation_keys`` (slices in ``observation_slices``)
+``achieved_goal``  the quantity the task's success is decided on, now
+``desired_goal``  its target for the episode, drawn at every reset from
+                  ``self.np_random`` (``reset(options={"desired_goal": g})`` sets it)
+================  ==============================================================
+
+``compute_reward``, ``compute_terminated`` and ``compute_truncated`` take batches of achieved
+and desired goals (any leading shape, broadcast against each other) and give what ``step``
+returns for them, so that stored transitions can be relabelled with other goals (hindsight
+experience replay). ``info`` is not used (achieved goals carry everything the rules need), so
+any value is accepted for it.
+
+Rewards (``reward_type``): ``"sparse"`` gives 1.0 on success and 0.0 otherwise (the plain ids'
+reward; Fetch's sparse reward is this minus one); ``"dense"`` gives minus the distance from the
+achieved goal to the set of achieved goals that succeed for the desired goal, so it is 0.0
+exactly where the sparse reward is 1.0 (up to the boundary of that set). ``terminated`` is the
+success, as in the plain ids; ``truncated`` is always False here (``max_episode_steps`` of the
+registration truncates).
+
+Every task's success rule depends on the goal only through ``achieved_goal - desired_goal``
+(or its norm), so an achieved goal always succeeds as its own desired goal, and for
+``default_goal`` the rule is the plain task's success rule.
+
+``gymnasium_robotics`` is imported by this module only; importing it registers its own ids, so
+this module is imported by ``gym.make`` of a goal id, not by ``import se3ds_gym``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium_robotics.core import GoalEnv
+
+from se3ds_gym.validation import check_array
+
+__all__ = ["REWARD_TYPES", "GoalEnv", "GoalTaskMixin"]
+
+#: Valid values of the ``reward_type`` constructor argument.
+REWARD_TYPES = ("sparse", "dense")
+_RESET_KEYS = ("eef_pos", "eef_quat", "desired_goal")
+
+
+class GoalTaskMixin:
+    """The ``GoalEnv`` contract on top of a :class:`~se3ds_gym.envs.twist_env.TwistPandaEnv`
+    task.
+
+    A goal variant is declared as ``class XGoalEnv(GoalTaskMixin, XEnv, GoalEnv)`` (this
+    order: the task's ``reset`` hands on to ``GoalEnv.reset``, which checks the observation
+    space) and provides:
+
+    ``observation_keys``
+        The plain observation's keys in the order of the ``observation`` vector.
+    ``goal_space``
+        ``Box`` of the achieved and desired goals.
+    ``default_goal``
+        The plain task's goal (a property: it may depend on the scene).
+    ``_achieved_goal() -> (k,)``
+        The achieved goal of the current state.
+    ``_sample_goal(rng) -> (k,)``
+        The desired-goal distribution (draw only from ``rng``).
+    ``_goal_success(achieved, desired)`` and ``_goal_distance(achieved, desired)``
+        The rule and the distance to its success set, vectorised over leading dimensions of
+        already broadcast ``(..., k)`` float64 arrays.
+    ``_show_goal()`` (optional)
+        Show the desired goal in the scene (runs inside the scene reset).
+
+    Parameters
+    ----------
+    render_mode : str or None
+        As the plain task.
+    reward_type : {"sparse", "dense"}
+        Success (1.0 or 0.0) or minus the distance to the success set.
+    **kwargs
+        Passed to the plain task (``render_width``, ``render_height``, ``render_camera``).
+
+    Attributes
+    ----------
+    observation_slices : dict of str to slice
+        Where each plain observation entry lies in the ``observation`` vector (entries of
+        shape ``(n, 3)`` are flattened row by row).
+    desired_goal : ndarray, shape (k,)
+        The current episode's desired goal (a copy).
+    """
+
+    observation_keys: ClassVar[tuple[str, ...]]
+    goal_space: ClassVar[spaces.Box]
+
+    def __init__(self, render_mode: str | None = None, *, reward_type: str = "sparse", **kwargs):
+        if reward_type not in REWARD_TYPES:
+            raise ValueError(
+                f"reward_type: expected one of {list(REWARD_TYPES)}, got {reward_type!r}"
+            )
+        super().__init__(render_mode, **kwargs)
+        self.reward_type = reward_type
+        plain = self.observation_space
+        if set(self.observation_keys) != set(plain.spaces):
+            raise ValueError(
+                f"{type(self).__name__}.observation_keys {sorted(self.observation_keys)} "
+                f"do not match the task's observation keys {sorted(plain.spaces)}"
+            )
+        lows, highs, slices, start = [], [], {}, 0
+        for key in self.observation_keys:
+            box = plain[key]
+            n = int(np.prod(box.shape))
+            slices[key] = slice(start, start + n)
+            start += n
+            lows.append(np.ravel(box.low))
+            highs.append(np.ravel(box.high))
+        self.observation_slices = slices
+        self.plain_observation_space = plain
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(
+                    np.concatenate(lows), np.concatenate(highs), dtype=np.float64
+                ),
+                "achieved_goal": self.goal_space,
+                "desired_goal": self.goal_space,
+            }
+        )
+        self._requested_goal = None
+        self._desired_goal = np.asarray(self.default_goal, dtype=np.float64).copy()
+
+    # ------------------------------------------------------------------ GoalEnv API
+    def compute_reward(self, achieved_goal, desired_goal, info: Any = None):
+        """Reward of achieved goals for desired goals, shape: their broadcast batch shape.
+
+        Parameters
+        ----------
+        achieved_goal, desired_goal : array_like, shape (..., k)
+            Goals in the units of ``goal_space`` (see the class docstring).
+        info : any
+            Not used.
+
+        Returns
+        -------
+        ndarray of float64, shape (...)
+            1.0 / 0.0 (``"sparse"``) or minus the distance to the success set (``"dense"``).
+        """
+        a, g = self._check_goals(achieved_goal, desired_goal)
+        if self.reward_type == "sparse":
+            return self._goal_success(a, g).astype(np.float64)
+        return -self._goal_distance(a, g)
+
+    def compute_terminated(self, achieved_goal, desired_goal, info: Any = None):
+        """Success of achieved goals for desired goals, bool array of the batch shape."""
+        a, g = self._check_goals(achieved_goal, desired_goal)
+        return np.asarray(self._goal_success(a, g), dtype=bool)
+
+    def compute_truncated(self, achieved_goal, desired_goal, info: Any = None):
+        """All False (time limits truncate), bool array of the batch shape."""
+        a, _ = self._check_goals(achieved_goal, desired_goal)
+        return np.zeros(a.shape[:-1], dtype=bool)
+
+    @property
+    def desired_goal(self) -> np.ndarray:
+        return self._desired_goal.copy()
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """As the plain task; ``options["desired_goal"]`` (k,) sets the episode's goal
+        instead of drawing it."""
+        options = {} if options is None else options
+        if not isinstance(options, dict):
+            raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(_RESET_KEYS))
+        if unknown:
+            raise ValueError(
+                f"options: unknown key(s) {unknown}; valid keys are {list(_RESET_KEYS)}"
+            )
+        plain_options = {k: v for k, v in options.items() if k != "desired_goal"}
+        self._requested_goal = None
+        if "desired_goal" in options:
+            goal = check_array(
+                options["desired_goal"], "options['desired_goal']", self.goal_space.shape
+            )
+            if goal not in self.goal_space:
+                raise ValueError(
+                    f"options['desired_goal']: {goal.tolist()} is outside the goal space "
+                    f"[{self.goal_space.low.tolist()}, {self.goal_space.high.tolist()}]"
+                )
+            self._requested_goal = goal
+        obs, info = super().reset(seed=seed, options=plain_options)
+        goal_obs, _, _, _, info = self._goal_step_output(obs, info)
+        return goal_obs, info
+
+    def step(self, action):
+        obs, _, _, _, info = super().step(action)
+        return self._goal_step_output(obs, info)
+
+    # ------------------------------------------------------------------ internals
+    def _reset_task(self) -> None:
+        # Inside the plain reset, after its own draws (initial pose, robosuite's rng): the
+        # goal is drawn here so that _show_goal runs before the scene is settled.
+        super()._reset_task()
+        goal = self._requested_goal
+        if goal is None:
+            goal = np.asarray(self._sample_goal(self.np_random), dtype=np.float64)
+        self._desired_goal = goal.copy()
+        self._show_goal()
+
+    def _show_goal(self) -> None:
+        """Optional hook: show ``self._desired_goal`` in the scene (nothing by default)."""
+
+    def _goal_step_output(self, obs: dict, info: dict):
+        achieved = np.asarray(self._achieved_goal(), dtype=np.float64)
+        goal_obs = {
+            "observation": np.concatenate([np.ravel(obs[k]) for k in self.observation_keys]),
+            "achieved_goal": achieved,
+            "desired_goal": self._desired_goal.copy(),
+        }
+        g = self._desired_goal
+        info = dict(info)
+        info["is_success"] = bool(self.compute_terminated(achieved, g, info))
+        reward = float(self.compute_reward(achieved, g, info))
+        terminated = info["is_success"]
+        truncated = bool(self.compute_truncated(achieved, g, info))
+        return goal_obs, reward, terminated, truncated, info
+
+    def _check_goals(self, achieved_goal, desired_goal):
+        k = self.goal_space.shape
+        a = check_array(achieved_goal, "achieved_goal", k, allow_batch=True)
+        g = check_array(desired_goal, "desired_goal", k, allow_batch=True)
+        try:
+            return np.broadcast_arrays(a, g)
+        except ValueError as exc:
+            raise ValueError(
+                f"achieved_goal {a.shape} and desired_goal {g.shape} do not broadcast"
+            ) from exc

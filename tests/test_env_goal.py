@@ -1,0 +1,337 @@
+"""The goal-conditioned ids: GoalEnv contract, relabelled rewards, seeding, and the plain ids
+left as they were. One env instance per (id, reward type) is shared by the module."""
+
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import se3ds_gym  # noqa: F401  (registers the ids)
+from se3ds_gym.envs import ENV_IDS, ENV_SPECS, ScriptedExpert
+from se3ds_gym.envs.registration import GOAL_ENV_IDS, GOAL_ENV_SPECS
+
+pytestmark = pytest.mark.sim
+
+ROOT = Path(__file__).resolve().parents[1]
+PLAIN_OF = dict(zip(GOAL_ENV_IDS, ENV_IDS, strict=True))
+_ENVS = {}
+
+
+def _make(env_id, **kwargs):
+    key = (env_id, tuple(sorted(kwargs.items())))
+    if key not in _ENVS:
+        _ENVS[key] = gym.make(env_id, **kwargs)
+    return _ENVS[key]
+
+
+@pytest.fixture(scope="module", params=GOAL_ENV_IDS)
+def env(request):
+    return _make(request.param)
+
+
+def teardown_module():
+    for e in _ENVS.values():
+        e.close()
+
+
+def _plain_obs(u, goal_obs):
+    """The eef entries of a goal observation (what the scripted expert reads)."""
+    vec = goal_obs["observation"]
+    return {k: vec[u.observation_slices[k]] for k in ("eef_pos", "eef_quat")}
+
+
+def _random_twists(seed, n):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-1.0, 1.0, size=(n, 6)) * np.array([0.05] * 3 + [0.3] * 3)
+
+
+def _expert_rollout(env, seed, desired_goal=None, extra_steps=5):
+    """Expert twists until the plain task succeeds (plus a few), stepping past termination;
+    returns the actions and the per-step outputs."""
+    u = env.unwrapped
+    options = None if desired_goal is None else {"desired_goal": desired_goal}
+    obs, _ = u.reset(seed=seed, options=options)
+    expert = ScriptedExpert(u)
+    expert.reset(_plain_obs(u, obs))
+    actions, steps, left = [], [], extra_steps
+    for _ in range(150):
+        a = expert.act(_plain_obs(u, obs))
+        obs, r, term, trunc, info = u.step(a)
+        actions.append(a)
+        steps.append((obs, r, term, trunc, info))
+        if u.evaluation()[0]:
+            left -= 1
+            if left < 0:
+                break
+    return np.array(actions), steps
+
+
+def _replay(env, seed, actions, desired_goal):
+    u = env.unwrapped
+    u.reset(seed=seed, options={"desired_goal": desired_goal})
+    return [u.step(a) for a in actions]
+
+
+def test_check_env(env):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized space")
+        check_env(env.unwrapped, skip_render_check=True, skip_close_check=True)
+
+
+def test_goal_observation_is_the_plain_one_with_goals(env):
+    """Same seed and twists: the observation vector is the plain observation flattened, the
+    plain measures are in info, and the default goal decides success as the plain task."""
+    u = env.unwrapped
+    plain = _make(PLAIN_OF[env.spec.id]).unwrapped
+    assert isinstance(u, __import__("gymnasium_robotics").core.GoalEnv)
+    assert set(u.observation_space.spaces) == {"observation", "achieved_goal", "desired_goal"}
+    assert u.plain_observation_space == plain.observation_space
+    assert u.action_space == plain.action_space
+    obs, info = u.reset(seed=4, options={"desired_goal": u.default_goal})
+    p_obs, p_info = plain.reset(seed=4)
+    for t, a in enumerate(_random_twists(4, 25)):
+        assert obs in u.observation_space
+        for key, val in obs.items():
+            assert val.dtype == np.float64, key
+        for key in u.observation_keys:
+            part = obs["observation"][u.observation_slices[key]]
+            assert np.array_equal(part, np.ravel(p_obs[key])), (t, key)
+        assert np.array_equal(obs["desired_goal"], u.default_goal)
+        assert info.keys() == p_info.keys()
+        for key, val in p_info.items():
+            assert np.array_equal(info[key], val), (t, key)
+        obs, r, term, trunc, info = u.step(a)
+        p_obs, p_r, p_term, p_trunc, p_info = plain.step(a)
+        assert (r, term, trunc) == (p_r, p_term, p_trunc)
+
+
+def test_default_goal_success_is_the_plain_rule(env):
+    """Along an expert rollout that succeeds: the rule on the default goal equals the plain
+    task's success at every step (both outcomes occur)."""
+    u = env.unwrapped
+    _, steps = _expert_rollout(env, seed=2)
+    rule = [bool(u.compute_terminated(s[0]["achieved_goal"], u.default_goal, s[4])) for s in steps]
+    plain = [_plain_success(env, s) for s in steps]
+    assert rule == plain
+    assert rule[0] is False and rule[-1] is True
+
+
+def _plain_success(env, step):
+    # The plain measures stay in info; the plain task's success rule on them:
+    info = step[4]
+    name = PLAIN_OF[env.spec.id]
+    if name == "se3ds_gym/BoxOpening-v0":
+        return info["lid_angle_deg"] >= 60.0
+    if name == "se3ds_gym/Pouring-v0":
+        return info["n_in_bowl"] >= 8
+    if name == "se3ds_gym/BookShelving-v0":
+        return info["in_slot"] and info["upright_deg"] <= 15.0
+    return info["on_table"] and info["tilt_deg"] <= 15.0 and info["target_dist_m"] <= 0.03
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("reward_type", ["sparse", "dense"])
+@pytest.mark.parametrize("env_id", GOAL_ENV_IDS)
+def test_compute_reward_on_relabelled_goals_equals_step(env_id, reward_type):
+    """HER: a rollout's achieved goals as desired goals. compute_reward / compute_terminated
+    on the batch equal what step returns when the episode is run with that goal."""
+    env = _make(env_id, reward_type=reward_type)
+    u = env.unwrapped
+    actions, steps = _expert_rollout(env, seed=5)
+    achieved = np.array([s[0]["achieved_goal"] for s in steps])
+    desired = steps[0][0]["desired_goal"]
+    rewards = np.array([s[1] for s in steps])
+    infos = [s[4] for s in steps]
+    batch = u.compute_reward(achieved, np.broadcast_to(desired, achieved.shape), infos)
+    assert batch.shape == (len(steps),) and np.array_equal(batch, rewards)
+    # Relabel with the final achieved goal and with one from the middle, and re-run.
+    for k in (len(steps) - 1, len(steps) // 2):
+        goal = achieved[k]
+        replay = _replay(env, 5, actions, goal)
+        assert np.array_equal(np.array([s[0]["achieved_goal"] for s in replay]), achieved)
+        r_step = np.array([s[1] for s in replay])
+        term_step = np.array([s[2] for s in replay])
+        assert np.array_equal(u.compute_reward(achieved, goal, infos), r_step)
+        assert np.array_equal(u.compute_terminated(achieved, goal, infos), term_step)
+        assert not u.compute_truncated(achieved, goal, infos).any()
+        assert term_step[k]  # an achieved goal succeeds as its own desired goal
+    # "future" relabelling: one goal per transition, from the same or a later step.
+    rng = np.random.default_rng(0)
+    future = achieved[[rng.integers(t, len(steps)) for t in range(len(steps))]]
+    batch = u.compute_reward(achieved, future, infos)
+    one_by_one = [float(u.compute_reward(a, g, None)) for a, g in zip(achieved, future)]  # noqa: B905
+    assert np.array_equal(batch, one_by_one)
+    success = u.compute_terminated(achieved, future, None)
+    assert np.array_equal(batch == (1.0 if reward_type == "sparse" else 0.0), success)
+    assert np.all(u.compute_terminated(achieved, achieved, None))
+
+
+def test_batch_shapes_and_errors(env):
+    u = env.unwrapped
+    k = u.goal_space.shape[0]
+    a = np.broadcast_to(u.default_goal, (2, 3, k))
+    assert u.compute_reward(a, u.default_goal, None).shape == (2, 3)
+    assert u.compute_terminated(a, a, None).shape == (2, 3)
+    assert u.compute_truncated(a, a, None).shape == (2, 3)
+    with pytest.raises(ValueError, match=rf"achieved_goal: expected shape \(\.\.\., {k}\)"):
+        u.compute_reward(np.zeros(k + 1), u.default_goal, None)
+    with pytest.raises(ValueError, match="do not broadcast"):
+        u.compute_reward(np.zeros((2, k)), np.zeros((3, k)), None)
+    with pytest.raises(ValueError, match=r"options\['desired_goal'\]: expected shape"):
+        u.reset(seed=0, options={"desired_goal": np.zeros(k + 1)})
+    with pytest.raises(ValueError, match="outside the goal space"):
+        u.reset(seed=0, options={"desired_goal": np.full(k, 100.0)})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['goal'\]; valid keys are"):
+        u.reset(seed=0, options={"goal": u.default_goal})
+
+
+def test_reward_type_is_checked():
+    with pytest.raises(ValueError, match=r"reward_type: expected one of \['sparse', 'dense'\]"):
+        gym.make("se3ds_gym/BoxOpeningGoal-v0", reward_type="shaped")
+
+
+def test_same_seed_same_goal_and_rollout(env):
+    u = env.unwrapped
+    twists = _random_twists(9, 10)
+
+    def run(seed):
+        obs, _ = u.reset(seed=seed)
+        trace = [obs]
+        trace += [u.step(a)[0] for a in twists]
+        return trace
+
+    a, b = run(3), run(3)
+    for oa, ob in zip(a, b, strict=True):
+        for key in oa:
+            assert np.array_equal(oa[key], ob[key]), key
+    c = run(4)
+    assert not np.array_equal(a[0]["desired_goal"], c[0]["desired_goal"])
+    assert not np.array_equal(a[0]["observation"], c[0]["observation"])
+
+
+def test_desired_goal_distribution(env):
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    goals = np.array([u._sample_goal(rng) for _ in range(2000)])
+    default = u.default_goal
+    name = PLAIN_OF[env.spec.id]
+    if name == "se3ds_gym/BoxOpening-v0":
+        lo, hi = np.deg2rad([[45.0], [75.0]])
+    elif name == "se3ds_gym/Pouring-v0":
+        lo, hi = np.array([[0.25], [0.75]])
+    elif name == "se3ds_gym/BookShelving-v0":
+        lo, hi = default + np.array([[-0.02, 0, 0, 0], [0.02, 0, 0, 0]])
+    else:
+        lo, hi = default + np.array([[-0.03, -0.03, 0.0], [0.03, 0.03, 0.0]])
+    assert np.all(goals >= lo) and np.all(goals <= hi)
+    spread = goals.max(axis=0) - goals.min(axis=0)
+    assert np.allclose(spread, hi - lo, atol=0.01 * np.max(hi - lo))
+    assert np.all(goals.mean(axis=0) == pytest.approx(default, abs=0.03 * np.max(hi - lo)))
+    # Episodes draw from the same distribution, and the plate's mark shows the goal.
+    obs, _ = u.reset(seed=6)
+    assert np.all(obs["desired_goal"] >= lo) and np.all(obs["desired_goal"] <= hi)
+    if name == "se3ds_gym/PlateMoving-v0":
+        mark = u.model.body("plate_target").id
+        assert np.array_equal(u.data.xpos[mark, :2], obs["desired_goal"][:2])
+
+
+_PLAIN_SPACES = {
+    "se3ds_gym/BoxOpening-v0": {"eef_pos": 3, "eef_quat": 4, "lid_angle": 1, "lid_edge_pos": 3},
+    "se3ds_gym/Pouring-v0": {
+        "eef_pos": 3,
+        "eef_quat": 4,
+        "cup_pos": 3,
+        "cup_quat": 4,
+        "particle_pos": 48,
+        "fraction_in_bowl": 1,
+        "fraction_in_cup": 1,
+    },
+    "se3ds_gym/BookShelving-v0": {"eef_pos": 3, "eef_quat": 4, "book_pos": 3, "book_quat": 4},
+    "se3ds_gym/PlateMoving-v0": {
+        "eef_pos": 3,
+        "eef_quat": 4,
+        "plate_pos": 3,
+        "plate_quat": 4,
+        "released": 1,
+    },
+}
+
+_PLAIN_ROLLOUT = """
+import json, sys
+import gymnasium as gym, numpy as np
+import se3ds_gym
+out = {}
+for env_id in sys.argv[1:]:
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=8)
+    rng = np.random.default_rng(8)
+    rows = [np.concatenate([np.ravel(obs[k]) for k in sorted(obs)]).tolist()]
+    for _ in range(15):
+        a = rng.uniform(-1.0, 1.0, size=6) * np.array([0.05] * 3 + [0.3] * 3)
+        obs, r, term, trunc, info = env.step(a)
+        rows.append(np.concatenate([np.ravel(obs[k]) for k in sorted(obs)] + [[r]]).tolist())
+    out[env_id] = rows
+out["gymnasium_robotics"] = "gymnasium_robotics" in sys.modules
+print(json.dumps(out))
+"""
+
+
+def test_plain_ids_are_unchanged():
+    """The plain ids keep their entry points, spaces and dynamics: a same-seed rollout in a
+    process that never loads the goal code equals one here, after the goal envs were made."""
+    for env_id in GOAL_ENV_IDS:
+        _make(env_id)
+    for env_id, (entry_point, steps) in ENV_SPECS.items():
+        spec = gym.spec(env_id)
+        assert (
+            (spec.entry_point, spec.max_episode_steps)
+            == (entry_point, steps)
+            == (
+                entry_point,
+                200,
+            )
+        )
+        assert not entry_point.startswith("se3ds_gym.envs.goal")
+        space = _make(env_id).unwrapped.observation_space
+        assert {k: int(np.prod(s.shape)) for k, s in space.spaces.items()} == _PLAIN_SPACES[env_id]
+    assert set(GOAL_ENV_SPECS).isdisjoint(ENV_IDS)
+    out = subprocess.run(
+        [sys.executable, "-c", _PLAIN_ROLLOUT, *ENV_IDS],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
+    fresh = json.loads(out.stdout.strip().splitlines()[-1])
+    assert fresh.pop("gymnasium_robotics") is False
+    for env_id in ENV_IDS:
+        env = _make(env_id)
+        obs, _ = env.reset(seed=8)
+        rng = np.random.default_rng(8)
+        rows = [np.concatenate([np.ravel(obs[k]) for k in sorted(obs)])]
+        for _ in range(15):
+            a = rng.uniform(-1.0, 1.0, size=6) * np.array([0.05] * 3 + [0.3] * 3)
+            obs, r, *_ = env.step(a)
+            rows.append(np.concatenate([np.ravel(obs[k]) for k in sorted(obs)] + [[r]]))
+        for t, (mine, theirs) in enumerate(zip(rows, fresh[env_id], strict=True)):
+            assert np.array_equal(mine, theirs), (env_id, t)
+
+
+def test_import_does_not_load_gymnasium_robotics():
+    code = (
+        "import sys, gymnasium as gym, se3ds_gym; "
+        "assert all(gym.spec(i) for i in se3ds_gym.envs.registration.GOAL_ENV_IDS); "
+        "print(sorted(m for m in ('gymnasium_robotics', 'robosuite', 'mujoco') "
+        "if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
+    )
+    assert out.stdout.strip() == "[]"
