@@ -166,7 +166,7 @@ def test_compute_reward_on_relabelled_goals_equals_step(env_id, reward_type):
     rng = np.random.default_rng(0)
     future = achieved[[rng.integers(t, len(steps)) for t in range(len(steps))]]
     batch = u.compute_reward(achieved, future, infos)
-    one_by_one = [float(u.compute_reward(a, g, None)) for a, g in zip(achieved, future)]  # noqa: B905
+    one_by_one = [float(u.compute_reward(achieved[t], future[t], None)) for t in range(len(steps))]
     assert np.array_equal(batch, one_by_one)
     success = u.compute_terminated(achieved, future, None)
     assert np.array_equal(batch == (1.0 if reward_type == "sparse" else 0.0), success)
