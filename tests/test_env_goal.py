@@ -13,8 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import se3ds_gym  # noqa: F401  (registers the ids)
-from se3ds_gym.envs import ENV_IDS, ENV_SPECS, ScriptedExpert
-from se3ds_gym.envs.registration import GOAL_ENV_IDS, GOAL_ENV_SPECS
+from se3ds_gym.envs import ENV_IDS, ENV_SPECS, GOAL_ENV_IDS, GOAL_ENV_SPECS, ScriptedExpert
 
 pytestmark = pytest.mark.sim
 

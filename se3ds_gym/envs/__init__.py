@@ -1,7 +1,8 @@
 """Twist-controlled robosuite Franka Panda environments, their scripted experts and datasets.
 
-``import se3ds_gym`` registers the ids of :data:`ENV_IDS` with Gymnasium (string entry
-points: robosuite is imported by ``gym.make``, not before). Every other name is importable
+``import se3ds_gym`` registers the ids of :data:`ENV_IDS` and :data:`GOAL_ENV_IDS` with
+Gymnasium (string entry points: robosuite, and gymnasium-robotics for the goal ids, are
+imported by ``gym.make``, not before). Every other name is importable
 from here too and loads its module on first access: the env classes and the push wrapper
 import robosuite / MuJoCo, the datasets h5py.
 
@@ -10,11 +11,15 @@ name                    what
 ======================  ==========================================================
 ``ENV_IDS``             ``se3ds_gym/BoxOpening-v0``, ``se3ds_gym/Pouring-v0``,
                         ``se3ds_gym/BookShelving-v0``, ``se3ds_gym/PlateMoving-v0``
+``GOAL_ENV_IDS``        their goal-conditioned variants, ``se3ds_gym/BoxOpeningGoal-v0``
+                        etc. (gymnasium-robotics' ``GoalEnv``; ``goal``, ``goal_tasks``)
 ``TwistPandaEnv``       the framework every task subclasses (``twist_env``)
 ``BoxOpeningEnv``       hinged lid, success at 60 degrees (``box_opening``)
 ``PouringEnv``          mug of spheres into a bowl, success at 50 % (``pouring``)
 ``BookShelvingEnv``     flat book turned upright into a shelf slot (``book_shelving``)
 ``PlateMovingEnv``      plate from a rack laid flat on a target (``plate_moving``)
+``BoxOpeningGoalEnv``   the goal variants' classes (also ``PouringGoalEnv``,
+                        ``BookShelvingGoalEnv``, ``PlateMovingGoalEnv``; ``goal_tasks``)
 ``HandPush``            wrapper: push the hand during an episode (``perturbation``)
 ``ScriptedExpert``      smooth SE(3) path through a task's keyframes (``experts``)
 ``collect_demos``       expert demonstrations of an id (``datasets``)
@@ -26,10 +31,16 @@ from __future__ import annotations
 
 import importlib
 
-from se3ds_gym.envs.registration import ENV_IDS, ENV_SPECS, register_envs
+from se3ds_gym.envs.registration import (
+    ENV_IDS,
+    ENV_SPECS,
+    GOAL_ENV_IDS,
+    GOAL_ENV_SPECS,
+    register_envs,
+)
 
 # name -> module that defines it; imported on first access, so that importing this package
-# loads neither robosuite / MuJoCo nor h5py.
+# loads neither robosuite / MuJoCo, gymnasium-robotics nor h5py.
 _LAZY = {
     "DEFAULT_DATASETS": "se3ds_gym.envs.datasets",
     "DemoCollection": "se3ds_gym.envs.datasets",
@@ -46,6 +57,10 @@ _LAZY = {
     "PouringEnv": "se3ds_gym.envs.pouring",
     "BookShelvingEnv": "se3ds_gym.envs.book_shelving",
     "PlateMovingEnv": "se3ds_gym.envs.plate_moving",
+    "BoxOpeningGoalEnv": "se3ds_gym.envs.goal_tasks",
+    "PouringGoalEnv": "se3ds_gym.envs.goal_tasks",
+    "BookShelvingGoalEnv": "se3ds_gym.envs.goal_tasks",
+    "PlateMovingGoalEnv": "se3ds_gym.envs.goal_tasks",
     "HandPush": "se3ds_gym.envs.perturbation",
     "PushRecord": "se3ds_gym.envs.perturbation",
     "PUSH_INFO_KEYS": "se3ds_gym.envs.perturbation",
@@ -55,14 +70,20 @@ __all__ = [
     "DEFAULT_DATASETS",
     "ENV_IDS",
     "ENV_SPECS",
+    "GOAL_ENV_IDS",
+    "GOAL_ENV_SPECS",
     "PUSH_INFO_KEYS",
     "BookShelvingEnv",
+    "BookShelvingGoalEnv",
     "BoxOpeningEnv",
+    "BoxOpeningGoalEnv",
     "DemoCollection",
     "HandPush",
     "Keyframe",
     "PlateMovingEnv",
+    "PlateMovingGoalEnv",
     "PouringEnv",
+    "PouringGoalEnv",
     "PushRecord",
     "SE3Path",
     "ScriptedExpert",

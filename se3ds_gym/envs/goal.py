@@ -3,15 +3,15 @@
 A goal variant is the plain task (same scene, same twist action, same physics) whose
 observation is the ``Dict`` that ``gymnasium_robotics.core.GoalEnv`` requires:
 
-================  ==============================================================
-key               what
-================  ==============================================================
-``observation``   the plain observation as one float64 vector, in the order of
-                  ``observation_keys`` (slices in ``observation_slices``)
+=================  ============================================================
+key                what
+=================  ============================================================
+``observation``    the plain observation as one float64 vector, in the order of
+                   ``observation_keys`` (slices in ``observation_slices``)
 ``achieved_goal``  the quantity the task's success is decided on, now
-``desired_goal``  its target for the episode, drawn at every reset from
-                  ``self.np_random`` (``reset(options={"desired_goal": g})`` sets it)
-================  ==============================================================
+``desired_goal``   its target for the episode, drawn at every reset from
+                   ``self.np_random`` (``reset(options={"desired_goal": g})`` sets it)
+=================  ============================================================
 
 ``compute_reward``, ``compute_terminated`` and ``compute_truncated`` take batches of achieved
 and desired goals (any leading shape, broadcast against each other) and give what ``step``
