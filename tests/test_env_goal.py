@@ -15,8 +15,6 @@ from gymnasium.utils.env_checker import check_env
 import se3ds_gym  # noqa: F401  (registers the ids)
 from se3ds_gym.envs import ENV_IDS, ENV_SPECS, GOAL_ENV_IDS, GOAL_ENV_SPECS, ScriptedExpert
 
-pytestmark = pytest.mark.sim
-
 ROOT = Path(__file__).resolve().parents[1]
 PLAIN_OF = dict(zip(GOAL_ENV_IDS, ENV_IDS, strict=True))
 _ENVS = {}
@@ -77,6 +75,7 @@ def _replay(env, seed, actions, desired_goal):
     return [u.step(a) for a in actions]
 
 
+@pytest.mark.sim
 def test_check_env(env):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -84,6 +83,7 @@ def test_check_env(env):
         check_env(env.unwrapped, skip_render_check=True, skip_close_check=True)
 
 
+@pytest.mark.sim
 def test_goal_observation_is_the_plain_one_with_goals(env):
     """Same seed and twists: the observation vector is the plain observation flattened, the
     plain measures are in info, and the default goal decides success as the plain task."""
@@ -111,6 +111,7 @@ def test_goal_observation_is_the_plain_one_with_goals(env):
         assert (r, term, trunc) == (p_r, p_term, p_trunc)
 
 
+@pytest.mark.sim
 def test_default_goal_success_is_the_plain_rule(env):
     """Along an expert rollout that succeeds: the rule on the default goal equals the plain
     task's success at every step (both outcomes occur)."""
@@ -135,6 +136,7 @@ def _plain_success(env, step):
     return info["on_table"] and info["tilt_deg"] <= 15.0 and info["target_dist_m"] <= 0.03
 
 
+@pytest.mark.sim
 @pytest.mark.slow
 @pytest.mark.parametrize("reward_type", ["sparse", "dense"])
 @pytest.mark.parametrize("env_id", GOAL_ENV_IDS)
@@ -172,6 +174,7 @@ def test_compute_reward_on_relabelled_goals_equals_step(env_id, reward_type):
     assert np.all(u.compute_terminated(achieved, achieved, None))
 
 
+@pytest.mark.sim
 def test_batch_shapes_and_errors(env):
     u = env.unwrapped
     k = u.goal_space.shape[0]
@@ -191,11 +194,13 @@ def test_batch_shapes_and_errors(env):
         u.reset(seed=0, options={"goal": u.default_goal})
 
 
+@pytest.mark.sim
 def test_reward_type_is_checked():
     with pytest.raises(ValueError, match=r"reward_type: expected one of \['sparse', 'dense'\]"):
         gym.make("se3ds_gym/BoxOpeningGoal-v0", reward_type="shaped")
 
 
+@pytest.mark.sim
 def test_same_seed_same_goal_and_rollout(env):
     u = env.unwrapped
     twists = _random_twists(9, 10)
@@ -215,6 +220,7 @@ def test_same_seed_same_goal_and_rollout(env):
     assert not np.array_equal(a[0]["observation"], c[0]["observation"])
 
 
+@pytest.mark.sim
 def test_desired_goal_distribution(env):
     u = env.unwrapped
     rng = np.random.default_rng(0)
@@ -282,6 +288,7 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.sim
 def test_plain_ids_are_unchanged():
     """The plain ids keep their entry points, spaces and dynamics: a same-seed rollout in a
     process that never loads the goal code equals one here, after the goal envs were made."""
@@ -324,6 +331,7 @@ def test_plain_ids_are_unchanged():
 
 
 def test_import_does_not_load_gymnasium_robotics():
+    """Registering the goal ids imports neither gymnasium-robotics nor the simulator."""
     code = (
         "import sys, gymnasium as gym, se3ds_gym; "
         "assert all(gym.spec(i) for i in se3ds_gym.envs.registration.GOAL_ENV_IDS); "
