@@ -49,17 +49,18 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(scope="module")
 def env_cache():
-    """``env_cache(env_id)``: the module's instance of ``gym.make(env_id)``."""
+    """``env_cache(env_id, **kwargs)``: the module's instance of ``gym.make(env_id, **kwargs)``."""
     import gymnasium as gym
 
     import se3ds_gym  # noqa: F401  (registers the ids)
 
     envs = {}
 
-    def get(env_id: str):
-        if env_id not in envs:
-            envs[env_id] = gym.make(env_id)
-        return envs[env_id]
+    def get(env_id: str, **kwargs):
+        key = (env_id, tuple(sorted(kwargs.items())))
+        if key not in envs:
+            envs[key] = gym.make(env_id, **kwargs)
+        return envs[key]
 
     yield get
     for e in envs.values():

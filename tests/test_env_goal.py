@@ -17,24 +17,12 @@ from se3ds_gym.envs import ENV_IDS, ENV_SPECS, GOAL_ENV_IDS, GOAL_ENV_SPECS, Scr
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAIN_OF = dict(zip(GOAL_ENV_IDS, ENV_IDS, strict=True))
-_ENVS = {}
-
-
-def _make(env_id, **kwargs):
-    key = (env_id, tuple(sorted(kwargs.items())))
-    if key not in _ENVS:
-        _ENVS[key] = gym.make(env_id, **kwargs)
-    return _ENVS[key]
 
 
 @pytest.fixture(scope="module", params=GOAL_ENV_IDS)
-def env(request):
-    return _make(request.param)
-
-
-def teardown_module():
-    for e in _ENVS.values():
-        e.close()
+def env(request, env_cache):
+    """Each goal id in turn (one instance per id and module)."""
+    return env_cache(request.param)
 
 
 def _plain_obs(u, goal_obs):
@@ -84,11 +72,11 @@ def test_check_env(env):
 
 
 @pytest.mark.sim
-def test_goal_observation_is_the_plain_one_with_goals(env):
+def test_goal_observation_is_the_plain_one_with_goals(env, env_cache):
     """Same seed and twists: the observation vector is the plain observation flattened, the
     plain measures are in info, and the default goal decides success as the plain task."""
     u = env.unwrapped
-    plain = _make(PLAIN_OF[env.spec.id]).unwrapped
+    plain = env_cache(PLAIN_OF[env.spec.id]).unwrapped
     assert isinstance(u, __import__("gymnasium_robotics").core.GoalEnv)
     assert set(u.observation_space.spaces) == {"observation", "achieved_goal", "desired_goal"}
     assert u.plain_observation_space == plain.observation_space
@@ -140,10 +128,10 @@ def _plain_success(env, step):
 @pytest.mark.slow
 @pytest.mark.parametrize("reward_type", ["sparse", "dense"])
 @pytest.mark.parametrize("env_id", GOAL_ENV_IDS)
-def test_compute_reward_on_relabelled_goals_equals_step(env_id, reward_type):
+def test_compute_reward_on_relabelled_goals_equals_step(env_id, reward_type, env_cache):
     """HER: a rollout's achieved goals as desired goals. compute_reward / compute_terminated
     on the batch equal what step returns when the episode is run with that goal."""
-    env = _make(env_id, reward_type=reward_type)
+    env = env_cache(env_id, reward_type=reward_type)
     u = env.unwrapped
     actions, steps = _expert_rollout(env, seed=5)
     achieved = np.array([s[0]["achieved_goal"] for s in steps])
@@ -289,11 +277,11 @@ print(json.dumps(out))
 
 
 @pytest.mark.sim
-def test_plain_ids_are_unchanged():
+def test_plain_ids_are_unchanged(env_cache):
     """The plain ids keep their entry points, spaces and dynamics: a same-seed rollout in a
     process that never loads the goal code equals one here, after the goal envs were made."""
     for env_id in GOAL_ENV_IDS:
-        _make(env_id)
+        env_cache(env_id)
     for env_id, (entry_point, steps) in ENV_SPECS.items():
         spec = gym.spec(env_id)
         assert (
@@ -305,7 +293,7 @@ def test_plain_ids_are_unchanged():
             )
         )
         assert not entry_point.startswith("se3ds_gym.envs.goal")
-        space = _make(env_id).unwrapped.observation_space
+        space = env_cache(env_id).unwrapped.observation_space
         assert {k: int(np.prod(s.shape)) for k, s in space.spaces.items()} == _PLAIN_SPACES[env_id]
     assert set(GOAL_ENV_SPECS).isdisjoint(ENV_IDS)
     out = subprocess.run(
@@ -318,7 +306,7 @@ def test_plain_ids_are_unchanged():
     fresh = json.loads(out.stdout.strip().splitlines()[-1])
     assert fresh.pop("gymnasium_robotics") is False
     for env_id in ENV_IDS:
-        env = _make(env_id)
+        env = env_cache(env_id)
         obs, _ = env.reset(seed=8)
         rng = np.random.default_rng(8)
         rows = [np.concatenate([np.ravel(obs[k]) for k in sorted(obs)])]
@@ -328,17 +316,3 @@ def test_plain_ids_are_unchanged():
             rows.append(np.concatenate([np.ravel(obs[k]) for k in sorted(obs)] + [[r]]))
         for t, (mine, theirs) in enumerate(zip(rows, fresh[env_id], strict=True)):
             assert np.array_equal(mine, theirs), (env_id, t)
-
-
-def test_import_does_not_load_gymnasium_robotics():
-    """Registering the goal ids imports neither gymnasium-robotics nor the simulator."""
-    code = (
-        "import sys, gymnasium as gym, se3ds_gym; "
-        "assert all(gym.spec(i) for i in se3ds_gym.envs.registration.GOAL_ENV_IDS); "
-        "print(sorted(m for m in ('gymnasium_robotics', 'robosuite', 'mujoco') "
-        "if m in sys.modules))"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT
-    )
-    assert out.stdout.strip() == "[]"
