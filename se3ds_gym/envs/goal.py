@@ -89,8 +89,8 @@ class GoalTaskMixin:
     observation_slices : dict of str to slice
         Where each plain observation entry lies in the ``observation`` vector (entries of
         shape ``(n, 3)`` are flattened row by row).
-    desired_goal : ndarray, shape (k,)
-        The current episode's desired goal (a copy).
+    plain_observation_space : gymnasium.spaces.Dict
+        The plain task's observation space (the entries of ``observation``).
     """
 
     observation_keys: ClassVar[tuple[str, ...]]
@@ -150,7 +150,7 @@ class GoalTaskMixin:
         a, g = self._check_goals(achieved_goal, desired_goal)
         if self.reward_type == "sparse":
             return self._goal_success(a, g).astype(np.float64)
-        return -self._goal_distance(a, g)
+        return 0.0 - self._goal_distance(a, g)  # 0.0, not -0.0, on success
 
     def compute_terminated(self, achieved_goal, desired_goal, info: Any = None):
         """Success of achieved goals for desired goals, bool array of the batch shape."""
@@ -164,6 +164,7 @@ class GoalTaskMixin:
 
     @property
     def desired_goal(self) -> np.ndarray:
+        """The current episode's desired goal, shape (k,) (a copy)."""
         return self._desired_goal.copy()
 
     # ------------------------------------------------------------------ gymnasium API
