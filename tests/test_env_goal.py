@@ -316,3 +316,40 @@ def test_plain_ids_are_unchanged(env_cache):
             rows.append(np.concatenate([np.ravel(obs[k]) for k in sorted(obs)] + [[r]]))
         for t, (mine, theirs) in enumerate(zip(rows, fresh[env_id], strict=True)):
             assert np.array_equal(mine, theirs), (env_id, t)
+
+
+# achieved, desired, sparse reward, dense reward: worked by hand from the documented rules.
+_RULE_EXAMPLES = {
+    "se3ds_gym/BoxOpeningGoal-v0": [
+        ([0.5], [1.0], 0.0, -0.5),
+        ([1.2], [1.0], 1.0, 0.0),
+    ],
+    "se3ds_gym/PouringGoal-v0": [
+        ([0.25], [0.5], 0.0, -0.25),
+        ([0.5], [0.5], 1.0, 0.0),
+    ],
+    "se3ds_gym/BookShelvingGoal-v0": [
+        ([0.043, 0.0, 0.10, 0.0], [0.0, 0.0, 0.10, 0.0], 0.0, -0.01),  # 1 cm beyond 3.3 cm
+        ([0.0, 0.0, 0.15, 0.0], [0.0, 0.0, 0.10, 0.0], 0.0, -0.03),  # 3 cm above 2 cm
+        ([0.0, 0.0, 0.10, np.deg2rad(25.0)], [0.0, 0.0, 0.10, 0.0], 0.0, -0.1 * np.deg2rad(10)),
+        ([0.03, -0.015, 0.01, 0.2], [0.0, 0.0, 0.10, 0.0], 1.0, 0.0),
+    ],
+    "se3ds_gym/PlateMovingGoal-v0": [
+        ([0.05, 0.0, 1.0], [0.0, 0.0, 1.0], 0.0, -0.02),
+        ([0.02, 0.0, 0.0], [0.0, 0.0, 1.0], 0.0, -0.09),  # near, but not lying flat
+        ([0.02, 0.0, 0.0], [0.0, 0.0, 0.0], 1.0, 0.0),
+        ([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], 1.0, 0.0),
+    ],
+}
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_id", GOAL_ENV_IDS)
+def test_rules_on_worked_examples(env_id, env_cache):
+    sparse = env_cache(env_id).unwrapped
+    dense = env_cache(env_id, reward_type="dense").unwrapped
+    rows = _RULE_EXAMPLES[env_id]
+    a, g, r_sparse, r_dense = (np.array([row[i] for row in rows], dtype=float) for i in range(4))
+    assert np.array_equal(sparse.compute_reward(a, g, None), r_sparse)
+    assert np.allclose(dense.compute_reward(a, g, None), r_dense, rtol=0, atol=1e-12)
+    assert np.array_equal(sparse.compute_terminated(a, g, None), r_sparse == 1.0)
