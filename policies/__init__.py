@@ -3,12 +3,17 @@
 - :class:`LPVDS`: position only (paper Sec. II-A); ``predict`` returns zero angular velocity.
 - :class:`QuaternionDS`: orientation only (Sec. III); ``predict`` returns zero linear velocity.
 - :class:`SE3LPVDS`: the coupled model (Sec. IV), one mixture gating both systems.
+- :class:`CLFSE3DS`: a kernel regression of the demonstrations made stable by a learned
+  non-quadratic Lyapunov function (follows demos that move away from the goal and back).
 - :class:`DecoupledSE3DS`: an LPVDS and a QuaternionDS side by side (paper Fig. 3's comparison).
-- :func:`check_stability`, :func:`check_convergence`: numerical checks of a fitted model.
+- :func:`check_stability`, :func:`check_convergence`: numerical checks of a fitted model;
+  :func:`check_clf_certificate` for :class:`CLFSE3DS`.
 
 The orientation representation and the stability proof are in :mod:`policies._chart`.
 """
 
+from policies.clf_certificate import CertificateReport, check_clf_certificate
+from policies.clf_se3ds import CLFSE3DS, CertificateError
 from policies.decoupled import DecoupledSE3DS
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
@@ -22,13 +27,17 @@ from policies.stability import (
 )
 
 __all__ = [
+    "CLFSE3DS",
     "LPVDS",
     "SE3LPVDS",
     "BlockStability",
+    "CertificateError",
+    "CertificateReport",
     "ConvergenceReport",
     "DecoupledSE3DS",
     "QuaternionDS",
     "StabilityReport",
+    "check_clf_certificate",
     "check_convergence",
     "check_stability",
 ]

@@ -124,6 +124,12 @@ register_policy(
     warmup_fit=True,
 )
 register_policy(
+    "clf-se3ds",
+    "policies:CLFSE3DS",
+    description="kernel regression made stable by a learned non-quadratic Lyapunov function",
+    warmup_fit=True,
+)
+register_policy(
     "node",
     "baselines:NODEPolicy",
     # The eval script shows its own progress bar; NODE's would interleave with it.

@@ -1,0 +1,503 @@
+"""A pose policy that follows non-monotone demonstrations: an accurate regressor made stable by
+a learned non-quadratic Lyapunov function (CLF-DM on R^3 x S^3).
+
+State and regressor
+-------------------
+``e = p - p*`` (demo units), ``x = chart(q)`` (:mod:`policies._chart`: ``|x| <= pi/2``,
+``chart(q) = chart(-q)``) and ``z = [e, w x]`` with ``w`` in demo units per rad. The regressor is
+a Gaussian-kernel (Nadaraya-Watson) regression of the demonstrated velocities ``zd_i`` on the
+samples ``z_i``, with a pull toward the local data::
+
+    f(z) = sum_i w_i(z) (zd_i + kappa (z_i - z)),   w_i ~ exp(-|z - z_i|^2 / (2 h^2))
+
+(weights normalised, computed relative to the nearest sample so that they never underflow far
+from the data), blended to ``-kappa z`` within ``r0`` of the attractor (so ``f(0) = 0``), each
+block's speed clipped to ``speed_limit`` times the largest demonstrated speed. It has no
+stability of its own.
+
+Lyapunov function and correction
+--------------------------------
+``V(p, q) = W_p(e / s_p) + W_q(x / s_q)``, one WSAQF per block (:mod:`policies._wsaqf`, fitted
+to the demonstrations so that they descend it), ``s`` the blocks' RMS spreads. Each block's
+velocity is corrected minimally: with ``g = grad W_b`` and ``rho = c(z) W_b``::
+
+    u_b = f_b - max(0, g . f_b + rho) / |g|^2 g          so that   g . u_b <= -rho,
+
+``c(z)`` blending from ``rate / T`` near the data to ``far_rate / T`` beyond ``far_scale h``
+(``T`` the mean demo duration). In the band ``|x| > band_fraction * pi / 2`` the orientation
+velocity is instead the closest one to ``f_q`` with both ``g . u <= -rho`` and
+``x . u <= -(c / 2) |x|^2``. Finally the velocity ``(u_p, u_q)`` is halved (at most
+``n_halvings`` times) until one explicit Euler step of the rollout (:func:`se3ds_gym.integrate_pose`
+at the demos' step ``dt_``) decreases ``V`` by at least ``(s / 2) dt c V`` (``s`` the scale
+kept). The twist is ``v = s u_p``, ``omega = R(q*) J_l(2x) (2 s u_q)`` (the chart velocity
+``s u_q``, :func:`policies._chart.angular_velocity_from_chart_velocity`).
+
+Stability argument
+------------------
+1. ``W_p``, ``W_q`` are positive definite, radially unbounded, C^1 and strictly increasing
+   along rays (``y . grad W >= 2 y^T P0 y``, :mod:`policies._wsaqf`), so ``grad W != 0`` away
+   from the origin: the correction is defined everywhere but at the attractor, where ``u = 0``.
+2. The correction gives ``g . u_b <= -c W_b`` (if ``g . f_b <= -rho`` then ``u_b = f_b``,
+   otherwise ``g . u_b = -rho``), and the halving multiplies the velocity by ``s >= 2^-n``,
+   so ``Vdot <= -c_min V`` with ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the
+   Filippov solutions where ``s`` or the band switch, since every velocity in their convex
+   hulls satisfies the bound and ``grad V`` is continuous): ``V`` decays exponentially, and so
+   do ``|e|`` and ``|x|`` (the condition numbers of ``P0`` are bounded).
+3. Rotations by pi. ``W_q`` is not even, so ``V`` is not continuous on SO(3) across the set
+   ``|x| = pi/2``, where the representative switches from ``x`` to ``-x``. In the band,
+   ``d|x|/dt = x . u_q / |x| <= -(c s / 2) |x| < 0``: a solution starting in the open ball
+   never reaches ``|x| = pi/2``, and one starting on it (the tie rule of the chart picks one
+   representative) enters the open ball at once. The band's two constraints are always
+   compatible: ``u = -k x`` satisfies ``g . u = -k x . g < 0`` (by 1) and ``x . u = -k |x|^2``,
+   both below their bounds for ``k`` large. On the open ball the chart is a diffeomorphism onto
+   the rotations by less than pi, and 2 applies.
+4. Both covers: every quantity is a function of ``chart(q) = chart(-q)``, so ``q`` and ``-q``
+   have the same twist.
+
+Hence ``(p*, +-q*)`` is globally asymptotically stable on R^3 x S^3, exponentially in ``V``.
+The discrete-time decrease (one Euler step at ``dt_``) is enforced by the halving where it can
+be (up to ``n_halvings``); :func:`policies.check_clf_certificate` samples poses and checks both
+the continuous-time rate and the one-step decrease, and ``fit`` refuses a model that fails.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+from sklearn.base import BaseEstimator
+
+from policies import _clf_kernels
+from policies._chart import chart, chart_velocity
+from policies._wsaqf import fit_wsaqf
+from se3ds_gym.errors import ModelFileError, NotFittedError, SE3DSError
+from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.preparation import prepare_demos
+from se3ds_gym.quaternion import matrix_from_quat
+from se3ds_gym.s3 import s3_tangent_basis
+from se3ds_gym.validation import check_pose_batch
+
+__all__ = ["CLFSE3DS", "CertificateError"]
+
+FILE_VERSION = 1
+#: Samples (strided over the demos) each WSAQF is fitted on.
+MAX_LYAPUNOV_SAMPLES = 1000
+
+
+class CertificateError(SE3DSError, RuntimeError):
+    """A fitted model failed its sampled stability certificate (the message gives the reason)."""
+
+
+def _positive(name, value, *, integer=False, allow_zero=False):
+    bad = isinstance(value, bool) or not isinstance(value, numbers.Real)
+    if integer:
+        bad = bad or not isinstance(value, numbers.Integral)
+    if bad or not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        kind = "an int" if integer else "a finite number"
+        op = ">=" if allow_zero else ">"
+        raise ValueError(f"{name}: expected {kind} {op} 0, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+class CLFSE3DS(BaseEstimator):
+    """Globally asymptotically stable pose policy that follows non-monotone demonstrations.
+
+    A kernel regression of the demonstrated velocities, corrected wherever it would make a
+    learned non-quadratic Lyapunov function rise (see the module docstring for the model and
+    the proof).
+
+    Parameters
+    ----------
+    bandwidth : float
+        Kernel width ``h`` as a fraction of the demos' extent (bounding-box diagonal).
+    orientation_scale : float
+        ``w``: demo extents per rad of the chart coordinates in the kernel's distance.
+    pull : float
+        ``kappa`` in 1 / (mean demo duration): rate of the pull toward the local data.
+    n_terms : int
+        Asymmetric terms ``L`` of each block's WSAQF.
+    rate : float
+        Guaranteed rate of ``V`` near the data, in 1 / (mean demo duration).
+    far_rate : float
+        The same beyond ``far_scale`` bandwidths from the nearest sample.
+    far_scale : float
+    band_fraction : float
+        The orientation band starts at ``band_fraction * pi / 2``; must be in (0, 1).
+    origin_radius : float
+        ``r0`` as a fraction of the extent.
+    speed_limit : float
+        Largest regressor speed per block, in multiples of the largest demonstrated speed.
+    n_halvings : int
+        Halvings of the velocity allowed to make one Euler step at ``dt_`` decrease ``V``.
+    max_samples : int
+        Largest number of training samples the regression keeps (evenly strided).
+    max_iter : int
+        L-BFGS iterations of each WSAQF fit.
+    smoothing_window : float
+        Savitzky-Golay window in s (:func:`se3ds_gym.prepare_demos`).
+    align_attractor : bool
+        Align the demos' ends to the common goal (:func:`se3ds_gym.prepare_demos`).
+    certify : bool
+        Run :func:`policies.check_clf_certificate` at the end of ``fit`` and refuse a failure.
+    random_state : int or None
+        Seed of the WSAQF initialisation and of the certificate's samples.
+
+    Attributes
+    ----------
+    attractor_pos_ : ndarray, shape (3,)
+    attractor_quat_ : ndarray, shape (4,)
+        wxyz.
+    samples_ : ndarray, shape (M, 6)
+        Regression samples ``z_i = [p - p*, w chart(q)]``.
+    velocities_ : ndarray, shape (M, 6)
+        Their velocities (demo units / s).
+    lyapunov_pos_, lyapunov_quat_ : dict of str to ndarray
+        ``P0`` (3, 3), ``P`` (L, 3, 3), ``mu`` (L, 3) of each block's WSAQF.
+    params_ : ndarray, shape (14,)
+        The kernel's scalars (w, h, kappa, r0, speed limits, rates, far width, band, dt,
+        halvings, block spreads).
+    lyapunov_objective_ : dict of str to float
+    time_scale_, dt_ : float
+        Mean demo duration and median step, s.
+    pos_bounds_ : ndarray, shape (2, 3)
+    pos_unit_, frame_ : str
+    certificate_ : CertificateReport or None
+    n_params_ : int
+    """
+
+    _HAS_POS = True
+    _HAS_QUAT = True
+
+    def __init__(
+        self,
+        bandwidth=1.0 / 60.0,
+        *,
+        orientation_scale=2.0,
+        pull=5.0,
+        n_terms=3,
+        rate=0.5,
+        far_rate=2.0,
+        far_scale=3.0,
+        band_fraction=0.85,
+        origin_radius=0.01,
+        speed_limit=2.0,
+        n_halvings=6,
+        max_samples=3000,
+        max_iter=200,
+        smoothing_window=0.3,
+        align_attractor=True,
+        certify=True,
+        random_state=0,
+    ):
+        self.bandwidth = bandwidth
+        self.orientation_scale = orientation_scale
+        self.pull = pull
+        self.n_terms = n_terms
+        self.rate = rate
+        self.far_rate = far_rate
+        self.far_scale = far_scale
+        self.band_fraction = band_fraction
+        self.origin_radius = origin_radius
+        self.speed_limit = speed_limit
+        self.n_halvings = n_halvings
+        self.max_samples = max_samples
+        self.max_iter = max_iter
+        self.smoothing_window = smoothing_window
+        self.align_attractor = align_attractor
+        self.certify = certify
+        self.random_state = random_state
+
+    def _hyper(self) -> dict:
+        h = {
+            n: _positive(n, getattr(self, n))
+            for n in (
+                "bandwidth",
+                "orientation_scale",
+                "rate",
+                "far_rate",
+                "far_scale",
+                "origin_radius",
+                "speed_limit",
+            )
+        }
+        h["pull"] = _positive("pull", self.pull, allow_zero=True)
+        for n in ("n_terms", "n_halvings"):
+            h[n] = _positive(n, getattr(self, n), integer=True, allow_zero=True)
+        for n in ("max_samples", "max_iter"):
+            h[n] = _positive(n, getattr(self, n), integer=True)
+        h["band_fraction"] = _positive("band_fraction", self.band_fraction)
+        if h["band_fraction"] >= 1.0:
+            raise ValueError(
+                f"band_fraction: expected a number in (0, 1), got {self.band_fraction!r}"
+            )
+        if not isinstance(self.certify, (bool, np.bool_)):
+            raise ValueError(f"certify: expected a bool, got {self.certify!r}")
+        if self.random_state is not None and (
+            isinstance(self.random_state, bool)
+            or not isinstance(self.random_state, numbers.Integral)
+        ):
+            raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
+        return h
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, demos, y=None):
+        """Fit the regression and the two Lyapunov functions, then certify the model.
+
+        Parameters
+        ----------
+        demos : sequence of se3ds_gym.Demonstration
+            One or more demonstrations in one position unit and one frame.
+        y : None
+            Ignored (scikit-learn convention).
+
+        Returns
+        -------
+        self
+
+        Raises
+        ------
+        ValueError
+            Empty input, mixed units or frames, or invalid hyperparameters.
+        CertificateError
+            The fitted model failed :func:`policies.check_clf_certificate` (with ``certify``);
+            the estimator is left as it was.
+        """
+        h = self._hyper()
+        prep = prepare_demos(
+            demos, smoothing_window=self.smoothing_window, align_attractor=self.align_attractor
+        )
+        p_att, q_att = prep.attractor_pos, prep.attractor_quat
+        e = prep.pos - p_att
+        x = chart(q_att, prep.quat)
+        xd = np.concatenate([chart_velocity(q_att, d.quat, d.t) for d in prep.demos])
+        v = prep.lin_vel
+        extent = float(np.linalg.norm(prep.pos.max(axis=0) - prep.pos.min(axis=0)))
+        if extent <= 0:
+            raise ValueError("demos: the positions span no extent (every sample at one point)")
+        w = h["orientation_scale"] * extent
+        bw = h["bandwidth"] * extent
+        t_scale = prep.time_scale
+        s_p = max(float(np.sqrt(np.mean(e**2))), 1e-12)
+        s_q = max(float(np.sqrt(np.mean(x**2))), 1e-12)
+        stride = max(1, int(np.ceil(len(e) / MAX_LYAPUNOV_SAMPLES)))
+        fits = {}
+        for name, yb, vb, sb in (("pos", e, v, s_p), ("quat", x, xd, s_q)):
+            p0, p, mu, obj = fit_wsaqf(
+                yb[::stride] / sb,
+                vb[::stride] / sb,
+                n_terms=h["n_terms"],
+                max_iter=h["max_iter"],
+                random_state=self.random_state,
+            )
+            fits[name] = ({"P0": p0, "P": p, "mu": mu}, obj)
+        keep = np.unique(
+            np.linspace(0, len(e) - 1, min(len(e), h["max_samples"])).round().astype(int)
+        )
+        z = np.concatenate([e, w * x], axis=1)
+        zd = np.concatenate([v, w * xd], axis=1)
+        params = np.array(
+            [
+                w,
+                bw,
+                h["pull"] / t_scale,
+                h["origin_radius"] * extent,
+                h["speed_limit"] * max(float(np.linalg.norm(v, axis=1).max()), 1e-12),
+                h["speed_limit"] * max(float(np.linalg.norm(xd, axis=1).max()), 1e-12),
+                h["rate"] / t_scale,
+                h["far_rate"] / t_scale,
+                h["far_scale"] * bw,
+                h["band_fraction"] * np.pi / 2.0,
+                prep.dt,
+                float(h["n_halvings"]),
+                s_p,
+                s_q,
+            ]
+        )
+        state = {
+            "attractor_pos_": p_att,
+            "attractor_quat_": q_att,
+            "samples_": np.ascontiguousarray(z[keep]),
+            "velocities_": np.ascontiguousarray(zd[keep]),
+            "lyapunov_pos_": fits["pos"][0],
+            "lyapunov_quat_": fits["quat"][0],
+            "lyapunov_objective_": {"pos": fits["pos"][1], "quat": fits["quat"][1]},
+            "params_": params,
+            "time_scale_": t_scale,
+            "dt_": prep.dt,
+            "pos_bounds_": np.stack([prep.pos.min(axis=0), prep.pos.max(axis=0)]),
+            "pos_unit_": prep.pos_unit,
+            "frame_": prep.frame,
+        }
+        state["n_params_"] = int(
+            state["samples_"].size + state["velocities_"].size
+            + sum(a.size for b in ("lyapunov_pos_", "lyapunov_quat_") for a in state[b].values())
+        )  # fmt: skip
+        candidate = _from_state(type(self)(**self.get_params()), state)
+        report = None
+        if self.certify:
+            from policies.clf_certificate import check_clf_certificate
+
+            report = check_clf_certificate(candidate, random_state=self.random_state)
+            if not report.passed:
+                raise CertificateError(f"{type(self).__name__}.fit: {report.reason}")
+        state["certificate_"] = report
+        _from_state(self, state)
+        return self
+
+    # ------------------------------------------------------------------ evaluation
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "_kernel"):
+            raise NotFittedError(
+                f"This {type(self).__name__} instance is not fitted yet; call fit(demos) first"
+            )
+
+    def _poses(self, pos, quat):
+        p, q, single = check_pose_batch(pos, quat)
+        return np.ascontiguousarray(p), np.ascontiguousarray(q), single
+
+    def predict(self, pos, quat):
+        """World-frame twist commanded at one or a batch of poses.
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,) or (B, 3)
+            Positions in the training demos' unit and frame.
+        quat : array_like, shape (4,) or (B, 4)
+            Orientations, unit quaternions wxyz (``q`` and ``-q`` give the same twist).
+
+        Returns
+        -------
+        lin_vel : ndarray, shape (3,) or (B, 3)
+            Demo unit per second, world frame.
+        ang_vel : ndarray, shape (3,) or (B, 3)
+            rad/s, world frame.
+        """
+        self._check_fitted()
+        p, q, single = self._poses(pos, quat)
+        lin, ang = _clf_kernels.evaluate(self._kernel, p, q)
+        return (lin[0], ang[0]) if single else (lin, ang)
+
+    def lyapunov(self, pos, quat):
+        """The certificate ``V`` at one or a batch of poses (same shapes as :meth:`predict`).
+
+        Returns
+        -------
+        float or ndarray, shape (B,)
+            ``V >= 0``, zero only at ``(p*, +-q*)``; ``V(p, q) = V(p, -q)``.
+        """
+        self._check_fitted()
+        p, q, single = self._poses(pos, quat)
+        v = _clf_kernels.lyapunov(self._kernel, p, q)
+        return float(v[0]) if single else v
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path):
+        """Write the fitted model to a versioned, code-free ``.npz`` model file
+        (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 1)."""
+        self._check_fitted()
+        arrays = {n: getattr(self, n + "_") for n in _ARRAYS}
+        for b in ("pos", "quat"):
+            for k, a in getattr(self, f"lyapunov_{b}_").items():
+                arrays[f"{k}_{b}"] = a
+        meta = {
+            "params": self.get_params(),
+            "time_scale": self.time_scale_,
+            "dt": self.dt_,
+            "pos_unit": self.pos_unit_,
+            "frame": self.frame_,
+            "n_params": self.n_params_,
+            "lyapunov_objective": dict(self.lyapunov_objective_),
+        }
+        return save_model_file(
+            path, kind=type(self).__name__, version=FILE_VERSION, arrays=arrays, meta=meta
+        )
+
+    @classmethod
+    def load(cls, path):
+        """Read a model written by :meth:`save` and re-check its certificate.
+
+        Raises
+        ------
+        FileNotFoundError
+        se3ds_gym.ModelFileError
+            Not a model file, another kind or version, arrays of the wrong shape, or a model
+            that fails its certificate.
+        """
+        arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
+        try:
+            n_terms = int(meta["params"]["n_terms"])
+            m = arrays["samples"].shape[0] if "samples" in arrays else 0
+            expected = {
+                "attractor_pos": (3,),
+                "attractor_quat": (4,),
+                "samples": (m, 6),
+                "velocities": (m, 6),
+                "params": (14,),
+                "pos_bounds": (2, 3),
+            }
+            for b in ("pos", "quat"):
+                expected.update(
+                    {f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)}
+                )
+            check_model_arrays(path, arrays, expected)
+            state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
+            for b in ("pos", "quat"):
+                state[f"lyapunov_{b}_"] = {
+                    k: arrays[f"{k}_{b}"].astype(np.float64) for k in ("P0", "P", "mu")
+                }
+            state.update(
+                time_scale_=float(meta["time_scale"]),
+                dt_=float(meta["dt"]),
+                pos_unit_=str(meta["pos_unit"]),
+                frame_=str(meta["frame"]),
+                n_params_=int(meta["n_params"]),
+                lyapunov_objective_=dict(meta["lyapunov_objective"]),
+                certificate_=None,
+            )
+            model = _from_state(cls(**meta["params"]), state)
+        except ModelFileError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ModelFileError(
+                f"{path}: inconsistent {cls.__name__} model file ({exc})"
+            ) from None
+        from policies.clf_certificate import check_clf_certificate
+
+        report = check_clf_certificate(model, random_state=model.random_state)
+        if not report.passed:
+            raise ModelFileError(f"{path}: the model fails its certificate: {report.reason}")
+        model.certificate_ = report
+        return model
+
+
+_ARRAYS = ("attractor_pos", "attractor_quat", "samples", "velocities", "params", "pos_bounds")
+
+
+def _from_state(model, state: dict):
+    """Assign learned state (all at once, after every step that can fail) and build the kernel."""
+    lp, lq = state["lyapunov_pos_"], state["lyapunov_quat_"]
+    for blk in (lp, lq):
+        if np.any(np.linalg.eigvalsh(blk["P0"]) <= 0) or any(
+            np.linalg.eigvalsh(0.5 * (p + p.T)).min() < -1e-12 for p in blk["P"]
+        ):
+            raise ValueError("WSAQF matrices: P0 must be positive definite and every P_l PSD")
+    q_att = state["attractor_quat_"]
+    kernel = (
+        np.ascontiguousarray(state["attractor_pos_"]),
+        np.ascontiguousarray(q_att),
+        np.ascontiguousarray(s3_tangent_basis(q_att)),
+        np.ascontiguousarray(matrix_from_quat(q_att)),
+        np.ascontiguousarray(state["samples_"]),
+        np.ascontiguousarray(state["velocities_"]),
+        np.ascontiguousarray(state["params_"]),
+        np.ascontiguousarray(lp["P0"]),
+        np.ascontiguousarray(lp["P"]),
+        np.ascontiguousarray(lp["mu"]),
+        np.ascontiguousarray(lq["P0"]),
+        np.ascontiguousarray(lq["P"]),
+        np.ascontiguousarray(lq["mu"]),
+    )
+    for k, val in state.items():
+        setattr(model, k, val)
+    model._kernel = kernel
+    return model
