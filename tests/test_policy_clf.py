@@ -83,7 +83,7 @@ def test_wsaqf_fit_gradient_and_condition_bound():
         for e in np.eye(len(theta))
     ])  # fmt: skip
     np.testing.assert_allclose(grad, num, atol=1e-7)
-    p0, p, mu, obj = fit_wsaqf(y, -y + 0.1 * u, n_terms=2, max_iter=50, random_state=0)
+    p0, p, _, _ = fit_wsaqf(y, -y + 0.1 * u, n_terms=2, max_iter=50, random_state=0)
     ev = np.linalg.eigvalsh(p0)
     assert ev.min() > 0 and ev.max() / ev.min() <= MAX_CONDITION + 1 + 1e-9
     assert all(np.linalg.eigvalsh(pl).min() >= -1e-12 for pl in p)
@@ -229,7 +229,7 @@ def test_loading_refuses_a_corrupted_or_uncertified_model(model, tmp_path):
 
 def test_fit_refuses_an_uncertifiable_model(demos):
     # no halving and a huge guaranteed rate: one Euler step overshoots somewhere
-    with pytest.raises(CertificateError, match="CLFSE3DS.fit: "):
+    with pytest.raises(CertificateError, match=r"CLFSE3DS\.fit: "):
         CLFSE3DS(rate=2000.0, far_rate=2000.0, n_halvings=0, pull=0.0).fit(demos)
     m = CLFSE3DS(rate=2000.0, far_rate=2000.0, n_halvings=0, pull=0.0, certify=False).fit(demos)
     assert not check_clf_certificate(m).passed
