@@ -1,0 +1,106 @@
+"""Cost and stability of CLFSE3DS: predict latency and throughput, fit time (with and without
+its certificate), the sampled certificate and the convergence from random starts.
+
+Usage::
+
+    python -m benchmarks.bench_clf_se3ds [--data DIR] [--skip-convergence]   (from the root)
+
+Every figure is measured in this one run and printed with its target ratio; the machine is
+shared, so the load average is printed too. Times are wall-clock (``time.perf_counter``; for
+the single-state latency the best of several repeats), after a warm-up that loads the compiled
+kernels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+import timeit
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from policies import CLFSE3DS, check_clf_certificate, check_convergence
+from se3ds_gym import load_robotasks9, quat_normalize
+
+DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robotasks9"
+
+
+def _load():
+    return tuple(round(x, 2) for x in os.getloadavg())
+
+
+def bench_predict(model, demos) -> None:
+    rng = np.random.default_rng(0)
+    d = demos[0]
+    p, q = d.pos[100].copy(), d.quat[100].copy()
+    model.predict(p, q)
+    n = 500
+    best = min(timeit.repeat(lambda: model.predict(p, q), number=n, repeat=7)) / n
+    print(
+        f"predict, one state:   {best * 1e6:8.1f} us   (target <= 50 us, ratio {best / 50e-6:.2f})"
+    )
+    pos = np.concatenate([x.pos for x in demos])
+    quat = np.concatenate([x.quat for x in demos])
+    b = 50_000
+    idx = rng.integers(0, len(pos), b)
+    pb = pos[idx] + rng.normal(scale=1.0, size=(b, 3))
+    qb = quat_normalize(quat[idx] + rng.normal(scale=0.02, size=(b, 4)))
+    model.predict(pb[:2000], qb[:2000])
+    t0, c0 = time.perf_counter(), time.process_time()
+    model.predict(pb, qb)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"predict, batch {b}: {b / wall:10.3g} states/s (target >= 5e5, ratio "
+          f"{b / wall / 5e5:.2f}); {b / cpu:.3g} states per CPU-second; "
+          f"{numba.get_num_threads()} numba threads, {len(model.samples_)} samples")  # fmt: skip
+
+
+def bench_fit(data) -> None:
+    print("fit time per task (defaults, all 9 demos):")
+    for task, demos in data.items():
+        t0 = time.perf_counter()
+        CLFSE3DS(certify=False).fit(demos)
+        t_fit = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        m = CLFSE3DS().fit(demos)
+        t_all = time.perf_counter() - t0
+        print(f"  {task:22s} {t_fit:6.3f} s without the certificate, {t_all:6.3f} s with it "
+              f"(target <= 1 s, ratio {t_all:.2f}); n_params {m.n_params_}")  # fmt: skip
+    print(f"  load average {_load()}")
+
+
+def bench_stability(data, skip_convergence: bool) -> None:
+    print("certificate (20 000 sampled poses and their -q) and 1000 random starts (box x2, "
+          "uniform S^3, Euler at the demo step, 10x the mean demo duration):")  # fmt: skip
+    for task, demos in data.items():
+        m = CLFSE3DS().fit(demos)
+        r = check_clf_certificate(m, random_state=1)
+        line = (f"  {task:22s} passed {r.passed}, worst Vdot/V {r.worst_rate:.3g} 1/s "
+                f"(bound {-0.5 * r.min_rate:.3g}), Euler-step increases {r.n_step_increases}, "
+                f"worst step ratio {r.worst_step_ratio:.6f}")  # fmt: skip
+        if not skip_convergence:
+            c = check_convergence(m, n_starts=1000)
+            line += f"; converged {100 * c.frac_converged:.1f} %, slowest {c.max_time:.1f} s"
+        print(line, flush=True)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    ap.add_argument("--skip-convergence", action="store_true")
+    args = ap.parse_args(argv)
+    data = load_robotasks9(args.data)
+    first = next(iter(data.values()))
+    t0 = time.perf_counter()
+    model = CLFSE3DS().fit(first)
+    print(f"first fit in this process (loads the compiled kernels): "
+          f"{time.perf_counter() - t0:.2f} s; load average {_load()}")  # fmt: skip
+    bench_predict(model, first)
+    bench_fit(data)
+    bench_stability(data, args.skip_convergence)
+
+
+if __name__ == "__main__":
+    main()
