@@ -181,7 +181,7 @@ class CLFSE3DS(BaseEstimator):
         band_fraction=0.85,
         origin_radius=0.01,
         speed_limit=2.0,
-        n_halvings=6,
+        n_halvings=16,
         max_samples=3000,
         max_iter=200,
         smoothing_window=0.3,
