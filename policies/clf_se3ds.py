@@ -170,10 +170,10 @@ class CLFSE3DS(BaseEstimator):
 
     def __init__(
         self,
-        bandwidth=1.0 / 60.0,
+        bandwidth=0.008,
         *,
         orientation_scale=2.0,
-        pull=5.0,
+        pull=20.0,
         n_terms=3,
         rate=0.5,
         far_rate=2.0,
