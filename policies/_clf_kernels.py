@@ -169,7 +169,7 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
         out[j] = r_att[j, 0] * b0 + r_att[j, 1] * b1 + r_att[j, 2] * b2
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
 def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
     p_att, q_att, basis, r_att, z, zd, prm = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
@@ -186,12 +186,14 @@ def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
         zq[3 + j] = w * x[j]
     # kernel regression with a pull toward the local data
     n = z.shape[0]
+    dist2 = np.empty(n)
     dmin = np.inf
     for s in range(n):
         d2 = 0.0
         for j in range(6):
             t = z[s, j] - zq[j]
             d2 += t * t
+        dist2[s] = d2
         if d2 < dmin:
             dmin = d2
     inv = 0.5 / (h * h)
@@ -200,10 +202,7 @@ def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
     m = np.zeros(6)
     wsum = 0.0
     for s in range(n):
-        d2 = 0.0
-        for j in range(6):
-            t = z[s, j] - zq[j]
-            d2 += t * t
+        d2 = dist2[s]
         if d2 - dmin > cut:
             continue
         ws = math.exp(-(d2 - dmin) * inv)

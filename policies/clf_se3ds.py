@@ -67,7 +67,7 @@ import numbers
 import numpy as np
 from sklearn.base import BaseEstimator
 
-from policies import _clf_kernels
+from policies import _clf_kernels, _kernels
 from policies._chart import chart, chart_velocity
 from policies._wsaqf import fit_wsaqf
 from se3ds_gym.errors import ModelFileError, NotFittedError, SE3DSError
@@ -75,7 +75,7 @@ from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model
 from se3ds_gym.preparation import prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
-from se3ds_gym.validation import check_pose_batch
+from se3ds_gym.validation import QUAT_NORM_TOL, check_pose_batch
 
 __all__ = ["CLFSE3DS", "CertificateError"]
 
@@ -352,6 +352,9 @@ class CLFSE3DS(BaseEstimator):
             )
 
     def _poses(self, pos, quat):
+        fast = _kernels.fast_states(pos, quat, QUAT_NORM_TOL)
+        if fast is not None:
+            return fast
         p, q, single = check_pose_batch(pos, quat)
         return np.ascontiguousarray(p), np.ascontiguousarray(q), single
 
