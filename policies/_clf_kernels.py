@@ -12,11 +12,32 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["evaluate", "lyapunov"]
+__all__ = ["GRID_CELL", "build_grid", "evaluate", "lyapunov"]
 
 _PARALLEL_MIN_BATCH = 1024
 #: Kernel weights below exp(-TRUNCATE / 2) of the nearest sample's are dropped.
 _TRUNCATE = 36.0
+#: Side of the position grid's cells in bandwidths (> sqrt(TRUNCATE), see the search).
+GRID_CELL = 9.0
+#: Largest number of cells along one axis (coarser cells for very small bandwidths).
+_MAX_CELLS_PER_AXIS = 64
+
+
+def build_grid(samples: np.ndarray, bandwidth: float):
+    """Position grid over the samples (M, 6): ``(lo (3,), dims (3,) int64, start (C + 1,)
+    int64, order (M,) int64, cell (1,))``; the samples of cell ``c`` are
+    ``order[start[c]:start[c + 1]]``."""
+    pos = samples[:, :3]
+    lo = pos.min(axis=0)
+    span = float(np.max(pos.max(axis=0) - lo))
+    cell = max(GRID_CELL * bandwidth, span / _MAX_CELLS_PER_AXIS, 1e-12)
+    dims = (np.floor((pos.max(axis=0) - lo) / cell).astype(np.int64) + 1).astype(np.int64)
+    c = np.minimum(np.floor((pos - lo) / cell).astype(np.int64), dims - 1)
+    flat = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+    order = np.argsort(flat, kind="stable").astype(np.int64)
+    counts = np.bincount(flat, minlength=int(np.prod(dims)))
+    start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return lo, dims, start, order, np.array([cell])
 
 
 @numba.njit(cache=True, inline="always")
@@ -187,22 +208,52 @@ def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
     # kernel regression with a pull toward the local data
     n = z.shape[0]
     dist2 = np.empty(n)
-    dmin = np.inf
-    for s in range(n):
-        d2 = 0.0
-        for j in range(6):
-            t = z[s, j] - zq[j]
-            d2 += t * t
-        dist2[s] = d2
-        if d2 < dmin:
-            dmin = d2
-    inv = 0.5 / (h * h)
+    idx = np.empty(n, np.int64)
     cut = _TRUNCATE * h * h
+    # candidates from the 27 grid cells around the query: a sample outside them is more than one
+    # cell away, so when the nearest candidate's d^2 <= cell^2 - cut, the nearest sample and
+    # every sample that gets a weight are among them; otherwise every sample
+    lo, dims, start, order, cell = k[13], k[14], k[15], k[16], k[17][0]
+    cnt = 0
+    dmin = np.inf
+    ix = math.floor((zq[0] - lo[0]) / cell)
+    iy = math.floor((zq[1] - lo[1]) / cell)
+    iz = math.floor((zq[2] - lo[2]) / cell)
+    if -1 <= ix <= dims[0] and -1 <= iy <= dims[1] and -1 <= iz <= dims[2]:
+        for a in range(max(ix - 1, 0), min(ix + 2, dims[0])):
+            for bb in range(max(iy - 1, 0), min(iy + 2, dims[1])):
+                for cc in range(max(iz - 1, 0), min(iz + 2, dims[2])):
+                    ci = (a * dims[1] + bb) * dims[2] + cc
+                    for t in range(start[ci], start[ci + 1]):
+                        s = order[t]
+                        d2 = 0.0
+                        for j in range(6):
+                            u = z[s, j] - zq[j]
+                            d2 += u * u
+                        idx[cnt] = s
+                        dist2[cnt] = d2
+                        cnt += 1
+                        if d2 < dmin:
+                            dmin = d2
+    if cnt == 0 or dmin > cell * cell - cut:
+        cnt = n
+        dmin = np.inf
+        for s in range(n):
+            d2 = 0.0
+            for j in range(6):
+                u = z[s, j] - zq[j]
+                d2 += u * u
+            idx[s] = s
+            dist2[s] = d2
+            if d2 < dmin:
+                dmin = d2
+    inv = 0.5 / (h * h)
     f = np.zeros(6)
     m = np.zeros(6)
     wsum = 0.0
-    for s in range(n):
-        d2 = dist2[s]
+    for t in range(cnt):
+        s = idx[t]
+        d2 = dist2[t]
         if d2 - dmin > cut:
             continue
         ws = math.exp(-(d2 - dmin) * inv)

@@ -499,6 +499,7 @@ def _from_state(model, state: dict):
         np.ascontiguousarray(lq["P0"]),
         np.ascontiguousarray(lq["P"]),
         np.ascontiguousarray(lq["mu"]),
+        *_clf_kernels.build_grid(state["samples_"], float(state["params_"][1])),
     )
     for k, val in state.items():
         setattr(model, k, val)
