@@ -69,17 +69,15 @@ from sklearn.base import BaseEstimator
 
 from policies import _clf_kernels, _kernels
 from policies._chart import chart, chart_velocity
+from policies._clf_file import from_state as _from_state
+from policies._clf_file import load_clf, save_clf
 from policies._wsaqf import fit_wsaqf
-from se3ds_gym.errors import ModelFileError, NotFittedError, SE3DSError
-from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.errors import NotFittedError, SE3DSError
 from se3ds_gym.preparation import prepare_demos
-from se3ds_gym.quaternion import matrix_from_quat
-from se3ds_gym.s3 import s3_tangent_basis
 from se3ds_gym.validation import QUAT_NORM_TOL, check_pose_batch
 
 __all__ = ["CLFSE3DS", "CertificateError"]
 
-FILE_VERSION = 1
 #: Samples (strided over the demos) each WSAQF is fitted on.
 MAX_LYAPUNOV_SAMPLES = 1000
 
@@ -396,24 +394,9 @@ class CLFSE3DS(BaseEstimator):
     # ------------------------------------------------------------------ persistence
     def save(self, path):
         """Write the fitted model to a versioned, code-free ``.npz`` model file
-        (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 1)."""
+        (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``; layout in :mod:`policies._clf_file`)."""
         self._check_fitted()
-        arrays = {n: getattr(self, n + "_") for n in _ARRAYS}
-        for b in ("pos", "quat"):
-            for k, a in getattr(self, f"lyapunov_{b}_").items():
-                arrays[f"{k}_{b}"] = a
-        meta = {
-            "params": self.get_params(),
-            "time_scale": self.time_scale_,
-            "dt": self.dt_,
-            "pos_unit": self.pos_unit_,
-            "frame": self.frame_,
-            "n_params": self.n_params_,
-            "lyapunov_objective": dict(self.lyapunov_objective_),
-        }
-        return save_model_file(
-            path, kind=type(self).__name__, version=FILE_VERSION, arrays=arrays, meta=meta
-        )
+        return save_clf(self, path)
 
     @classmethod
     def load(cls, path):
@@ -426,82 +409,4 @@ class CLFSE3DS(BaseEstimator):
             Not a model file, another kind or version, arrays of the wrong shape, or a model
             that fails its certificate.
         """
-        arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
-        try:
-            n_terms = int(meta["params"]["n_terms"])
-            m = arrays["samples"].shape[0] if "samples" in arrays else 0
-            expected = {
-                "attractor_pos": (3,),
-                "attractor_quat": (4,),
-                "samples": (m, 6),
-                "velocities": (m, 6),
-                "params": (14,),
-                "pos_bounds": (2, 3),
-            }
-            for b in ("pos", "quat"):
-                expected.update(
-                    {f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)}
-                )
-            check_model_arrays(path, arrays, expected)
-            state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
-            for b in ("pos", "quat"):
-                state[f"lyapunov_{b}_"] = {
-                    k: arrays[f"{k}_{b}"].astype(np.float64) for k in ("P0", "P", "mu")
-                }
-            state.update(
-                time_scale_=float(meta["time_scale"]),
-                dt_=float(meta["dt"]),
-                pos_unit_=str(meta["pos_unit"]),
-                frame_=str(meta["frame"]),
-                n_params_=int(meta["n_params"]),
-                lyapunov_objective_=dict(meta["lyapunov_objective"]),
-                certificate_=None,
-            )
-            model = _from_state(cls(**meta["params"]), state)
-        except ModelFileError:
-            raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelFileError(
-                f"{path}: inconsistent {cls.__name__} model file ({exc})"
-            ) from None
-        from policies.clf_certificate import check_clf_certificate
-
-        report = check_clf_certificate(model, random_state=model.random_state)
-        if not report.passed:
-            raise ModelFileError(f"{path}: the model fails its certificate: {report.reason}")
-        model.certificate_ = report
-        return model
-
-
-_ARRAYS = ("attractor_pos", "attractor_quat", "samples", "velocities", "params", "pos_bounds")
-
-
-def _from_state(model, state: dict):
-    """Assign learned state (all at once, after every step that can fail) and build the kernel."""
-    lp, lq = state["lyapunov_pos_"], state["lyapunov_quat_"]
-    for blk in (lp, lq):
-        if np.any(np.linalg.eigvalsh(blk["P0"]) <= 0) or any(
-            np.linalg.eigvalsh(0.5 * (p + p.T)).min() < -1e-12 for p in blk["P"]
-        ):
-            raise ValueError("WSAQF matrices: P0 must be positive definite and every P_l PSD")
-    q_att = state["attractor_quat_"]
-    kernel = (
-        np.ascontiguousarray(state["attractor_pos_"]),
-        np.ascontiguousarray(q_att),
-        np.ascontiguousarray(s3_tangent_basis(q_att)),
-        np.ascontiguousarray(matrix_from_quat(q_att)),
-        np.ascontiguousarray(state["samples_"]),
-        np.ascontiguousarray(state["velocities_"]),
-        np.ascontiguousarray(state["params_"]),
-        np.ascontiguousarray(lp["P0"]),
-        np.ascontiguousarray(lp["P"]),
-        np.ascontiguousarray(lp["mu"]),
-        np.ascontiguousarray(lq["P0"]),
-        np.ascontiguousarray(lq["P"]),
-        np.ascontiguousarray(lq["mu"]),
-        *_clf_kernels.build_grid(state["samples_"], float(state["params_"][1])),
-    )
-    for k, val in state.items():
-        setattr(model, k, val)
-    model._kernel = kernel
-    return model
+        return load_clf(cls, path)

@@ -1,0 +1,130 @@
+"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 1).
+
+Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``velocities``
+(M, 6), ``params`` (14,), ``pos_bounds`` (2, 3), and per block ``b`` in {pos, quat} the WSAQF
+``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3). Header meta: the hyperparameters, the time
+scale and step, the unit and frame, ``n_params`` and the WSAQF objectives. The neighbour grid
+is derived from the samples on load; the certificate is checked again on load.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from policies import _clf_kernels
+from se3ds_gym.errors import ModelFileError
+from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.quaternion import matrix_from_quat
+from se3ds_gym.s3 import s3_tangent_basis
+
+__all__ = ["FILE_VERSION", "from_state", "load_clf", "save_clf"]
+
+FILE_VERSION = 1
+
+
+def save_clf(model, path):
+    """Write the fitted model to a versioned, code-free ``.npz`` model file
+    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 1)."""
+    arrays = {n: getattr(model, n + "_") for n in _ARRAYS}
+    for b in ("pos", "quat"):
+        for k, a in getattr(model, f"lyapunov_{b}_").items():
+            arrays[f"{k}_{b}"] = a
+    meta = {
+        "params": model.get_params(),
+        "time_scale": model.time_scale_,
+        "dt": model.dt_,
+        "pos_unit": model.pos_unit_,
+        "frame": model.frame_,
+        "n_params": model.n_params_,
+        "lyapunov_objective": dict(model.lyapunov_objective_),
+    }
+    return save_model_file(
+        path, kind=type(model).__name__, version=FILE_VERSION, arrays=arrays, meta=meta
+    )
+
+
+def load_clf(cls, path):
+    """Read a model written by :meth:`save` and re-check its certificate.
+
+    Raises
+    ------
+    FileNotFoundError
+    se3ds_gym.ModelFileError
+        Not a model file, another kind or version, arrays of the wrong shape, or a model
+        that fails its certificate.
+    """
+    arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
+    try:
+        n_terms = int(meta["params"]["n_terms"])
+        m = arrays["samples"].shape[0] if "samples" in arrays else 0
+        expected = {
+            "attractor_pos": (3,),
+            "attractor_quat": (4,),
+            "samples": (m, 6),
+            "velocities": (m, 6),
+            "params": (14,),
+            "pos_bounds": (2, 3),
+        }
+        for b in ("pos", "quat"):
+            expected.update({f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)})
+        check_model_arrays(path, arrays, expected)
+        state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
+        for b in ("pos", "quat"):
+            state[f"lyapunov_{b}_"] = {
+                k: arrays[f"{k}_{b}"].astype(np.float64) for k in ("P0", "P", "mu")
+            }
+        state.update(
+            time_scale_=float(meta["time_scale"]),
+            dt_=float(meta["dt"]),
+            pos_unit_=str(meta["pos_unit"]),
+            frame_=str(meta["frame"]),
+            n_params_=int(meta["n_params"]),
+            lyapunov_objective_=dict(meta["lyapunov_objective"]),
+            certificate_=None,
+        )
+        model = from_state(cls(**meta["params"]), state)
+    except ModelFileError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelFileError(f"{path}: inconsistent {cls.__name__} model file ({exc})") from None
+    from policies.clf_certificate import check_clf_certificate
+
+    report = check_clf_certificate(model, random_state=model.random_state)
+    if not report.passed:
+        raise ModelFileError(f"{path}: the model fails its certificate: {report.reason}")
+    model.certificate_ = report
+    return model
+
+
+_ARRAYS = ("attractor_pos", "attractor_quat", "samples", "velocities", "params", "pos_bounds")
+
+
+def from_state(model, state: dict):
+    """Assign learned state (all at once, after every step that can fail) and build the kernel."""
+    lp, lq = state["lyapunov_pos_"], state["lyapunov_quat_"]
+    for blk in (lp, lq):
+        if np.any(np.linalg.eigvalsh(blk["P0"]) <= 0) or any(
+            np.linalg.eigvalsh(0.5 * (p + p.T)).min() < -1e-12 for p in blk["P"]
+        ):
+            raise ValueError("WSAQF matrices: P0 must be positive definite and every P_l PSD")
+    q_att = state["attractor_quat_"]
+    kernel = (
+        np.ascontiguousarray(state["attractor_pos_"]),
+        np.ascontiguousarray(q_att),
+        np.ascontiguousarray(s3_tangent_basis(q_att)),
+        np.ascontiguousarray(matrix_from_quat(q_att)),
+        np.ascontiguousarray(state["samples_"]),
+        np.ascontiguousarray(state["velocities_"]),
+        np.ascontiguousarray(state["params_"]),
+        np.ascontiguousarray(lp["P0"]),
+        np.ascontiguousarray(lp["P"]),
+        np.ascontiguousarray(lp["mu"]),
+        np.ascontiguousarray(lq["P0"]),
+        np.ascontiguousarray(lq["P"]),
+        np.ascontiguousarray(lq["mu"]),
+        *_clf_kernels.build_grid(state["samples_"], float(state["params_"][1])),
+    )
+    for k, val in state.items():
+        setattr(model, k, val)
+    model._kernel = kernel
+    return model
