@@ -1,7 +1,10 @@
 """The evaluation harness: the paper's scenarios, metrics per episode, tables and figures.
 
 One harness scores every policy the same way (:func:`evaluate_offline`, :func:`evaluate_sim`);
-:func:`run_comparison` fits a set of policies on the same demos and evaluates them all;
+:func:`run_comparison` fits a set of policies on the same demos and evaluates them all, as
+independent units (:mod:`~se3ds_gym.evaluation.units`) that an executor runs in this process,
+in a local process pool or on a Ray cluster (:mod:`~se3ds_gym.evaluation.executors`), each
+stored in the output folder as it finishes (:class:`UnitStore`);
 :func:`write_report` writes the tables and figures. The command line is ``se3ds-eval``
 (:mod:`se3ds_gym.evaluation.cli`). In simulation the ``perturbed`` scenario pushes the hand
 with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your own).
@@ -21,11 +24,18 @@ from se3ds_gym.evaluation.compare import (
     check_modes,
     check_output_dir,
     env_sources,
+    load_comparison,
     registered_env_ids,
     robotasks9_sources,
     run_comparison,
 )
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
+from se3ds_gym.evaluation.executors import (
+    PoolExecutor,
+    RayExecutor,
+    SerialExecutor,
+    make_executor,
+)
 from se3ds_gym.evaluation.references import DataReference, data_references
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
@@ -56,6 +66,8 @@ from se3ds_gym.evaluation.scenarios import (
     scenario_start,
     spatial_extent,
 )
+from se3ds_gym.evaluation.unit_store import UnitStore
+from se3ds_gym.evaluation.units import UnitFailure, UnitKey, UnitResult, plan_units, run_unit
 
 __all__ = [
     "EPISODE_METRICS",
@@ -69,14 +81,21 @@ __all__ = [
     "EvaluationError",
     "FitResult",
     "PolicySpec",
+    "PoolExecutor",
+    "RayExecutor",
     "ScenarioConfig",
     "ScenarioStart",
+    "SerialExecutor",
     "SimPush",
     "SummaryRow",
     "TaskScore",
     "TaskSource",
     "Tolerances",
     "Trajectory",
+    "UnitFailure",
+    "UnitKey",
+    "UnitResult",
+    "UnitStore",
     "UnknownNameError",
     "WrenchPush",
     "check_env_ids",
@@ -90,13 +109,17 @@ __all__ = [
     "evaluate_sim",
     "fit_policy",
     "format_summary_table",
+    "load_comparison",
+    "make_executor",
     "parse_param_overrides",
+    "plan_units",
     "register_policy",
     "registered_env_ids",
     "resolve_policy",
     "robotasks9_sources",
     "run_comparison",
     "run_sim_episode",
+    "run_unit",
     "scenario_start",
     "score_episode",
     "spatial_extent",

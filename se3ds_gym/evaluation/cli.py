@@ -8,6 +8,12 @@ Examples::
     # RoboTasks9 (all tasks in the folder, or --tasks openbox,pouring), offline.
     se3ds-eval --robotasks9 clfd-snode/datasets/robottasks/pos_ori --out results/robotasks9
 
+    # The same, two units at a time; then on a Ray cluster; continue after a crash; redraw.
+    se3ds-eval --robotasks9 DIR --out results/robotasks9 --workers 2
+    se3ds-eval --robotasks9 DIR --out results/robotasks9 --ray-address auto
+    se3ds-eval --robotasks9 DIR --out results/robotasks9 --resume
+    se3ds-eval --report-only results/robotasks9
+
 Every name, folder, env id and the output folder are checked before the first fit.
 """
 
@@ -17,6 +23,7 @@ import argparse
 import shlex
 import sys
 import time
+from pathlib import Path
 
 from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances
@@ -24,11 +31,14 @@ from se3ds_gym.evaluation.compare import (
     check_modes,
     check_output_dir,
     env_sources,
+    load_comparison,
     registered_env_ids,
     robotasks9_sources,
     run_comparison,
+    stored_command,
 )
 from se3ds_gym.evaluation.errors import EvaluationError
+from se3ds_gym.evaluation.executors import make_executor
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
     check_policies,
@@ -36,6 +46,7 @@ from se3ds_gym.evaluation.registry import (
 )
 from se3ds_gym.evaluation.report import format_summary_table, write_report
 from se3ds_gym.evaluation.scenarios import SCENARIOS, ScenarioConfig, check_scenarios
+from se3ds_gym.evaluation.unit_store import UnitStore
 
 __all__ = ["build_parser", "main"]
 
@@ -160,15 +171,43 @@ def build_parser() -> argparse.ArgumentParser:
         help="also fit every policy on the first task's demos resampled to these "
         "total sample counts (cost against data size)",
     )
-    ev.add_argument(
-        "--torch-threads",
+    run = p.add_argument_group("execution")
+    run.add_argument(
+        "--workers",
         type=int,
-        default=None,
+        default=1,
         metavar="N",
-        help="torch intra-op threads (torch's default otherwise)",
+        help="run N units (task x policy x seed) at a time in worker processes on this machine "
+        "(default 1: in this process); with --ray-address local, the local Ray instance's CPUs",
+    )
+    run.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="run the units on a Ray cluster: 'auto' (the cluster this machine is part of), "
+        "'ray://HOST:10001', 'HOST:6379', or 'local' (start one on this machine)",
+    )
+    run.add_argument(
+        "--threads",
+        "--torch-threads",
+        dest="threads",
+        type=int,
+        default=1,
+        metavar="N",
+        help="torch, numba and BLAS threads of each unit (default 1; results depend on it)",
+    )
+    run.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run stored in --out: run only the units not stored there yet",
     )
     out = p.add_argument_group("output")
     out.add_argument("--out", metavar="DIR", help="output folder (created)")
+    out.add_argument(
+        "--report-only",
+        metavar="DIR",
+        help="rewrite the tables, figures and report of the run stored in DIR (no fitting)",
+    )
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
     out.add_argument("--list-policies", action="store_true", help="list policies and exit")
     out.add_argument("--list-envs", action="store_true", help="list registered envs and exit")
@@ -177,6 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _prepare(args):
     """Every check that can fail, before any long work."""
+    if args.workers < 1:
+        raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
+    if args.threads < 1:
+        raise EvaluationError(f"--threads must be >= 1, got {args.threads}")
     if not args.robotasks9 and not args.env:
         raise EvaluationError("nothing to evaluate: give --robotasks9 DIR and/or --env ID")
     if not args.out:
@@ -192,6 +235,8 @@ def _prepare(args):
     else:
         push = CommandedPush(args.push_duration or 0.3)
     out = check_output_dir(args.out)
+    if args.resume:
+        UnitStore(out).load_manifest()  # a stored run to resume, before loading any data
     sources = []
     if args.robotasks9:
         sources += robotasks9_sources(
@@ -212,8 +257,36 @@ def _prepare(args):
     return specs, scenarios, modes, config, push, out, sources
 
 
+def _report(comparison, out, *, command, elapsed_s, t0) -> int:
+    paths = write_report(comparison, out, command=command, elapsed_s=elapsed_s)
+    print(format_summary_table(comparison.summary()))
+    print(f"\nwrote {len(paths)} files to {out} ({time.perf_counter() - t0:.1f} s)")
+    if comparison.failures:
+        print(f"se3ds-eval: {len(comparison.failures)} unit(s) did not finish:", file=sys.stderr)
+        for f in comparison.failures:
+            print(f"  {f['unit']}: {f['error']}", file=sys.stderr)
+        print(f"se3ds-eval: run them again with --resume --out {out}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _report_only(folder) -> int:
+    t0 = time.perf_counter()
+    try:
+        comparison = load_comparison(folder)
+        command = stored_command(folder)
+    except EvaluationError as exc:
+        print(f"se3ds-eval: error: {exc}", file=sys.stderr)
+        return 2
+    return _report(comparison, Path(folder), command=command, elapsed_s=None, t0=t0)
+
+
 def main(argv=None) -> int:
-    """Run the eval script; returns the exit status (2 for bad input)."""
+    """Run the eval script; returns the exit status.
+
+    0: done; 1: some units raised (the others are in the report); 2: bad input; 130:
+    interrupted (the finished units are stored; ``--resume`` continues).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list_policies:
@@ -223,35 +296,47 @@ def main(argv=None) -> int:
     if args.list_envs:
         print("\n".join(registered_env_ids()) or "(no se3ds-gym env registered)")
         return 0
+    if args.report_only:
+        return _report_only(args.report_only)
     try:
         specs, scenarios, modes, config, push, out, sources = _prepare(args)
+        executor = make_executor(args.workers, args.ray_address, threads_per_job=args.threads)
     except (EvaluationError, ValueError) as exc:
         print(f"se3ds-eval: error: {exc}", file=sys.stderr)
         return 2
-    if args.torch_threads is not None:
-        import torch
-
-        torch.set_num_threads(args.torch_threads)
     command = "se3ds-eval " + shlex.join(sys.argv[1:] if argv is None else list(argv))
     t0 = time.perf_counter()
-    comparison = run_comparison(
-        sources,
-        specs,
-        scenarios=scenarios,
-        seeds=args.seeds,
-        modes=modes,
-        config=config,
-        tolerances=Tolerances(),
-        sim_demos=args.sim_demos,
-        push=push,
-        cost_sizes=args.cost_sizes,
-        progress=not args.no_progress,
-    )
+    try:
+        comparison = run_comparison(
+            sources,
+            specs,
+            scenarios=scenarios,
+            seeds=args.seeds,
+            modes=modes,
+            config=config,
+            tolerances=Tolerances(),
+            sim_demos=args.sim_demos,
+            push=push,
+            cost_sizes=args.cost_sizes,
+            progress=not args.no_progress,
+            executor=executor,
+            threads=args.threads,
+            out_dir=out,
+            resume=args.resume,
+            command=command,
+        )
+    except EvaluationError as exc:
+        print(f"se3ds-eval: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"\nse3ds-eval: interrupted; the finished units are stored in {out / 'units'}; "
+            f"continue with the same arguments and --resume",
+            file=sys.stderr,
+        )
+        return 130
     elapsed = time.perf_counter() - t0
-    paths = write_report(comparison, out, command=command, elapsed_s=elapsed)
-    print(format_summary_table(comparison.summary()))
-    print(f"\nwrote {len(paths)} files to {out} ({time.perf_counter() - t0:.1f} s)")
-    return 0
+    return _report(comparison, out, command=stored_command(out), elapsed_s=elapsed, t0=t0)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,15 +15,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from se3ds_gym.demonstration import Demonstration
-from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
 from se3ds_gym.evaluation._pushes import SimPush, WrenchPush, check_push
 from se3ds_gym.evaluation._scoring import Tolerances
-from se3ds_gym.evaluation._sim import evaluate_sim
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
+from se3ds_gym.evaluation.executors import Executor, SerialExecutor, Shared
+from se3ds_gym.evaluation.progress import UnitProgress
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import MODES, Comparison
 from se3ds_gym.evaluation.scenarios import ScenarioConfig, check_scenarios
-from se3ds_gym.preprocessing import resample
+from se3ds_gym.evaluation.unit_store import UnitStore
+from se3ds_gym.evaluation.units import (
+    EvalSettings,
+    Unit,
+    UnitFailure,
+    UnitResult,
+    plan_units,
+    run_unit,
+)
 
 __all__ = [
     "TaskSource",
@@ -31,9 +39,11 @@ __all__ = [
     "check_modes",
     "check_output_dir",
     "env_sources",
+    "load_comparison",
     "registered_env_ids",
     "robotasks9_sources",
     "run_comparison",
+    "stored_command",
 ]
 
 
@@ -184,9 +194,82 @@ def check_output_dir(path) -> Path:
     return path
 
 
-def _resampled(demos: Sequence[Demonstration], n_total: int) -> list[Demonstration]:
-    per = max(2, round(n_total / len(demos)))
-    return [resample(d, n_samples=per) for d in demos]
+def _config(
+    sources, policies, scenarios, seeds, modes, config, tolerances, sim_demos, push, cost_sizes
+) -> dict:
+    return {
+        "sources": [
+            {"task": s.name, "env_id": s.env_id, "origin": s.origin, "n_demos": len(s.demos)}
+            for s in sources
+        ],
+        "policies": [
+            {"name": p.name, "target": p.target, "params": dict(p.params)} for p in policies
+        ],
+        "scenarios": list(scenarios),
+        "seeds": list(seeds),
+        "modes": list(modes),
+        "scenario_config": vars(config or ScenarioConfig()),
+        "tolerances": vars(tolerances or Tolerances()),
+        "sim_demos": sim_demos,
+        "push": None if "sim" not in modes else push.describe(),
+        "cost_sizes": [int(n) for n in cost_sizes],
+    }
+
+
+def _assemble(
+    results: Sequence[UnitResult], *, demos: dict, config: dict, failures: Sequence[UnitFailure]
+) -> Comparison:
+    """A :class:`Comparison` of unit results (given in result order)."""
+    return Comparison(
+        episodes=[e for r in results for e in r.episodes],
+        fits=[r.fit for r in results],
+        demos=demos,
+        config=config,
+        failures=[
+            {"unit": str(f.key), "error": f.error, "traceback": f.traceback} for f in failures
+        ],
+    )
+
+
+def load_comparison(out_dir) -> Comparison:
+    """The comparison stored in an output folder's ``units/`` (no fit, no rollout).
+
+    Units that are not stored (they raised, or the run was interrupted before them) are listed
+    in ``Comparison.failures``.
+
+    Raises
+    ------
+    EvaluationError
+        No stored run in ``out_dir``.
+    """
+    store = UnitStore(out_dir)
+    manifest = store.load_manifest()
+    keys = store.keys()
+    failed = {f.key: f for f in store.failures()}
+    results, failures = [], []
+    for key in keys:
+        if store.is_stored(key):
+            results.append(store.load(key))
+        else:
+            failures.append(
+                failed.get(key) or UnitFailure(key, "not run (interrupted; use --resume)", "")
+            )
+    return _assemble(
+        results, demos=store.load_demos(), config=manifest["config"], failures=failures
+    )
+
+
+def stored_command(out_dir) -> str | None:
+    """The command line of the run stored in ``out_dir``."""
+    return UnitStore(out_dir).load_manifest().get("command")
+
+
+def _failure_of(unit: Unit, out) -> UnitFailure | None:
+    if isinstance(out, UnitFailure):
+        return out
+    if isinstance(out, BaseException):
+        return UnitFailure(unit.key, f"{type(out).__name__}: {out}", "")
+    return None
 
 
 def run_comparison(
@@ -202,8 +285,17 @@ def run_comparison(
     push: SimPush | None = None,
     cost_sizes: Sequence[int] = (),
     progress: bool = False,
+    executor: Executor | None = None,
+    threads: int = 1,
+    out_dir=None,
+    resume: bool = False,
+    command: str | None = None,
 ) -> Comparison:
     """Fit each policy on each task's demos and evaluate it in each mode and scenario.
+
+    The work is a set of independent units (:mod:`se3ds_gym.evaluation.units`), one per task,
+    policy and seed, plus one per cost size and policy; ``executor`` runs them. The results
+    do not depend on the executor, nor on the order in which the units finish.
 
     Parameters
     ----------
@@ -212,6 +304,8 @@ def run_comparison(
         Already checked (:func:`se3ds_gym.evaluation.check_policies`).
     scenarios : sequence of str
     seeds : sequence of int
+        One fit per seed (the estimator's own seed parameter is set to it), evaluated with the
+        scenario draws of that seed.
     modes : sequence of {"offline", "sim"}
         ``sim`` runs only for sources with an ``env_id``.
     config : ScenarioConfig, optional
@@ -225,7 +319,29 @@ def run_comparison(
         Total sample counts of the cost-against-data-size sweep: every policy is also fitted
         on the first task's demos resampled to each total (fit time and parameter count only).
     progress : bool
-        Show a tqdm progress bar on stderr.
+        Show the units' progress on stderr (:class:`UnitProgress`).
+    executor : Executor, optional
+        Where the units run (default: :class:`SerialExecutor`, in this process).
+    threads : int
+        torch / numba / BLAS threads of each unit.
+    out_dir : str or Path, optional
+        Store every finished unit in ``out_dir / "units"`` as it completes
+        (:class:`UnitStore`); the comparison is then read back from there.
+    resume : bool
+        With ``out_dir``: keep the units already stored there (the stored run must have the
+        same configuration) and run only the others.
+    command : str, optional
+        The command line, recorded with a new run.
+
+    Returns
+    -------
+    Comparison
+        ``failures`` lists the units that raised (the others are complete).
+
+    Raises
+    ------
+    KeyboardInterrupt
+        Interrupted; the units finished so far are stored.
     """
     scenarios = check_scenarios(scenarios)
     modes = check_modes(modes)
@@ -239,101 +355,68 @@ def run_comparison(
     seeds = [int(s) for s in seeds]
     if not seeds or any(s < 0 for s in seeds):
         raise EvaluationError(f"seeds must be non-empty integers >= 0, got {seeds}")
-
-    def n_sim(src):
-        n = len(src.demos) if sim_demos is None else min(sim_demos, len(src.demos))
-        return n * len(scenarios) * len(seeds) if ("sim" in modes and src.env_id) else 0
-
-    total = len(policies) * (
-        sum(1 + ("offline" in modes) + n_sim(s) for s in sources) + len(cost_sizes)
+    if resume and out_dir is None:
+        raise EvaluationError("resume needs the output folder of the run (out_dir)")
+    settings = EvalSettings(
+        scenarios=scenarios,
+        modes=modes,
+        config=config or ScenarioConfig(),
+        tolerances=tolerances or Tolerances(),
+        sim_demos=sim_demos,
+        push=push,
+        threads=threads,
     )
-    from tqdm.auto import tqdm
-
-    bar = tqdm(total=total, disable=not progress, unit="step", dynamic_ncols=True)
-    result = Comparison(
-        demos={s.name: list(s.demos) for s in sources},
-        config={
-            "sources": [
-                {"task": s.name, "env_id": s.env_id, "origin": s.origin, "n_demos": len(s.demos)}
-                for s in sources
-            ],
-            "policies": [
-                {"name": p.name, "target": p.target, "params": dict(p.params)} for p in policies
-            ],
-            "scenarios": list(scenarios),
-            "seeds": seeds,
-            "modes": list(modes),
-            "scenario_config": vars(config or ScenarioConfig()),
-            "tolerances": vars(tolerances or Tolerances()),
-            "sim_demos": sim_demos,
-            "push": None if "sim" not in modes else push.describe(),
-            "cost_sizes": list(cost_sizes),
-        },
+    units = plan_units(sources, policies, seeds=seeds, settings=settings, cost_sizes=cost_sizes)
+    run_config = _config(
+        sources, policies, scenarios, seeds, modes, config, tolerances, sim_demos, push, cost_sizes
     )
-    warmed: set[str] = set()
+    demos = {s.name: list(s.demos) for s in sources}
+    store = None
+    if out_dir is not None:
+        store = UnitStore(out_dir)
+        store.start(
+            config=run_config,
+            keys=[u.key for u in units],
+            demos=demos,
+            command=command,
+            resume=resume,
+        )
+    todo = [u for u in units if store is None or not store.is_stored(u.key)]
+    # The most expensive units first, so that none of them starts last (results keep the
+    # plan's order whatever the order of completion).
+    todo.sort(key=lambda u: -u.spec.cost)
+    shared = {name: Shared(d) for name, d in demos.items()}
+    jobs = [(u, shared[u.key.task]) for u in todo]
+    executor = SerialExecutor() if executor is None else executor
+    bar = UnitProgress(len(units), done=len(units) - len(todo), enabled=progress)
+    results: dict = {}
+    failures: dict = {}
     try:
-        for src in sources:
-            env = None
-            try:
-                for spec in policies:
-                    bar.set_description(f"{src.name}: fit {spec.name}")
-                    if spec.warmup_fit and spec.target not in warmed:
-                        spec.make().fit(list(src.demos))  # untimed: kernels, solver imports
-                        warmed.add(spec.target)
-                    policy, fit = fit_policy(spec, src.demos, task=src.name)
-                    result.fits.append(fit)
-                    bar.update()
-                    if "offline" in modes:
-                        # All scenarios and seeds in one batched rollout.
-                        bar.set_description(f"{src.name}: {spec.name} offline")
-                        result.episodes += evaluate_offline(
-                            policy,
-                            src.demos,
-                            policy_name=spec.name,
-                            task=src.name,
-                            scenarios=scenarios,
-                            seeds=seeds,
-                            config=config,
-                            tolerances=tolerances,
-                        )
-                        bar.update()
-                    if "sim" in modes and src.env_id:
-                        if env is None:
-                            import gymnasium as gym
-
-                            # The registered step limit may be shorter than a demo.
-                            env = gym.make(
-                                src.env_id,
-                                max_episode_steps=max(d.n_samples for d in src.demos),
-                            )
-                        bar.set_description(f"{src.name}: {spec.name} sim")
-                        k = len(src.demos) if sim_demos is None else min(sim_demos, len(src.demos))
-                        result.episodes += evaluate_sim(
-                            policy,
-                            env,
-                            src.demos,
-                            policy_name=spec.name,
-                            task=src.name,
-                            scenarios=scenarios,
-                            seeds=seeds,
-                            config=config,
-                            tolerances=tolerances,
-                            demo_indices=range(k),
-                            push=push,
-                            on_episode=lambda _e: bar.update(),
-                        )
-            finally:
-                if env is not None:
-                    env.close()
-        if cost_sizes:
-            src = sources[0]
-            for n_total in cost_sizes:
-                demos = _resampled(src.demos, int(n_total))
-                for spec in policies:
-                    bar.set_description(f"cost sweep {n_total}: fit {spec.name}")
-                    _, fit = fit_policy(spec, demos, task=src.name, sweep=True)
-                    result.fits.append(fit)
-                    bar.update()
+        for i, out in executor.run(
+            run_unit,
+            jobs,
+            on_change=lambda: bar.running([str(todo[j].key) for j in executor.running()]),
+        ):
+            unit = todo[i]
+            failure = _failure_of(unit, out)
+            if failure is not None:
+                failures[unit.key] = failure
+                if store is not None:
+                    store.save_failure(failure)
+            else:
+                results[unit.key] = out
+                if store is not None:
+                    store.save(out)
+            bar.finished(str(unit.key), failed=failure is not None)
     finally:
         bar.close()
-    return result
+    if store is not None:
+        done = [store.load(u.key) for u in units if store.is_stored(u.key)]
+    else:
+        done = [results[u.key] for u in units if u.key in results]
+    return _assemble(
+        done,
+        demos=demos,
+        config=run_config,
+        failures=[failures[u.key] for u in units if u.key in failures],
+    )

@@ -49,6 +49,10 @@ class PolicySpec:
         Fit once, untimed, before the first timed fit of the process: for estimators whose
         first fit also loads compiled kernels and solver modules (seconds), which would
         otherwise be counted as fit time. Leave False when a fit is expensive.
+    cost : float
+        Relative cost of one evaluation unit of this policy (> 0). Parallel runs submit the
+        most expensive units first, so that a long fit does not start last while the other
+        workers sit idle; results do not depend on it.
     """
 
     name: str
@@ -56,11 +60,22 @@ class PolicySpec:
     params: Mapping = field(default_factory=dict)
     description: str = ""
     warmup_fit: bool = False
+    cost: float = 1.0
 
     def __post_init__(self) -> None:
         if ":" not in self.target:
             raise ValueError(f"PolicySpec.target must be 'module:Class', got {self.target!r}")
+        if not self.cost > 0:
+            raise ValueError(f"PolicySpec.cost must be > 0, got {self.cost!r}")
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
+
+    def __reduce__(self):
+        # The read-only params view cannot be pickled; worker processes get a plain dict.
+        return (
+            PolicySpec,
+            (self.name, self.target, dict(self.params), self.description, self.warmup_fit,
+             self.cost),
+        )  # fmt: skip
 
     def load_class(self):
         """Import and return the estimator class (raises :class:`EvaluationError` if absent)."""
@@ -83,7 +98,7 @@ class PolicySpec:
         """A copy with some constructor arguments replaced."""
         return PolicySpec(
             self.name, self.target, {**self.params, **overrides}, self.description,
-            self.warmup_fit,
+            self.warmup_fit, self.cost,
         )  # fmt: skip
 
     def make(self):
@@ -104,9 +119,10 @@ def register_policy(
     description: str = "",
     *,
     warmup_fit: bool = False,
+    cost: float = 1.0,
 ) -> PolicySpec:
     """Register (or replace) a policy under ``name`` and return its spec."""
-    spec = PolicySpec(name, target, params or {}, description, warmup_fit)
+    spec = PolicySpec(name, target, params or {}, description, warmup_fit, cost)
     _REGISTRY[name] = spec
     return spec
 
@@ -135,6 +151,8 @@ register_policy(
     # The eval script shows its own progress bar; NODE's would interleave with it.
     {"progress": False},
     description="neural-ODE baseline (torch), trained on trajectory windows",
+    # A fit takes minutes where the LPV-DS fits take seconds.
+    cost=100.0,
 )
 
 

@@ -164,9 +164,10 @@ def write_report(
     """Write every output file of a comparison into ``out_dir`` (created if needed).
 
     Files: ``results.csv`` (one row per episode), ``results.json`` (configuration, fits, task
-    scores, the summary table, data references and every episode; non-finite numbers as
-    ``null``), ``report.md``, ``trajectories.npz`` (every reproduction, keyed
-    ``<policy>/<task>/<mode>/<scenario>/seed<s>/demo<i>/{t,pos,quat}``) and ``figures/*.png``.
+    scores, the summary table, data references, the units that did not finish and every
+    episode; non-finite numbers as ``null``), ``report.md``, ``trajectories.npz`` (every
+    reproduction, keyed ``<policy>/<task>/<mode>/<scenario>/seed<s>/demo<i>/{t,pos,quat}``)
+    and ``figures/*.png``.
 
     Returns
     -------
@@ -198,6 +199,7 @@ def write_report(
         "task_scores": [s.row() for s in scores],
         "fits": [f.row() for f in comparison.fits],
         "data_references": [r.row() for r in refs],
+        "failed_units": list(comparison.failures),
         "episodes": [e.row() for e in comparison.episodes],
     }
     paths["json"].write_text(json.dumps(_json_safe(doc), indent=1))
@@ -217,6 +219,14 @@ def write_report(
         md += [f"Command: `{command}`", ""]
     if elapsed_s is not None:
         md += [f"Wall-clock time: {elapsed_s:.1f} s", ""]
+    if comparison.failures:
+        md += [
+            f"**{len(comparison.failures)} unit(s) did not finish**; their tasks and policies "
+            "are missing from the tables below (`se3ds-eval --resume` runs them again):",
+            "",
+        ]
+        md += [f"- `{f['unit']}`: {f['error']}" for f in comparison.failures]
+        md += [""]
     sc = cfg.get("scenario_config", {})
     md += [
         "Setup: every policy is fitted on all demos of a task and reproduces each demo from "

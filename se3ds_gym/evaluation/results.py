@@ -349,12 +349,15 @@ class Comparison:
         The demos of each task, as the policies were fitted on them.
     config : dict
         JSON-serialisable description of the run (sources, policies, scenarios, seeds...).
+    failures : list of dict
+        Units that did not finish: ``{"unit", "error", "traceback"}`` each.
     """
 
     episodes: list[EpisodeResult] = field(default_factory=list)
     fits: list[FitResult] = field(default_factory=list)
     demos: dict[str, list[Demonstration]] = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    failures: list[dict] = field(default_factory=list)
 
     def task_scores(self) -> list[TaskScore]:
         return task_scores(self.episodes)
