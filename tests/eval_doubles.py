@@ -210,3 +210,16 @@ class CountingDS(LinearPoseDS):
     def fit(self, demos):
         type(self).n_fits += 1
         return super().fit(demos)
+
+
+class RaisingDS(LinearPoseDS):
+    """Raises in ``fit`` on the demos of a task whose demo names start with ``task``."""
+
+    def __init__(self, *, task: str = "", min_gain: float = 1e-3):
+        super().__init__(min_gain=min_gain)
+        self.task = task
+
+    def fit(self, demos):
+        if demos[0].name.startswith(self.task):
+            raise ValueError(f"cannot fit the {self.task or 'any'} demos (test double)")
+        return super().fit(demos)

@@ -1,0 +1,289 @@
+"""The comparison as independent units: the executors agree, runs resume, failures are reported.
+
+The executors are compared on real policies (SE(3) LPV-DS and a tiny NODE): their results must
+be the same bit for bit, whatever process ran a unit and in which order the units finished.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from eval_doubles import CountingDS, synthetic_demos
+
+from se3ds_gym.evaluation import (
+    EvaluationError,
+    PolicySpec,
+    PoolExecutor,
+    RayExecutor,
+    SerialExecutor,
+    TaskSource,
+    UnitKey,
+    UnitStore,
+    check_policies,
+    load_comparison,
+    run_comparison,
+    write_report,
+)
+from se3ds_gym.evaluation.cli import main
+from se3ds_gym.evaluation.progress import UnitProgress
+from se3ds_gym.evaluation.units import unit_seed
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_NODE = {"hidden_sizes": [16], "n_iter": 12, "window": 5, "batch_size": 8, "eval_every": 6}
+TIMING = ("fit_time_s", "elapsed_s")
+
+
+def _untimed(x):
+    """``results.json`` without the wall-clock fields (the only ones that may differ)."""
+    if isinstance(x, dict):
+        return {k: _untimed(v) for k, v in x.items() if k not in TIMING}
+    if isinstance(x, list):
+        return [_untimed(v) for v in x]
+    return x
+
+
+def _results(folder: Path) -> dict:
+    return _untimed(json.loads((folder / "results.json").read_text()))
+
+
+def _trajectories(folder: Path) -> dict:
+    with np.load(folder / "trajectories.npz", allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _assert_same_outputs(a: Path, b: Path, *, same_command: bool = True) -> None:
+    ra, rb = _results(a), _results(b)
+    if not same_command:  # runs into two folders: --out differs
+        assert ra.pop("command") != rb.pop("command")
+    assert ra == rb
+    ta, tb = _trajectories(a), _trajectories(b)
+    assert list(ta) == list(tb)
+    for k in ta:
+        assert ta[k].tobytes() == tb[k].tobytes(), k
+
+
+def write_robotasks9(folder: Path, tasks=("alpha", "beta", "gamma")) -> Path:
+    """A RoboTasks9-format folder of synthetic tasks (cm)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, task in enumerate(tasks):
+        demos = synthetic_demos(n_demos=3, n_samples=60, seed=k)
+        arr = np.stack([np.concatenate([100 * d.pos, d.quat], axis=1) for d in demos])
+        np.save(folder / f"{task}.npy", arr)
+    return folder
+
+
+@pytest.fixture(scope="session")
+def ray_local():
+    """One local Ray instance for the test session (2 CPUs, no dashboard)."""
+    ray = pytest.importorskip("ray")
+    # Workers import this checkout, as the test process does.
+    pythonpath = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        logging_level="WARNING",
+        runtime_env={"env_vars": {"PYTHONPATH": pythonpath}},
+    )
+    yield ray
+    ray.shutdown()
+
+
+# ------------------------------------------------------------------ executors agree
+@pytest.fixture(scope="module")
+def small_comparison():
+    sources = [TaskSource("synth", synthetic_demos(n_demos=3, n_samples=40), None, "synthetic")]
+    specs = check_policies(["se3-lpvds", "node"], {"node": TINY_NODE})
+    return sources, specs
+
+
+def _run_into(folder, small_comparison, executor):
+    sources, specs = small_comparison
+    comp = run_comparison(
+        sources,
+        specs,
+        scenarios=["initial", "unmodeled", "perturbed"],
+        seeds=[0, 1],
+        executor=executor,
+        out_dir=folder,
+    )
+    write_report(comp, folder, references=False)
+    return comp
+
+
+@pytest.mark.slow
+def test_serial_pool_and_ray_give_identical_results(small_comparison, ray_local, tmp_path):
+    serial = _run_into(tmp_path / "serial", small_comparison, SerialExecutor())
+    _run_into(tmp_path / "pool", small_comparison, PoolExecutor(2))
+    _run_into(tmp_path / "ray", small_comparison, RayExecutor(None))
+    # 2 policies x 2 seeds, three scenarios x three demos each, every unit finished.
+    assert not serial.failures and len(serial.fits) == 4 and len(serial.episodes) == 36
+    _assert_same_outputs(tmp_path / "serial", tmp_path / "pool")
+    _assert_same_outputs(tmp_path / "serial", tmp_path / "ray")
+    # The two seeds are two different fits (the estimators' own seed is the unit's seed).
+    node = [e for e in serial.episodes if e.policy == "node" and e.scenario == "initial"]
+    by_seed = {s: [e.dtw for e in node if e.seed == s] for s in (0, 1)}
+    assert by_seed[0] != by_seed[1]
+
+
+def test_unit_seed_depends_on_seed_task_and_policy():
+    base = unit_seed(0, "openbox", "node")
+    assert base == unit_seed(0, "openbox", "node")
+    assert len({base, unit_seed(1, "openbox", "node"), unit_seed(0, "pouring", "node"),
+                unit_seed(0, "openbox", "se3-lpvds")}) == 4  # fmt: skip
+
+
+def test_a_unit_runs_the_same_after_other_units_in_the_process(small_comparison, tmp_path):
+    """Global generators drawn from by earlier units do not change a unit's result."""
+    sources, specs = small_comparison
+    lpv = [s for s in specs if s.name == "se3-lpvds"]
+    kw = {"scenarios": ["unmodeled"], "seeds": [1]}
+    alone = run_comparison(sources, lpv, **kw)
+    np.random.seed(123)  # noqa: NPY002
+    np.random.random(17)  # noqa: NPY002
+    again = run_comparison(sources, lpv, **kw)
+    for a, b in zip(alone.episodes, again.episodes, strict=True):
+        assert a.trajectory.pos.tobytes() == b.trajectory.pos.tobytes()
+
+
+# ------------------------------------------------------------------ store
+def test_the_store_round_trips_a_unit_exactly(small_comparison, tmp_path):
+    sources, _ = small_comparison
+    spec = PolicySpec("lin", "eval_doubles:ExplodingDS")
+    comp = run_comparison(sources, [spec], scenarios=["initial", "perturbed"], out_dir=tmp_path)
+    assert any(e.diverged for e in comp.episodes)  # inf / NaN metrics survive the trip
+    again = load_comparison(tmp_path)
+    for a, b in zip(comp.episodes, again.episodes, strict=True):
+        assert a.row().keys() == b.row().keys()
+        for k, v in a.row().items():
+            w = b.row()[k]
+            assert (v == w) or (isinstance(v, float) and np.isnan(v) and np.isnan(w)), k
+        assert a.trajectory.quat.tobytes() == b.trajectory.quat.tobytes()
+    store = UnitStore(tmp_path)
+    assert [p.name for p in store.folder.iterdir() if p.name.endswith(".tmp")] == []
+    with np.load(store.folder / "synth__lin__seed0.npz", allow_pickle=False) as z:
+        assert z["metrics"].shape == (len(comp.episodes), 6)
+    assert store.keys() == [UnitKey("synth", "lin", 0)]
+    assert [d.pos.tobytes() for d in again.demos["synth"]] == [
+        d.pos.tobytes() for d in sources[0].demos
+    ]
+
+
+def test_resume_refuses_a_different_run(small_comparison, tmp_path):
+    sources, _ = small_comparison
+    spec = PolicySpec("lin", "eval_doubles:LinearPoseDS")
+    run_comparison(sources, [spec], scenarios=["initial"], out_dir=tmp_path)
+    with pytest.raises(EvaluationError, match=r"other configuration.*differs in: scenarios"):
+        run_comparison(sources, [spec], scenarios=["unmodeled"], out_dir=tmp_path, resume=True)
+    with pytest.raises(EvaluationError, match="no stored evaluation"):
+        run_comparison(sources, [spec], scenarios=["initial"], out_dir=tmp_path / "new",
+                       resume=True)  # fmt: skip
+
+
+# ------------------------------------------------------------------ resume after a kill
+def _cli_args(data: Path, out: Path) -> list[str]:
+    return [
+        "--robotasks9", str(data), "--policies", "se3-lpvds,decoupled-se3ds",
+        "--seeds", "0,1", "--scenarios", "initial,perturbed", "--out", str(out),
+    ]  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "crash"])
+def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, tmp_path):
+    data = write_robotasks9(tmp_path / "data")
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
+    cmd = [sys.executable, "-m", "se3ds_gym.evaluation.cli", *_cli_args(data, out)]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
+    units = out / "units"
+    deadline = time.monotonic() + 300
+    while not any(units.glob("*__seed*.json")) and proc.poll() is None:
+        assert time.monotonic() < deadline, "no unit finished in 300 s"
+        time.sleep(0.02)
+    os.killpg(proc.pid, sig)  # Ctrl-C reaches the whole process group
+    _, err = proc.communicate(timeout=120)
+    stored = {p.name: p.stat().st_mtime_ns for p in units.glob("*__seed*.json")}
+    assert 0 < len(stored) < 12, "the run was not interrupted half-way"
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130 and b"--resume" in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    assert not (out / "results.json").exists()
+
+    assert main([*_cli_args(data, out), "--resume", "--no-progress"]) == 0
+    # The units stored before the kill were not run again.
+    assert {p: (units / p).stat().st_mtime_ns for p in stored} == stored
+    assert len(list(units.glob("*__seed*.json"))) == 12
+    assert main([*_cli_args(data, tmp_path / "whole"), "--no-progress"]) == 0
+    _assert_same_outputs(out, tmp_path / "whole", same_command=False)
+
+
+# ------------------------------------------------------------------ failures, report-only
+@pytest.mark.slow
+def test_a_failing_unit_is_reported_and_the_others_complete(tmp_path, capsys):
+    data = write_robotasks9(tmp_path / "data")
+    out = tmp_path / "o"
+    argv = [
+        "--robotasks9", str(data), "--tasks", "alpha,beta",
+        "--policies", "eval_doubles:LinearPoseDS,eval_doubles:RaisingDS",
+        "--param", "RaisingDS.task=beta", "--scenarios", "initial", "--out", str(out),
+        "--workers", "2", "--no-progress",
+    ]  # fmt: skip
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "1 unit(s) did not finish" in err
+    assert "beta/RaisingDS/seed0: ValueError: cannot fit the beta demos (test double)" in err
+    doc = json.loads((out / "results.json").read_text())
+    assert [f["unit"] for f in doc["failed_units"]] == ["beta/RaisingDS/seed0"]
+    assert "Traceback" in doc["failed_units"][0]["traceback"]
+    done = {(e["task"], e["policy"]) for e in doc["episodes"]}
+    assert done == {("alpha", "LinearPoseDS"), ("beta", "LinearPoseDS"), ("alpha", "RaisingDS")}
+    assert "beta/RaisingDS/seed0" in (out / "report.md").read_text()
+    assert (out / "units" / "beta__RaisingDS__seed0.error.json").is_file()
+
+
+def test_report_only_redraws_the_stored_run_without_fitting(tmp_path, capsys):
+    data = write_robotasks9(tmp_path / "data", tasks=("alpha",))
+    out = tmp_path / "o"
+    argv = ["--robotasks9", str(data), "--policies", "eval_doubles:CountingDS", "--out", str(out)]
+    assert main([*argv, "--no-progress"]) == 0
+    before = json.loads((out / "results.json").read_text())
+    for p in ("results.json", "results.csv", "report.md", "trajectories.npz"):
+        (out / p).unlink()
+    n_fits = CountingDS.n_fits
+    assert main(["--report-only", str(out)]) == 0
+    assert CountingDS.n_fits == n_fits
+    after = json.loads((out / "results.json").read_text())
+    assert after["elapsed_s"] is None
+    assert _untimed(after) == _untimed(before)  # fit times are the stored ones
+    assert after["fits"] == before["fits"]
+    assert (out / "report.md").is_file() and any((out / "figures").glob("*.png"))
+    capsys.readouterr()
+    assert main(["--report-only", str(tmp_path / "nothing")]) == 2
+    assert "no stored evaluation" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ progress
+def test_progress_off_a_terminal_writes_few_lines():
+    stream = io.StringIO()
+    bar = UnitProgress(50, done=2, stream=stream, interval_s=3600)
+    for i in range(48):
+        bar.running([f"t/p/seed{i}"])
+        bar.finished(f"t/p/seed{i}", failed=i == 3)
+    bar.close()
+    lines = stream.getvalue().splitlines()
+    assert lines == [
+        "se3ds-eval: units 2/50 done; running t/p/seed0",
+        "se3ds-eval: units 50/50 done, 1 failed",
+    ]
