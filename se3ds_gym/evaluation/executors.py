@@ -125,7 +125,9 @@ class PoolExecutor:
             self._futures = {}
 
     def running(self) -> list[int]:
-        return sorted(i for f, i in self._futures.items() if f.running())
+        # The pool marks a job running when it queues it for a worker (one ahead): the
+        # ``workers`` oldest of those are the ones executing.
+        return sorted(i for f, i in self._futures.items() if f.running())[: self.workers]
 
 
 class RayExecutor:
@@ -151,6 +153,7 @@ class RayExecutor:
         self.num_cpus = num_cpus
         self.cpus_per_job = cpus_per_job
         self._refs: dict = {}
+        self._slots = 1
 
     def _init(self) -> bool:
         """Connect (or start); True if this executor owns the Ray instance."""
@@ -173,6 +176,7 @@ class RayExecutor:
         import ray
 
         owned = self._init()
+        self._slots = max(1, int(ray.cluster_resources().get("CPU", 1) // self.cpus_per_job))
         try:
             remote = ray.remote(fn).options(num_cpus=self.cpus_per_job)
             stored: dict[int, object] = {}
@@ -207,8 +211,9 @@ class RayExecutor:
                 ray.shutdown()
 
     def running(self) -> list[int]:
-        # Ray does not say cheaply which tasks have started: every submitted, unfinished one.
-        return sorted(self._refs.values())
+        # Ray does not say cheaply which tasks have started; it starts them roughly in
+        # submission order, as many as the cluster has CPUs for.
+        return sorted(self._refs.values())[: self._slots]
 
 
 def make_executor(
