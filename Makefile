@@ -10,6 +10,11 @@ PY := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 # The eval script's outputs, and the RoboTasks9 folder of `make eval-robotasks9`.
 RESULTS ?= results
+# Units run side by side by `make eval`: WORKERS processes here, or on the Ray cluster at
+# RAY_ADDRESS (e.g. `make eval RAY_ADDRESS=auto`).
+WORKERS ?= 2
+RAY_ADDRESS ?=
+PARALLEL := --workers $(WORKERS) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
 ROBOTASKS9 ?= ../shared/data/robotasks9
 
 .PHONY: install test lint eval eval-robotasks9 bench clean
@@ -30,12 +35,13 @@ test: install
 # within 10 minutes on 2 cores: NODE gets 500 training iterations per task (~2 min each here).
 eval: install
 	$(VENV)/bin/se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
-		--policies se3-lpvds,decoupled-se3ds,node --param node.n_iter=500 --out $(RESULTS)/main
+		--policies se3-lpvds,decoupled-se3ds,node --param node.n_iter=500 --out $(RESULTS)/main \
+		$(PARALLEL)
 
 # The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
 eval-robotasks9: install
 	$(VENV)/bin/se3ds-eval --robotasks9 $(ROBOTASKS9) --policies se3-lpvds,decoupled-se3ds,node \
-		--cost-sizes 300,1000,3000,9000 --out $(RESULTS)/robotasks9
+		--cost-sizes 300,1000,3000,9000 --out $(RESULTS)/robotasks9 $(PARALLEL)
 
 lint: install
 	$(VENV)/bin/ruff check .

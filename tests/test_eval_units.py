@@ -287,3 +287,38 @@ def test_progress_off_a_terminal_writes_few_lines():
         "se3ds-eval: units 2/50 done; running t/p/seed0",
         "se3ds-eval: units 50/50 done, 1 failed",
     ]
+
+
+# ------------------------------------------------------------------ choosing the executor
+def test_make_executor_follows_workers_and_ray_address():
+    from se3ds_gym.evaluation import make_executor
+
+    assert isinstance(make_executor(1), SerialExecutor)
+    pool = make_executor(3)
+    assert isinstance(pool, PoolExecutor) and pool.workers == 3
+    ray = make_executor(2, "local", threads_per_job=2)
+    assert isinstance(ray, RayExecutor) and (ray.address, ray.num_cpus, ray.cpus_per_job) == (
+        "local",
+        4,
+        2,
+    )
+    assert make_executor(1, "auto").num_cpus is None
+    with pytest.raises(EvaluationError, match="--workers must be an integer >= 1, got 0"):
+        make_executor(0)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--workers", "0"], "--workers must be >= 1, got 0"),
+        (["--threads", "0"], "--threads must be >= 1, got 0"),
+        (["--resume"], "no stored evaluation in"),
+    ],
+)
+def test_bad_execution_options_fail_before_any_fit(extra, message, tmp_path, capsys):
+    data = write_robotasks9(tmp_path / "data", tasks=("alpha",))
+    n_fits = CountingDS.n_fits
+    argv = ["--robotasks9", str(data), "--policies", "eval_doubles:CountingDS"]
+    assert main([*argv, "--out", str(tmp_path / "o"), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert CountingDS.n_fits == n_fits
