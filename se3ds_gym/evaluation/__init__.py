@@ -24,7 +24,6 @@ from se3ds_gym.evaluation.compare import (
     check_modes,
     check_output_dir,
     env_sources,
-    load_comparison,
     registered_env_ids,
     robotasks9_sources,
     run_comparison,
@@ -66,7 +65,7 @@ from se3ds_gym.evaluation.scenarios import (
     scenario_start,
     spatial_extent,
 )
-from se3ds_gym.evaluation.unit_store import UnitStore
+from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison
 from se3ds_gym.evaluation.units import UnitFailure, UnitKey, UnitResult, plan_units, run_unit
 
 __all__ = [

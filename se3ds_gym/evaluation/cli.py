@@ -31,11 +31,9 @@ from se3ds_gym.evaluation.compare import (
     check_modes,
     check_output_dir,
     env_sources,
-    load_comparison,
     registered_env_ids,
     robotasks9_sources,
     run_comparison,
-    stored_command,
 )
 from se3ds_gym.evaluation.errors import EvaluationError
 from se3ds_gym.evaluation.executors import make_executor
@@ -46,7 +44,7 @@ from se3ds_gym.evaluation.registry import (
 )
 from se3ds_gym.evaluation.report import format_summary_table, write_report
 from se3ds_gym.evaluation.scenarios import SCENARIOS, ScenarioConfig, check_scenarios
-from se3ds_gym.evaluation.unit_store import UnitStore
+from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison, stored_command
 
 __all__ = ["build_parser", "main"]
 

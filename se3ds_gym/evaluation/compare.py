@@ -3,7 +3,10 @@
 Sources of tasks are RoboTasks9 folders (offline only) and registered se3-gym envs with their
 shipped demos or a given HDF5 file (offline and in simulation). Everything that can be checked
 (names, folders, env ids, output folder, policy classes) is checked by the ``check_*`` and
-``*_sources`` helpers before any fit starts.
+``*_sources`` helpers before any fit starts. :func:`run_comparison` plans the run as independent
+units (:mod:`se3ds_gym.evaluation.units`), has an executor run them
+(:mod:`se3ds_gym.evaluation.executors`) and stores each as it finishes
+(:mod:`se3ds_gym.evaluation.unit_store`).
 """
 
 from __future__ import annotations
@@ -23,12 +26,11 @@ from se3ds_gym.evaluation.progress import UnitProgress
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import MODES, Comparison
 from se3ds_gym.evaluation.scenarios import ScenarioConfig, check_scenarios
-from se3ds_gym.evaluation.unit_store import UnitStore
+from se3ds_gym.evaluation.unit_store import UnitStore, assemble_comparison
 from se3ds_gym.evaluation.units import (
     EvalSettings,
     Unit,
     UnitFailure,
-    UnitResult,
     plan_units,
     run_unit,
 )
@@ -39,11 +41,9 @@ __all__ = [
     "check_modes",
     "check_output_dir",
     "env_sources",
-    "load_comparison",
     "registered_env_ids",
     "robotasks9_sources",
     "run_comparison",
-    "stored_command",
 ]
 
 
@@ -216,54 +216,6 @@ def _config(
     }
 
 
-def _assemble(
-    results: Sequence[UnitResult], *, demos: dict, config: dict, failures: Sequence[UnitFailure]
-) -> Comparison:
-    """A :class:`Comparison` of unit results (given in result order)."""
-    return Comparison(
-        episodes=[e for r in results for e in r.episodes],
-        fits=[r.fit for r in results],
-        demos=demos,
-        config=config,
-        failures=[
-            {"unit": str(f.key), "error": f.error, "traceback": f.traceback} for f in failures
-        ],
-    )
-
-
-def load_comparison(out_dir) -> Comparison:
-    """The comparison stored in an output folder's ``units/`` (no fit, no rollout).
-
-    Units that are not stored (they raised, or the run was interrupted before them) are listed
-    in ``Comparison.failures``.
-
-    Raises
-    ------
-    EvaluationError
-        No stored run in ``out_dir``.
-    """
-    store = UnitStore(out_dir)
-    manifest = store.load_manifest()
-    keys = store.keys()
-    failed = {f.key: f for f in store.failures()}
-    results, failures = [], []
-    for key in keys:
-        if store.is_stored(key):
-            results.append(store.load(key))
-        else:
-            failures.append(
-                failed.get(key) or UnitFailure(key, "not run (interrupted; use --resume)", "")
-            )
-    return _assemble(
-        results, demos=store.load_demos(), config=manifest["config"], failures=failures
-    )
-
-
-def stored_command(out_dir) -> str | None:
-    """The command line of the run stored in ``out_dir``."""
-    return UnitStore(out_dir).load_manifest().get("command")
-
-
 def _failure_of(unit: Unit, out) -> UnitFailure | None:
     if isinstance(out, UnitFailure):
         return out
@@ -391,12 +343,17 @@ def run_comparison(
     bar = UnitProgress(len(units), done=len(units) - len(todo), enabled=progress)
     results: dict = {}
     failures: dict = {}
-    try:
-        for i, out in executor.run(
+    finished = (
+        executor.run(
             run_unit,
             jobs,
             on_change=lambda: bar.running([str(todo[j].key) for j in executor.running()]),
-        ):
+        )
+        if jobs
+        else iter(())  # everything stored: no worker, no cluster to start
+    )
+    try:
+        for i, out in finished:
             unit = todo[i]
             failure = _failure_of(unit, out)
             if failure is not None:
@@ -414,7 +371,7 @@ def run_comparison(
         done = [store.load(u.key) for u in units if store.is_stored(u.key)]
     else:
         done = [results[u.key] for u in units if u.key in results]
-    return _assemble(
+    return assemble_comparison(
         done,
         demos=demos,
         config=run_config,

@@ -22,7 +22,7 @@ import hashlib
 import io
 import json
 import os
-import tempfile
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -30,10 +30,22 @@ import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.evaluation.errors import EvaluationError
-from se3ds_gym.evaluation.results import EPISODE_METRICS, EpisodeResult, FitResult, Trajectory
+from se3ds_gym.evaluation.results import (
+    EPISODE_METRICS,
+    Comparison,
+    EpisodeResult,
+    FitResult,
+    Trajectory,
+)
 from se3ds_gym.evaluation.units import UnitFailure, UnitKey, UnitResult
 
-__all__ = ["STORE_FORMAT", "UnitStore"]
+__all__ = [
+    "STORE_FORMAT",
+    "UnitStore",
+    "assemble_comparison",
+    "load_comparison",
+    "stored_command",
+]
 
 #: ``format`` and ``version`` of ``manifest.json``.
 STORE_FORMAT = ("se3ds-eval-units", 1)
@@ -55,15 +67,17 @@ _EPISODE_FIELDS = (
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    # A temporary name in the same folder (os.replace is atomic within a file system); open()
+    # rather than mkstemp so that the file gets the umask's permissions, not 0600.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
+        with open(tmp, "xb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 
@@ -337,3 +351,51 @@ class UnitStore:
                 doc = json.loads(err.read_text())
                 out.append(UnitFailure(key, doc["error"], doc["traceback"]))
         return out
+
+
+def assemble_comparison(
+    results: Sequence[UnitResult], *, demos: dict, config: dict, failures: Sequence[UnitFailure]
+) -> Comparison:
+    """A :class:`Comparison` of unit results (given in result order)."""
+    return Comparison(
+        episodes=[e for r in results for e in r.episodes],
+        fits=[r.fit for r in results],
+        demos=demos,
+        config=config,
+        failures=[
+            {"unit": str(f.key), "error": f.error, "traceback": f.traceback} for f in failures
+        ],
+    )
+
+
+def load_comparison(out_dir) -> Comparison:
+    """The comparison stored in an output folder's ``units/`` (no fit, no rollout).
+
+    Units that are not stored (they raised, or the run was interrupted before them) are listed
+    in ``Comparison.failures``.
+
+    Raises
+    ------
+    EvaluationError
+        No stored run in ``out_dir``.
+    """
+    store = UnitStore(out_dir)
+    manifest = store.load_manifest()
+    keys = store.keys()
+    failed = {f.key: f for f in store.failures()}
+    results, failures = [], []
+    for key in keys:
+        if store.is_stored(key):
+            results.append(store.load(key))
+        else:
+            failures.append(
+                failed.get(key) or UnitFailure(key, "not run (interrupted; use --resume)", "")
+            )
+    return assemble_comparison(
+        results, demos=store.load_demos(), config=manifest["config"], failures=failures
+    )
+
+
+def stored_command(out_dir) -> str | None:
+    """The command line of the run stored in ``out_dir``."""
+    return UnitStore(out_dir).load_manifest().get("command")
