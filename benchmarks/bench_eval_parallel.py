@@ -7,6 +7,13 @@ cores), the load average around each run, and whether ``results.json`` is the sa
 the wall-clock fields. Extra arguments after ``--`` are appended to both runs, to measure a
 reduced configuration of the same structure (e.g. fewer NODE iterations or sim demos).
 
+On a machine shared with other jobs the ratio is bounded by the CPU share two processes get
+next to them, so the script also measures that bound (two CPU-bound processes against one,
+just before the job) and prints the CPU seconds of every unit (``units/*.json``) with the
+schedule they give on two idle workers (the units in their submission order, each to the
+first free worker): the speed-up the executor would reach on an otherwise idle machine,
+derived from this run's measured unit costs, not measured.
+
     python benchmarks/bench_eval_parallel.py [--workers 2] [-- --param node.n_iter=100 ...]
 """
 
@@ -39,6 +46,41 @@ def _untimed(x):
     return x
 
 
+def _spin(n: int) -> float:
+    t0 = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i
+    return time.perf_counter() - t0
+
+
+def cpu_share_bound(n: int = 20_000_000) -> float:
+    """Throughput of two CPU-bound processes side by side over one alone (2.0: two idle cores)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    one = _spin(n)
+    with ProcessPoolExecutor(2) as ex:
+        ex.submit(_spin, 10).result()
+        t0 = time.perf_counter()
+        list(ex.map(_spin, [n, n]))
+        two = time.perf_counter() - t0
+    return 2 * one / two
+
+
+def _units(out: Path) -> list[dict]:
+    docs = [json.loads(p.read_text()) for p in sorted((out / "units").glob("*__seed*.json"))]
+    return [d for d in docs if "cpu_s" in d]
+
+
+def idle_makespan(costs: list[float], workers: int) -> float:
+    """Wall time of ``costs`` run in this order, each on the first free of ``workers``."""
+    free = [0.0] * workers
+    for c in costs:
+        i = free.index(min(free))
+        free[i] += c
+    return max(free)
+
+
 def _run(args: list[str], out: Path) -> tuple[float, float, float]:
     cmd = [sys.executable, "-m", "se3ds_gym.evaluation.cli", *args, "--out", str(out)]
     print("$ se3ds-eval " + shlex.join(cmd[3:]), flush=True)
@@ -58,18 +100,49 @@ def main() -> None:
     job = MAIN_JOB + extra
     print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M UTC}, {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory(prefix="bench-eval-parallel-") as tmp:
+        bound0 = cpu_share_bound()
         serial = _run([*job, "--no-progress"], Path(tmp) / "serial")
+        bound1 = cpu_share_bound()
         par = _run([*job, "--no-progress", "--workers", str(args.workers)], Path(tmp) / "par")
         same = _untimed(json.loads((Path(tmp) / "serial" / "results.json").read_text())) == (
             _untimed(json.loads((Path(tmp) / "par" / "results.json").read_text()))
         )
+        units_serial, units_par = _units(Path(tmp) / "serial"), _units(Path(tmp) / "par")
     ratio = serial[0] / par[0]
     print(
-        f"serial: {serial[0]:.1f} s (load {serial[1]:.1f} -> {serial[2]:.1f})\n"
-        f"--workers {args.workers}: {par[0]:.1f} s (load {par[1]:.1f} -> {par[2]:.1f})\n"
+        f"serial: {serial[0]:.1f} s (load {serial[1]:.1f} -> {serial[2]:.1f}; two processes "
+        f"got {bound0:.2f}x one just before)\n"
+        f"--workers {args.workers}: {par[0]:.1f} s (load {par[1]:.1f} -> {par[2]:.1f}; two "
+        f"processes got {bound1:.2f}x one just before)\n"
         f"speed-up {ratio:.2f} (target >= {TARGET_RATIO}, ratio to target "
         f"{ratio / TARGET_RATIO:.2f}); results.json identical apart from wall-clock fields: "
         f"{same}"
+    )
+    # Units in submission order: most expensive policy first (PolicySpec.cost), then plan order.
+    from se3ds_gym.evaluation import POLICY_REGISTRY
+
+    def cost(d):
+        spec = POLICY_REGISTRY.get(d["unit"]["policy"])
+        return -(spec.cost if spec else 1.0)
+
+    plan = {f"{d['unit']['task']}/{d['unit']['policy']}": d for d in units_serial}
+    order = sorted(plan.values(), key=cost)
+    print("unit | CPU s serial | wall s serial | CPU s parallel | wall s parallel")
+    par_of = {f"{d['unit']['task']}/{d['unit']['policy']}": d for d in units_par}
+    for d in order:
+        k = f"{d['unit']['task']}/{d['unit']['policy']}"
+        p = par_of.get(k, {})
+        print(
+            f"{k} | {d['cpu_s']:.1f} | {d['elapsed_s']:.1f} | {p.get('cpu_s', float('nan')):.1f}"
+            f" | {p.get('elapsed_s', float('nan')):.1f}"
+        )
+    costs = [d["cpu_s"] for d in order]
+    total = sum(costs)
+    span = idle_makespan(costs, args.workers)
+    print(
+        f"CPU s of the units: serial run {total:.1f}, parallel run "
+        f"{sum(d['cpu_s'] for d in units_par):.1f}; on {args.workers} idle workers they take "
+        f"{span:.1f} s: derived speed-up {total / span:.2f} (unit time only)"
     )
 
 

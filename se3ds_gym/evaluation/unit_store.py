@@ -281,6 +281,7 @@ class UnitStore:
         doc = {
             "unit": result.key.to_json(),
             "elapsed_s": float(result.elapsed_s),
+            "cpu_s": float(result.cpu_s),
             "fit": {
                 "policy": fit.policy,
                 "task": fit.task,
@@ -340,7 +341,9 @@ class UnitStore:
                         gamma=z[p + "gamma"] if p + "gamma" in z.files else None,
                     )
                 )
-        return UnitResult(key, FitResult(**doc["fit"]), episodes, float(doc["elapsed_s"]))
+        return UnitResult(
+            key, FitResult(**doc["fit"]), episodes, float(doc["elapsed_s"]), float(doc["cpu_s"])
+        )
 
     def failures(self) -> list[UnitFailure]:
         """The recorded failures of units that are not stored, in result order."""

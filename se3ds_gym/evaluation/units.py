@@ -165,12 +165,15 @@ class UnitResult:
         Empty for a sweep unit.
     elapsed_s : float
         Wall-clock time of the whole unit (fit and rollouts) in s.
+    cpu_s : float
+        CPU time of the process that ran it, during the unit, in s (all its threads).
     """
 
     key: UnitKey
     fit: FitResult
     episodes: list[EpisodeResult]
     elapsed_s: float
+    cpu_s: float
 
 
 @dataclass(frozen=True)
@@ -352,11 +355,13 @@ def run_unit(unit: Unit, demos: Sequence[Demonstration]) -> UnitResult | UnitFai
     UnitResult, or UnitFailure when the unit raised an ``Exception`` (a ``KeyboardInterrupt``
     propagates).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         unit.spec.load_class()  # import first, so that its thread pools exist to be limited
         with _thread_limits(unit.settings.threads):
             fit, episodes = _run(unit, demos)
     except Exception as exc:
         return UnitFailure(unit.key, f"{type(exc).__name__}: {exc}", traceback.format_exc())
-    return UnitResult(unit.key, fit, episodes, time.perf_counter() - t0)
+    return UnitResult(
+        unit.key, fit, episodes, time.perf_counter() - t0, time.process_time() - c0
+    )
