@@ -197,12 +197,17 @@ def _cli_args(data: Path, out: Path) -> list[str]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL], ids=["ctrl-c", "crash"])
-def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, tmp_path):
+@pytest.mark.parametrize(
+    "sig, workers",
+    [(signal.SIGINT, 1), (signal.SIGKILL, 1), (signal.SIGINT, 2)],
+    ids=["ctrl-c", "crash", "ctrl-c-two-workers"],
+)
+def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, workers, tmp_path):
     data = write_robotasks9(tmp_path / "data")
     out = tmp_path / "killed"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
     cmd = [sys.executable, "-m", "se3ds_gym.evaluation.cli", *_cli_args(data, out)]
+    cmd += ["--workers", str(workers)]
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
