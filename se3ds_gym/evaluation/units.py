@@ -362,6 +362,4 @@ def run_unit(unit: Unit, demos: Sequence[Demonstration]) -> UnitResult | UnitFai
             fit, episodes = _run(unit, demos)
     except Exception as exc:
         return UnitFailure(unit.key, f"{type(exc).__name__}: {exc}", traceback.format_exc())
-    return UnitResult(
-        unit.key, fit, episodes, time.perf_counter() - t0, time.process_time() - c0
-    )
+    return UnitResult(unit.key, fit, episodes, time.perf_counter() - t0, time.process_time() - c0)
