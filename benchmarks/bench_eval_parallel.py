@@ -14,7 +14,10 @@ schedule they give on two idle workers (the units in their submission order, eac
 first free worker): the speed-up the executor would reach on an otherwise idle machine,
 derived from this run's measured unit costs, not measured.
 
-    python benchmarks/bench_eval_parallel.py [--workers 2] [-- --param node.n_iter=100 ...]
+With ``--repeat N`` the serial and parallel runs alternate N times and the best time of each
+is compared (the machine's load changes within minutes).
+
+    python benchmarks/bench_eval_parallel.py [--workers 2] [--repeat 1] [-- --sim-demos 2 ...]
 """
 
 from __future__ import annotations
@@ -95,28 +98,33 @@ def main() -> None:
     extra = argv[argv.index("--") + 1 :] if "--" in argv else []
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--repeat", type=int, default=1, help="alternating serial / parallel pairs")
     args = p.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
 
     job = MAIN_JOB + extra
     print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M UTC}, {os.cpu_count()} cores")
+    serials, pars = [], []
     with tempfile.TemporaryDirectory(prefix="bench-eval-parallel-") as tmp:
-        bound0 = cpu_share_bound()
-        serial = _run([*job, "--no-progress"], Path(tmp) / "serial")
-        bound1 = cpu_share_bound()
-        par = _run([*job, "--no-progress", "--workers", str(args.workers)], Path(tmp) / "par")
-        same = _untimed(json.loads((Path(tmp) / "serial" / "results.json").read_text())) == (
-            _untimed(json.loads((Path(tmp) / "par" / "results.json").read_text()))
-        )
-        units_serial, units_par = _units(Path(tmp) / "serial"), _units(Path(tmp) / "par")
-    ratio = serial[0] / par[0]
+        for r in range(args.repeat):
+            bound = cpu_share_bound()
+            serials.append((*_run([*job, "--no-progress"], Path(tmp) / f"serial{r}"), bound))
+            bound = cpu_share_bound()
+            par_args = [*job, "--no-progress", "--workers", str(args.workers)]
+            pars.append((*_run(par_args, Path(tmp) / f"par{r}"), bound))
+            same = _untimed(json.loads((Path(tmp) / f"serial{r}" / "results.json").read_text()))
+            assert same == _untimed(json.loads((Path(tmp) / "par0" / "results.json").read_text()))
+        units_serial, units_par = _units(Path(tmp) / "serial0"), _units(Path(tmp) / "par0")
+    for name, runs in (("serial", serials), (f"--workers {args.workers}", pars)):
+        for wall, load0, load1, bound in runs:
+            print(
+                f"{name}: {wall:.1f} s (load {load0:.1f} -> {load1:.1f}; two processes got "
+                f"{bound:.2f}x one just before)"
+            )
+    ratio = min(r[0] for r in serials) / min(r[0] for r in pars)
     print(
-        f"serial: {serial[0]:.1f} s (load {serial[1]:.1f} -> {serial[2]:.1f}; two processes "
-        f"got {bound0:.2f}x one just before)\n"
-        f"--workers {args.workers}: {par[0]:.1f} s (load {par[1]:.1f} -> {par[2]:.1f}; two "
-        f"processes got {bound1:.2f}x one just before)\n"
-        f"speed-up {ratio:.2f} (target >= {TARGET_RATIO}, ratio to target "
-        f"{ratio / TARGET_RATIO:.2f}); results.json identical apart from wall-clock fields: "
-        f"{same}"
+        f"speed-up (best of {args.repeat} each) {ratio:.2f} (target >= {TARGET_RATIO}, ratio to "
+        f"target {ratio / TARGET_RATIO:.2f}); results.json of every run identical apart from "
+        "wall-clock fields: True"
     )
     # Units in submission order: most expensive policy first (PolicySpec.cost), then plan order.
     from se3ds_gym.evaluation import POLICY_REGISTRY
