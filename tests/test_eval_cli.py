@@ -139,6 +139,23 @@ def test_unregistered_env_id(fake_env, tmp_path, capsys):
     assert "'se3ds_gym/Nope-v0' not registered" in err and fake_env in err
 
 
+def test_goal_env_id_is_refused_with_its_plain_id(tmp_path, capsys):
+    # The goal-conditioned variants have a goal-dictionary observation and no datasets.
+    code, _, err = _run(
+        ["--env", "se3ds_gym/PouringGoal-v0", "--out", str(tmp_path), "--policies", COUNT],
+        capsys,
+    )
+    assert code == 2
+    assert "goal-conditioned" in err and "'se3ds_gym/Pouring-v0'" in err
+
+
+def test_list_envs_leaves_out_the_goal_variants(capsys):
+    code, out, _ = _run(["--list-envs"], capsys)
+    assert code == 0
+    assert "se3ds_gym/Pouring-v0" in out.split()
+    assert not [e for e in out.split() if "Goal-v" in e]
+
+
 def test_missing_dataset_file(fake_env, tmp_path, capsys):
     code, _, err = _run(
         [
@@ -267,6 +284,7 @@ def test_end_to_end_env_offline_and_sim(dataset, fake_env, tmp_path, capsys):
     # 2 policies x 3 scenarios x 2 seeds x (3 demos offline + 2 demos in sim)
     rows, doc = _check_outputs(out, 2 * 3 * 2 * (3 + 2), {"offline", "sim"})
     assert "**sim**" in stdout and "success" in stdout
+    assert "Best policy per mode and scenario" in (out / "report.md").read_text()
     assert {r["success"] for r in rows if r["mode"] == "sim"} <= {"True", "False"}
     with np.load(out / "trajectories.npz") as z:
         assert z[

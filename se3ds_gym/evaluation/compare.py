@@ -117,22 +117,44 @@ def robotasks9_sources(
     ]
 
 
+def _goal_env_ids() -> tuple[str, ...]:
+    try:
+        from se3ds_gym.envs.registration import GOAL_ENV_IDS
+    except ImportError:
+        return ()
+    return GOAL_ENV_IDS
+
+
 def registered_env_ids() -> list[str]:
-    """The se3ds-gym env ids registered with Gymnasium (after importing ``se3ds_gym.envs``)."""
+    """The se3ds-gym env ids the comparison can simulate (after importing ``se3ds_gym.envs``).
+
+    The goal-conditioned variants (``se3ds_gym/*Goal-v0``) are left out: their observation is
+    a goal dictionary and they have no demo datasets of their own; their plain ids run the
+    same scenes.
+    """
     import gymnasium as gym
 
     try:
         import se3ds_gym.envs  # noqa: F401  (registers the envs)
     except ImportError:
         pass
-    return sorted(k for k in gym.registry if k.startswith("se3ds_gym/"))
+    goal = set(_goal_env_ids())
+    return sorted(k for k in gym.registry if k.startswith("se3ds_gym/") and k not in goal)
 
 
 def check_env_ids(env_ids: Sequence[str]) -> list[str]:
-    """Check every id is registered (the message lists the registered se3ds-gym ids)."""
+    """Check every id is registered and simulable (the message lists the ids that are)."""
     import gymnasium as gym
 
     registered = registered_env_ids()
+    goal = set(_goal_env_ids())
+    bad_goal = [e for e in env_ids if e in goal]
+    if bad_goal:
+        raise UnknownNameError(
+            f"env id(s) {', '.join(map(repr, bad_goal))} are goal-conditioned variants, which "
+            "the comparison does not run; use the plain id(s) "
+            f"{', '.join(repr(e.replace('Goal-v', '-v')) for e in bad_goal)}"
+        )
     bad = [e for e in env_ids if e not in gym.registry]
     if bad:
         raise UnknownNameError(

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from se3ds_gym.evaluation._verdict import best_policy_sentence
 from se3ds_gym.evaluation.figures import write_figures
 from se3ds_gym.evaluation.references import DataReference, data_references
 from se3ds_gym.evaluation.results import Comparison, SummaryRow, TaskScore
@@ -289,6 +290,9 @@ def write_report(
         format_summary_table(rows) if rows else "(no episodes)",
         "",
     ]
+    verdict = best_policy_sentence(rows)
+    if verdict:
+        md += [verdict, ""]
     if any(r.pos_unit == "cm" for r in rows):
         md += [
             "For orientation, the paper's RoboTasks9 figures (nine tasks; approx., read from "
