@@ -27,6 +27,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from se3ds_gym._hdf5_guard import (
+    attr_bool,
+    attr_int,
+    attr_str,
+    child,
+    member_names,
+    read_dataset,
+)
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.errors import DataFormatError
 from se3ds_gym.quaternion import quat_wxyz_from_xyzw
@@ -106,15 +114,12 @@ def save_demos_hdf5(
     return path
 
 
-def _attr_str(attrs, key, default=None):
-    val = attrs.get(key, default)
-    if isinstance(val, bytes):
-        val = val.decode()
-    return val
-
-
 def load_demos_hdf5(path, *, with_extra_obs: bool = False):
     """Read demonstrations written by :func:`save_demos_hdf5`.
+
+    The file is not trusted: only data stored inside it is read (links, external storage and
+    virtual datasets are refused), declared sizes are checked before anything is read, and
+    attributes are parsed by type (see :mod:`se3ds_gym._hdf5_guard`).
 
     Returns
     -------
@@ -128,7 +133,8 @@ def load_demos_hdf5(path, *, with_extra_obs: bool = False):
         Missing file.
     DataFormatError
         Not an HDF5 file, a foreign layout, an unsupported ``format_version`` or quaternion
-        order, or arrays of the wrong shape (the message names the dataset).
+        order, a link or data stored outside the file, a size the file does not back, or arrays
+        of the wrong shape (the message names the file and the object).
     """
     path = Path(path)
     if not path.is_file():
@@ -137,59 +143,85 @@ def load_demos_hdf5(path, *, with_extra_obs: bool = False):
         f = h5py.File(path, "r")
     except OSError as exc:
         raise DataFormatError(f"{path}: not a readable HDF5 file ({exc})") from None
-    with f:
-        if "data" not in f:
-            raise DataFormatError(f"{path}: no /data group (not a robomimic-layout dataset)")
-        g = f["data"]
-        fmt = _attr_str(g.attrs, "format")
-        if fmt != HDF5_FORMAT:
-            raise DataFormatError(f"{path}: /data format is {fmt!r}, expected {HDF5_FORMAT!r}")
-        version = int(g.attrs.get("format_version", -1))
-        if version != HDF5_FORMAT_VERSION:
-            raise DataFormatError(
-                f"{path}: format_version {version} is not supported (this reader knows "
-                f"{HDF5_FORMAT_VERSION})"
-            )
-        order = _attr_str(g.attrs, "quat_order")
-        if order not in ("wxyz", "xyzw"):
-            raise DataFormatError(f"{path}: quat_order must be 'wxyz' or 'xyzw', got {order!r}")
-        pos_unit = _attr_str(g.attrs, "pos_unit")
-        frame = _attr_str(g.attrs, "frame")
-        keys = sorted(
-            (k for k in g if _DEMO_RE.match(k)), key=lambda k: int(_DEMO_RE.match(k).group(1))
-        )
-        if not keys:
-            raise DataFormatError(f"{path}: /data holds no demo_<i> groups")
-        demos, extras = [], []
-        for k in keys:
-            dg = g[k]
-            try:
-                t = dg["t"][()]
-                pos = dg["obs/eef_pos"][()]
-                quat = dg["obs/eef_quat"][()]
-            except KeyError as exc:
-                raise DataFormatError(f"{path}: /data/{k} lacks a dataset ({exc})") from None
-            if quat.ndim == 2 and quat.shape[1] == 4 and order == "xyzw":
-                quat = quat_wxyz_from_xyzw(quat)
-            twist = dg["actions"][()] if "actions" in dg else None
-            success = dg.attrs.get("success", None)
-            try:
-                demos.append(
-                    Demonstration(
-                        t=t,
-                        pos=pos,
-                        quat=quat,
-                        pos_unit=pos_unit,
-                        frame=frame,
-                        twist=twist,
-                        name=_attr_str(dg.attrs, "name", "") or f"{path.stem}/{k}",
-                        success=None if success is None else bool(success),
-                    )
-                )
-            except DataFormatError as exc:
-                raise DataFormatError(f"{path}: /data/{k}: {exc}") from None
-            if with_extra_obs:
-                extras.append(
-                    {n: dg["obs"][n][()] for n in dg["obs"] if n not in ("eef_pos", "eef_quat")}
-                )
+    try:
+        with f:
+            demos, extras = _read_demos(path, f, with_extra_obs)
+    except DataFormatError:
+        raise
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+        # HDF5 reports a corrupt structure (bad object headers, B-trees, heaps) this way.
+        raise DataFormatError(
+            f"{path}: corrupt HDF5 content ({type(exc).__name__}: {exc})"
+        ) from None
     return (demos, extras) if with_extra_obs else demos
+
+
+def _read_demos(path: Path, f, with_extra_obs: bool):
+    g = child(path, f, "data", h5py.Group, required=False)
+    if g is None:
+        raise DataFormatError(f"{path}: no /data group (not a robomimic-layout dataset)")
+    fmt = attr_str(path, g, "format")
+    if fmt != HDF5_FORMAT:
+        raise DataFormatError(f"{path}: /data format is {fmt!r}, expected {HDF5_FORMAT!r}")
+    version = attr_int(path, g, "format_version", -1)
+    if version != HDF5_FORMAT_VERSION:
+        raise DataFormatError(
+            f"{path}: format_version {version} is not supported (this reader knows "
+            f"{HDF5_FORMAT_VERSION})"
+        )
+    order = attr_str(path, g, "quat_order")
+    if order not in ("wxyz", "xyzw"):
+        raise DataFormatError(f"{path}: quat_order must be 'wxyz' or 'xyzw', got {order!r}")
+    pos_unit = attr_str(path, g, "pos_unit")
+    frame = attr_str(path, g, "frame")
+    keys = sorted(
+        (k for k in member_names(path, g) if _DEMO_RE.match(k)),
+        key=lambda k: int(_DEMO_RE.match(k).group(1)),
+    )
+    if not keys:
+        raise DataFormatError(f"{path}: /data holds no demo_<i> groups")
+    demos, extras = [], []
+    for k in keys:
+        dg = child(path, g, k, h5py.Group)
+        og = child(path, dg, "obs", h5py.Group)
+        t = read_dataset(path, child(path, dg, "t", h5py.Dataset), (None,))
+        n = t.shape[0]
+        pos = read_dataset(path, child(path, og, "eef_pos", h5py.Dataset), (n, 3))
+        quat = read_dataset(path, child(path, og, "eef_quat", h5py.Dataset), (n, 4))
+        actions = child(path, dg, "actions", h5py.Dataset, required=False)
+        twist = None if actions is None else read_dataset(path, actions, (n, 6))
+        num_samples = attr_int(path, dg, "num_samples")
+        if num_samples is not None and num_samples != n:
+            raise DataFormatError(
+                f"{path}: /data/{k} attribute num_samples is {num_samples} but t has {n} samples"
+            )
+        if order == "xyzw":
+            quat = quat_wxyz_from_xyzw(quat)
+        try:
+            demos.append(
+                Demonstration(
+                    t=t,
+                    pos=pos,
+                    quat=quat,
+                    pos_unit=pos_unit,
+                    frame=frame,
+                    twist=twist,
+                    name=attr_str(path, dg, "name", "") or f"{path.stem}/{k}",
+                    success=attr_bool(path, dg, "success"),
+                )
+            )
+        except DataFormatError as exc:
+            raise DataFormatError(f"{path}: /data/{k}: {exc}") from None
+        if with_extra_obs:
+            extra = {}
+            for name in member_names(path, og):
+                if name in ("eef_pos", "eef_quat"):
+                    continue
+                arr = read_dataset(path, child(path, og, name, h5py.Dataset))
+                if arr.shape[:1] != (n,):
+                    raise DataFormatError(
+                        f"{path}: /data/{k}/obs/{name} must have {n} rows, got shape {arr.shape}"
+                    )
+                extra[name] = arr
+            extras.append(extra)
+    return demos, extras
