@@ -10,13 +10,21 @@ executes code) holding:
 Loaders check the format, kind and version, and every array's presence, dtype kind and shape
 (through the model's own ``expected`` table), and raise :class:`ModelFileError` naming what is
 wrong.
+
+A model file is not trusted. Before any array is read, the archive's member headers and each
+member's ``.npy`` header are checked: members are stored uncompressed (as :func:`save_model_file`
+writes them), so nothing expands beyond the file's own size; every member declares a numeric
+dtype and exactly the bytes it stores; no member exceeds :data:`MAX_MEMBER_BYTES`; and, when the
+loader names the members its kind defines, no other member is accepted.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
 import zipfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,15 +33,24 @@ import numpy as np
 from se3ds_gym.errors import ModelFileError
 
 __all__ = [
+    "MAX_MEMBER_BYTES",
     "MODEL_FORMAT",
     "ArraySpec",
     "check_model_arrays",
     "expected_shapes",
     "load_model_file",
+    "model_file_path",
     "save_model_file",
 ]
 
 MODEL_FORMAT = "se3ds-gym-model"
+#: Largest array a model file may hold, bytes (256 MiB).
+MAX_MEMBER_BYTES = 1 << 28
+#: Largest JSON header, bytes.
+MAX_HEADER_BYTES = 1 << 20
+#: Most members (arrays) a model file may hold.
+MAX_MEMBERS = 1024
+_HEADER = "__header__"
 
 
 def save_model_file(
@@ -76,10 +93,109 @@ def save_model_file(
     return path
 
 
+def model_file_path(path) -> Path:
+    """The file :func:`load_model_file` reads for ``path``: ``path`` itself, or ``path`` with
+    ``.npz`` appended (the name :func:`save_model_file` wrote) when only that exists.
+
+    Raises
+    ------
+    FileNotFoundError
+        Neither exists.
+    """
+    path = Path(path)
+    if path.is_file():
+        return path
+    if path.suffix != ".npz":
+        alt = path.with_name(path.name + ".npz")
+        if alt.is_file():
+            return alt
+    if path.exists():
+        raise ModelFileError(f"{path}: not a file")
+    raise FileNotFoundError(f"model file not found: {path}")
+
+
+def _allowed(members, name: str) -> bool:
+    if members is None or name == _HEADER:
+        return True
+    if isinstance(members, re.Pattern):
+        return members.fullmatch(name) is not None
+    return name in members
+
+
+def _checked_members(path: Path, zf: zipfile.ZipFile, members) -> list[tuple[str, zipfile.ZipInfo]]:
+    """Check every member's zip and ``.npy`` headers; nothing is read beyond the headers."""
+    infos = zf.infolist()
+    if len(infos) > MAX_MEMBERS:
+        raise ModelFileError(f"{path}: {len(infos)} members (at most {MAX_MEMBERS} allowed)")
+    out, seen = [], set()
+    for info in infos:
+        name = info.filename
+        if not name.endswith(".npy"):
+            raise ModelFileError(f"{path}: member {name!r} is not a .npy array")
+        key = name[: -len(".npy")]
+        if key in seen:
+            raise ModelFileError(f"{path}: member {name!r} appears twice")
+        seen.add(key)
+        if not _allowed(members, key):
+            raise ModelFileError(f"{path}: unexpected member {key!r} for this model kind")
+        if info.compress_type != zipfile.ZIP_STORED or info.flag_bits & 0x1:
+            raise ModelFileError(
+                f"{path}: member {key!r} is compressed or encrypted (model files store their "
+                "arrays uncompressed)"
+            )
+        limit = MAX_HEADER_BYTES if key == _HEADER else MAX_MEMBER_BYTES
+        with zf.open(info) as fp:
+            try:
+                major, _ = np.lib.format.read_magic(fp)
+                if major not in (1, 2):
+                    raise ValueError(f".npy format version {major} is not supported")
+                if major == 1:
+                    shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+                else:
+                    shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+            except (ValueError, EOFError, SyntaxError) as exc:
+                raise ModelFileError(
+                    f"{path}: member {key!r} has a corrupt .npy header ({exc})"
+                ) from None
+            offset = fp.tell()
+        if dtype.hasobject or dtype.kind not in "fiub" or dtype.fields is not None:
+            raise ModelFileError(f"{path}: member {key!r} has non-numeric dtype {dtype}")
+        if any(d < 0 for d in shape):
+            raise ModelFileError(f"{path}: member {key!r} declares a negative shape {shape}")
+        declared = math.prod(shape) * dtype.itemsize
+        if declared > limit:
+            raise ModelFileError(
+                f"{path}: member {key!r} declares shape {shape} ({declared} bytes), more than "
+                f"the {limit} bytes allowed"
+            )
+        if offset + declared != info.file_size:
+            raise ModelFileError(
+                f"{path}: member {key!r} declares shape {shape} ({declared} bytes) but stores "
+                f"{info.file_size - offset} bytes"
+            )
+        out.append((key, info))
+    return out
+
+
 def load_model_file(
-    path, *, kind: str, versions: tuple[int, ...]
+    path,
+    *,
+    kind: str,
+    versions: tuple[int, ...],
+    members: Collection[str] | re.Pattern | None = None,
 ) -> tuple[dict[str, np.ndarray], dict, int]:
     """Read a model file written by :func:`save_model_file`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file, or the name given to :func:`save_model_file` (``.npz`` is then appended).
+    kind : str
+    versions : tuple of int
+        Supported versions of this kind's file format.
+    members : collection of str or compiled regex, optional
+        Names of the arrays this kind defines (a regex must match a whole name); any other
+        member is refused before anything is read.
 
     Returns
     -------
@@ -92,29 +208,37 @@ def load_model_file(
     FileNotFoundError
         Missing file.
     ModelFileError
-        Not an npz archive, no or corrupt header, another format or model kind, or a version
-        not in ``versions``.
+        Not an npz archive, no or corrupt header, another format or model kind, a version not in
+        ``versions``, a member that is compressed, too large, not numeric, not backed by the
+        bytes it declares, or not one of ``members`` (the message names the file and member).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"model file not found: {path}")
+    path = model_file_path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+        with zipfile.ZipFile(path) as zf:
+            checked = _checked_members(path, zf, members)
+            data = {}
+            for key, info in checked:
+                with zf.open(info) as fp:
+                    data[key] = np.lib.format.read_array(fp, allow_pickle=False)
+    except ModelFileError:
+        raise
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError, RuntimeError) as exc:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from None
-    if "__header__" not in data:
+    if _HEADER not in data:
         raise ModelFileError(f"{path}: no __header__ (not a {MODEL_FORMAT} file)")
+    raw = data.pop(_HEADER)
     try:
-        header = json.loads(data.pop("__header__").tobytes().decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        if raw.ndim != 1 or raw.dtype != np.uint8:
+            raise ValueError(f"expected a 1-D uint8 array, got {raw.dtype} {raw.shape}")
+        header = json.loads(raw.tobytes().decode())
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise ModelFileError(f"{path}: corrupt header ({exc})") from None
     if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
         raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
     if header.get("kind") != kind:
         raise ModelFileError(f"{path}: holds a {header.get('kind')!r} model, expected {kind!r}")
     version = header.get("version")
-    if version not in versions:
+    if isinstance(version, bool) or version not in versions:
         raise ModelFileError(
             f"{path}: {kind} file version {version!r} is not supported "
             f"(supported: {list(versions)})"
@@ -126,10 +250,11 @@ def load_model_file(
 
 
 def check_model_arrays(path, arrays: Mapping[str, np.ndarray], expected: Mapping) -> None:
-    """Check that ``arrays`` holds each name of ``expected`` with the given shape.
+    """Check that ``arrays`` holds each name of ``expected`` with the given shape, and nothing
+    else.
 
     ``expected`` maps names to shapes (tuples; ``None`` entries match any size). Raises
-    :class:`ModelFileError` naming the first mismatch.
+    :class:`ModelFileError` naming the first mismatch, or the arrays the model does not define.
     """
     for name, shape in expected.items():
         if name not in arrays:
@@ -145,6 +270,9 @@ def check_model_arrays(path, arrays: Mapping[str, np.ndarray], expected: Mapping
             )
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ModelFileError(f"{path}: array {name!r} contains non-finite values")
+    extra = sorted(set(arrays) - set(expected))
+    if extra:
+        raise ModelFileError(f"{path}: unexpected array(s) {extra} for this model")
 
 
 @dataclass(frozen=True)
