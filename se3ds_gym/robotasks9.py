@@ -4,10 +4,15 @@ Format (public repository ``sayantanauddy/clfd-snode``, ``datasets/robottasks/po
 licence): one ``<task>.npy`` per task, float64 of shape ``(9 demos, 1000 samples, 7)`` with
 columns ``px, py, pz, qw, qx, qy, qz``; positions in **centimetres** in the robot base frame,
 quaternions scalar first. The files carry no timestamps.
+
+A task file is read only after its ``.npy`` header has been checked: a plain numeric dtype, the
+shape above, at most :data:`MAX_TASK_FILE_BYTES`, and as many data bytes as the header declares.
 """
 
 from __future__ import annotations
 
+import math
+import numbers
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +20,10 @@ import numpy as np
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.errors import DataFormatError
 
-__all__ = ["ROBOTASKS9_TASKS", "load_robotasks9", "robotasks9_tasks"]
+__all__ = ["MAX_TASK_FILE_BYTES", "ROBOTASKS9_TASKS", "load_robotasks9", "robotasks9_tasks"]
+
+#: Largest task array read, bytes (256 MiB; a RoboTasks9 task is about 0.5 MB).
+MAX_TASK_FILE_BYTES = 1 << 28
 
 #: The nine tasks in the benchmark's order.
 ROBOTASKS9_TASKS = (
@@ -42,30 +50,82 @@ def robotasks9_tasks(path) -> list[str]:
     return sorted(names, key=lambda n: (order.get(n, len(order)), n))
 
 
+def _read_task_array(file: Path) -> np.ndarray:
+    """The task array of ``file``, its header checked before the data is read."""
+    if not file.is_file():
+        kind = "a folder" if file.is_dir() else "not a regular file"
+        raise DataFormatError(f"{file}: is {kind}, not a <task>.npy array file")
+    with open(file, "rb") as fp:
+        try:
+            major, _ = np.lib.format.read_magic(fp)
+            if major not in (1, 2):
+                raise ValueError(f".npy format version {major} is not supported")
+            read_header = (
+                np.lib.format.read_array_header_1_0
+                if major == 1
+                else np.lib.format.read_array_header_2_0
+            )
+            shape, _, dtype = read_header(fp)
+        except (ValueError, EOFError, SyntaxError) as exc:
+            raise DataFormatError(f"{file}: not a plain numeric .npy array ({exc})") from None
+        if dtype.hasobject or dtype.kind not in "fiu" or dtype.fields is not None:
+            raise DataFormatError(
+                f"{file}: not a plain numeric .npy array (expected a float or integer dtype, "
+                f"got {dtype})"
+            )
+        if len(shape) == 3 and shape[0] == 0:
+            raise DataFormatError(f"{file}: holds no demonstrations (shape {shape})")
+        if len(shape) != 3 or shape[2] != 7 or shape[1] < 2:
+            raise DataFormatError(
+                f"{file}: expected shape (n_demos, n_samples >= 2, 7) with columns "
+                f"px, py, pz, qw, qx, qy, qz; got {shape}"
+            )
+        declared = math.prod(shape) * dtype.itemsize
+        if declared > MAX_TASK_FILE_BYTES:
+            raise DataFormatError(
+                f"{file}: declares shape {shape} ({declared} bytes), more than the "
+                f"{MAX_TASK_FILE_BYTES} bytes a task file may hold"
+            )
+        stored = file.stat().st_size - fp.tell()
+        if stored < declared:
+            raise DataFormatError(
+                f"{file}: declares shape {shape} ({declared} bytes) but holds {stored} data bytes"
+            )
+        fp.seek(0)
+        try:
+            return np.lib.format.read_array(fp, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise DataFormatError(f"{file}: unreadable .npy data ({exc})") from None
+
+
 def _load_file(file: Path, task: str, sample_rate_hz: float) -> list[Demonstration]:
-    try:
-        arr = np.load(file, allow_pickle=False)
-    except ValueError as exc:
-        raise DataFormatError(f"{file}: not a plain numeric .npy array ({exc})") from None
-    if arr.ndim != 3 or arr.shape[2] != 7 or arr.shape[1] < 2:
-        raise DataFormatError(
-            f"{file}: expected shape (n_demos, n_samples >= 2, 7) with columns "
-            f"px, py, pz, qw, qx, qy, qz; got {arr.shape}"
-        )
-    if not np.issubdtype(arr.dtype, np.number):
-        raise DataFormatError(f"{file}: expected a numeric array, got dtype {arr.dtype}")
+    arr = _read_task_array(file)
     t = np.arange(arr.shape[1]) / sample_rate_hz
-    return [
-        Demonstration(
-            t=t,
-            pos=arr[i, :, :3],
-            quat=arr[i, :, 3:],
-            pos_unit="cm",
-            frame="robot_base",
-            name=f"{task}/{i}",
-        )
-        for i in range(arr.shape[0])
-    ]
+    try:
+        return [
+            Demonstration(
+                t=t,
+                pos=arr[i, :, :3],
+                quat=arr[i, :, 3:],
+                pos_unit="cm",
+                frame="robot_base",
+                name=f"{task}/{i}",
+            )
+            for i in range(arr.shape[0])
+        ]
+    except DataFormatError as exc:
+        raise DataFormatError(f"{file}: {exc}") from None
+
+
+def _check_sample_rate(value) -> float:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, numbers.Real)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise ValueError(f"sample_rate_hz: expected a finite number > 0 (Hz), got {value!r}")
+    return float(value)
 
 
 def load_robotasks9(path, task: str | None = None, *, sample_rate_hz: float = 100.0):
@@ -94,11 +154,14 @@ def load_robotasks9(path, task: str | None = None, *, sample_rate_hz: float = 10
     ------
     FileNotFoundError
         Missing path, or a task that is not in the folder (the message lists those that are).
+    ValueError
+        ``sample_rate_hz`` not a finite number > 0.
     DataFormatError
-        A file of the wrong shape or dtype.
+        A file that is not a numeric ``.npy`` array of the documented shape, whose header
+        declares more data than it holds or than :data:`MAX_TASK_FILE_BYTES`, a ``<task>.npy``
+        that is a folder, or samples that are not valid poses (the message names the file).
     """
-    if not sample_rate_hz > 0:
-        raise ValueError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
+    sample_rate_hz = _check_sample_rate(sample_rate_hz)
     path = Path(path)
     if path.is_file():
         return _load_file(path, path.stem, sample_rate_hz)
