@@ -208,6 +208,12 @@ class NODEPolicy(BaseEstimator):
             raise ValueError(f'Invalid preset "{name}". Must be one of {tuple(NODE_PRESETS)}')
         return cls(**{**NODE_PRESETS[name], **overrides})
 
+    # ------------------------------------------------------------------ validation
+    def check_params(self) -> dict:
+        """Validate the hyperparameters without fitting (``fit`` does the same first); returns
+        the validated values and raises ``ValueError`` naming a bad one."""
+        return self._checked_params()
+
     def _checked_params(self) -> dict:
         """Validated hyperparameters (never written back onto ``self``)."""
         return checked_params(self)

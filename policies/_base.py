@@ -107,6 +107,10 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         }
         if self.random_state is not None and not isinstance(self.random_state, numbers.Integral):
             raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
+        if h["background_weight"] >= 1.0:
+            raise ValueError(
+                f"background_weight: expected a number in [0, 1), got {h['background_weight']!r}"
+            )
         h["orientation_weight"] = 1.0
         h["orientation_covariance_floor"] = h["covariance_floor"]
         if self._HAS_POS and self._HAS_QUAT:
@@ -123,6 +127,21 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
                 "orientation_lyapunov", self.orientation_lyapunov, LYAPUNOV_OPTIONS
             )
         return h
+
+    def check_params(self) -> dict:
+        """Validate the hyperparameters without fitting (``fit`` does the same first).
+
+        Returns
+        -------
+        dict
+            The validated values (the estimator's attributes are left as given).
+
+        Raises
+        ------
+        ValueError
+            A hyperparameter out of range or of the wrong type (the message names it).
+        """
+        return self._hyper()
 
     # ------------------------------------------------------------------ fit
     def fit(self, demos, y=None):
@@ -161,10 +180,6 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         p_att, q_att = prep.attractor_pos, prep.attractor_quat
         time_scale = prep.time_scale
         margin = h["stability_margin"]
-        if h["background_weight"] >= 1.0:
-            raise ValueError(
-                f"background_weight: expected a number in [0, 1), got {h['background_weight']!r}"
-            )
 
         mixture, info = fit_mixture(
             pos if self._HAS_POS else None,

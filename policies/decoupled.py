@@ -54,18 +54,33 @@ class DecoupledSE3DS(BaseEstimator):
         self.position_model = position_model
         self.orientation_model = orientation_model
 
-    def fit(self, demos, y=None):
-        """Fit both models on the same demonstrations; returns ``self``."""
-        demos = check_demos(demos)
-        pm = LPVDS() if self.position_model is None else clone(self.position_model)
-        qm = QuaternionDS() if self.orientation_model is None else clone(self.orientation_model)
+    def _models(self):
+        pm = LPVDS() if self.position_model is None else self.position_model
+        qm = QuaternionDS() if self.orientation_model is None else self.orientation_model
         if not isinstance(pm, LPVDS) or not isinstance(qm, QuaternionDS):
             raise ValueError(
                 "DecoupledSE3DS: position_model must be an LPVDS and orientation_model a "
                 f"QuaternionDS, got {type(pm).__name__} and {type(qm).__name__}"
             )
-        self.position_model_ = pm.fit(demos)
-        self.orientation_model_ = qm.fit(demos)
+        return clone(pm), clone(qm)
+
+    def check_params(self) -> dict:
+        """Validate both models' hyperparameters without fitting; returns them by model name
+        and raises ``ValueError`` naming a bad one."""
+        pm, qm = self._models()
+        return {"position_model": pm.check_params(), "orientation_model": qm.check_params()}
+
+    def fit(self, demos, y=None):
+        """Fit both models on the same demonstrations; returns ``self``.
+
+        Both are fitted before either is stored, so a failed refit leaves the previous fit.
+        """
+        demos = check_demos(demos)
+        pm, qm = self._models()
+        pm = pm.fit(demos)
+        qm = qm.fit(demos)
+        self.position_model_ = pm
+        self.orientation_model_ = qm
         self._finish()
         return self
 

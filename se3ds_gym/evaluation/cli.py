@@ -14,12 +14,14 @@ Examples::
     se3ds-eval --robotasks9 DIR --out results/robotasks9 --resume
     se3ds-eval --report-only results/robotasks9
 
-Every name, folder, env id and the output folder are checked before the first fit.
+Every name, folder, env id, numeric option, policy parameter and the output folder are checked
+before the first fit; a bad one exits with status 2 and ``se3ds-eval: error: ...``.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 import time
@@ -212,6 +214,42 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_int(option: str, value, minimum: int):
+    if value is not None and value < minimum:
+        raise EvaluationError(f"{option}: expected an integer >= {minimum}, got {value}")
+
+
+def _check_positive(option: str, value):
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise EvaluationError(f"{option}: expected a finite number > 0, got {value}")
+
+
+def _check_values(args) -> None:
+    """The numeric options, each against its range (the data-dependent ones are checked
+    once the data is loaded)."""
+    if not args.seeds:
+        raise EvaluationError("--seeds: expected comma-separated integers >= 0, got none")
+    bad = [s for s in args.seeds if s < 0]
+    if bad:
+        raise EvaluationError(f"--seeds: expected integers >= 0, got {bad}")
+    _check_int("--sim-demos", args.sim_demos, 1)
+    _check_positive("--sample-rate-hz", args.sample_rate_hz)
+    _check_positive("--push-duration", args.push_duration)
+
+
+def _check_cost_sizes(sizes, sources) -> None:
+    if not sizes:
+        return
+    minimum = 2 * len(sources[0].demos)
+    bad = [n for n in sizes if n < minimum]
+    if bad:
+        raise EvaluationError(
+            f"--cost-sizes: expected total sample counts >= {minimum} (2 samples for each of "
+            f"the {len(sources[0].demos)} demos of the first task, {sources[0].name!r}), "
+            f"got {bad}"
+        )
+
+
 def _prepare(args):
     """Every check that can fail, before any long work."""
     if args.workers < 1:
@@ -222,6 +260,7 @@ def _prepare(args):
         raise EvaluationError("nothing to evaluate: give --robotasks9 DIR and/or --env ID")
     if not args.out:
         raise EvaluationError("--out DIR is required")
+    _check_values(args)
     specs = check_policies(args.policies, parse_param_overrides(args.param))
     scenarios = check_scenarios(args.scenarios)
     modes = check_modes(args.modes or (["offline", "sim"] if args.env else ["offline"]))
@@ -229,9 +268,9 @@ def _prepare(args):
         raise EvaluationError("mode 'sim' needs --env (RoboTasks9 is evaluated offline only)")
     config = ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at)
     if args.push == "wrench":
-        push = WrenchPush(max_duration_s=args.push_duration or 1.0)
+        push = WrenchPush(max_duration_s=1.0 if args.push_duration is None else args.push_duration)
     else:
-        push = CommandedPush(args.push_duration or 0.3)
+        push = CommandedPush(0.3 if args.push_duration is None else args.push_duration)
     out = check_output_dir(args.out)
     if args.resume:
         UnitStore(out).load_manifest()  # a stored run to resume, before loading any data
@@ -252,6 +291,7 @@ def _prepare(args):
     names = [s.name for s in sources]
     if len(set(names)) != len(names):
         raise EvaluationError(f"two data sources have the same task name: {names}")
+    _check_cost_sizes(args.cost_sizes, sources)
     return specs, scenarios, modes, config, push, out, sources
 
 

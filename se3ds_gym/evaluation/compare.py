@@ -88,13 +88,18 @@ def robotasks9_sources(
     Raises
     ------
     EvaluationError
-        Missing folder, a folder without task files.
+        Missing folder, a file instead of a folder, a folder without task files.
     UnknownNameError
         A chosen task that is not in the folder (the message lists those that are).
     """
     from se3ds_gym.robotasks9 import load_robotasks9, robotasks9_tasks
 
     folder = Path(folder)
+    if folder.is_file():
+        raise EvaluationError(
+            f"RoboTasks9 path {folder} is a file; give the folder that holds the <task>.npy "
+            f"files (e.g. {folder.parent}) and choose tasks with --tasks"
+        )
     if not folder.is_dir():
         raise EvaluationError(f"RoboTasks9 folder not found: {folder}")
     found = robotasks9_tasks(folder)

@@ -8,7 +8,10 @@ registered name is, for policies that live outside this package.
 A policy class must follow the scikit-learn estimator contract of the project:
 ``Class(**params)``, ``fit(demos) -> self``, ``predict(pos, quat) -> (lin_vel, ang_vel)`` (world
 frame, position unit/s and rad/s, batched) and an ``n_params_`` attribute after ``fit``; an
-optional ``gamma(pos, quat) -> (B, K)`` (mixing weights) is plotted when present.
+optional ``gamma(pos, quat) -> (B, K)`` (mixing weights) is plotted when present. A class whose
+hyperparameters can be invalid defines ``check_params()``, which validates them without fitting
+(raising ``ValueError`` or ``TypeError`` naming the parameter); :func:`check_policies` calls it
+before any fit starts.
 """
 
 from __future__ import annotations
@@ -201,7 +204,8 @@ def check_policies(
         An unknown name (the message lists the registered ones), a duplicate, or an override
         for a policy that is not selected.
     EvaluationError
-        A policy whose class cannot be imported, or whose constructor rejects the parameters.
+        A policy whose class cannot be imported, whose constructor rejects the parameters, or
+        whose ``check_params()`` rejects them.
     """
     names = list(names)
     if not names:
@@ -223,10 +227,16 @@ def check_policies(
         s = s.with_params(**overrides.get(s.name, {}))
         cls = s.load_class()
         try:
-            cls(**s.params)
+            estimator = cls(**s.params)
         except TypeError as exc:
             raise EvaluationError(
                 f"policy {s.name!r}: bad parameters {dict(s.params)} ({exc})"
             ) from None
+        check = getattr(estimator, "check_params", None)
+        if callable(check):
+            try:
+                check()
+            except (TypeError, ValueError) as exc:
+                raise EvaluationError(f"policy {s.name!r}: bad parameter: {exc}") from None
         out.append(s)
     return out
