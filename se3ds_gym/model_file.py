@@ -222,7 +222,14 @@ def load_model_file(
                     data[key] = np.lib.format.read_array(fp, allow_pickle=False)
     except ModelFileError:
         raise
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError, RuntimeError) as exc:
+    except (
+        ValueError,
+        OSError,
+        zipfile.BadZipFile,
+        EOFError,
+        RuntimeError,
+        NotImplementedError,
+    ) as exc:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from None
     if _HEADER not in data:
         raise ModelFileError(f"{path}: no __header__ (not a {MODEL_FORMAT} file)")
