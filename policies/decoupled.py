@@ -46,6 +46,8 @@ class DecoupledSE3DS(BaseEstimator):
     time_scale_, dt_ : float
         Mean demo duration and median time step, s.
     pos_bounds_ : ndarray, shape (2, 3)
+    pos_unit_, frame_ : str
+        Position unit and frame of the demos.
     solver_status_ : dict of str to str
         Both models' statuses, keys prefixed ``position/`` and ``orientation/``.
     """
@@ -95,6 +97,8 @@ class DecoupledSE3DS(BaseEstimator):
         self.time_scale_ = pm.time_scale_
         self.dt_ = pm.dt_
         self.pos_bounds_ = pm.pos_bounds_
+        self.pos_unit_ = pm.pos_unit_
+        self.frame_ = pm.frame_
         self.solver_status_ = {
             **{f"position/{k}": v for k, v in pm.solver_status_.items()},
             **{f"orientation/{k}": v for k, v in qm.solver_status_.items()},

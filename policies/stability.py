@@ -17,15 +17,19 @@ converted back to a chart velocity with the inverse Jacobian.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
 from policies._chart import chart, chart_velocity_from_angular_velocity
+from se3ds_gym.demonstration import POS_UNITS
 from se3ds_gym.kinematics import integrate_pose
 from se3ds_gym.quaternion import quat_normalize
 
 __all__ = [
+    "MIN_POS_TOL_M",
+    "MIN_SAMPLE_HALF_WIDTH_M",
     "BlockStability",
     "ConvergenceReport",
     "StabilityReport",
@@ -33,6 +37,27 @@ __all__ = [
     "check_stability",
     "random_poses",
 ]
+
+
+#: Smallest half-width of the box positions are sampled in, per axis (m): a flat or tiny
+#: demonstration box still tests states off the attractor.
+MIN_SAMPLE_HALF_WIDTH_M = 1e-3
+#: Smallest position tolerance of :func:`check_convergence` (m).
+MIN_POS_TOL_M = 1e-4
+
+
+def _length_m(model) -> float:
+    """Size of the model's position unit in metres."""
+    return POS_UNITS[model.pos_unit_]
+
+
+def _check_number(name, value, *, integer=False):
+    kind = numbers.Integral if integer else numbers.Real
+    if isinstance(value, bool) or not isinstance(value, kind) or not np.isfinite(value):
+        want = "an int" if integer else "a finite number"
+        raise ValueError(f"{name}: expected {want} > 0, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{name}: expected a number > 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -50,7 +75,8 @@ class BlockStability:
     frac_decreasing : float
         Fraction of sampled states with ``dV/dt < 0`` (states exactly at the attractor excluded).
     worst_rate : float
-        Largest ``(dV/dt) / V`` over the samples (1/s); at most ``-2 r_cert`` up to rounding.
+        Largest ``(dV/dt) / V`` over the samples (1/s); at most ``-2 r_cert`` up to rounding
+        (nan when no sampled state is off the attractor: nothing was tested).
     frac_step_decreasing : float
         Fraction of sampled states where one Euler step of ``dt`` decreases ``V``.
     """
@@ -77,7 +103,8 @@ class StabilityReport:
         Largest ``|twist(p, q) - twist(p, -q)|`` over the samples (0 up to rounding).
     passed : bool
         Every constraint eigenvalue negative, every sampled state decreasing (continuous and
-        one step), and both covers giving the same twist.
+        one step), and both covers giving the same twist; never True when no sampled state of
+        a block is off its attractor.
     """
 
     position: BlockStability | None
@@ -105,7 +132,8 @@ def _certificate(a, p):
 
 def random_poses(model, n: int, *, scale: float, rng: np.random.Generator):
     """Random start poses: positions uniform in the demos' bounding box scaled by ``scale`` about
-    its centre, orientations uniform on SO(3) (uniform on S^3, so both covers occur).
+    its centre (each half-width at least :data:`MIN_SAMPLE_HALF_WIDTH_M`), orientations uniform
+    on SO(3) (uniform on S^3, so both covers occur).
 
     Returns
     -------
@@ -114,6 +142,7 @@ def random_poses(model, n: int, *, scale: float, rng: np.random.Generator):
     """
     lo, hi = model.pos_bounds_
     centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo) * scale
+    half = np.maximum(half, MIN_SAMPLE_HALF_WIDTH_M / _length_m(model))
     pos = centre + rng.uniform(-1.0, 1.0, size=(n, 3)) * half
     quat = quat_normalize(rng.normal(size=(n, 4)))
     return pos, quat
@@ -141,6 +170,10 @@ def check_stability(
     random_state : int or None
         Seed of the sampled states.
     """
+    _check_number("n_states", n_states, integer=True)
+    _check_number("scale", scale)
+    if dt is not None:
+        _check_number("dt", dt)
     rng = np.random.default_rng(random_state)
     dt = float(model.dt_ if dt is None else dt)
     pos, quat = random_poses(model, n_states, scale=scale, rng=rng)
@@ -178,10 +211,10 @@ def check_stability(
         max_eig, rate = _certificate(a, pmat)
         live = v > 1e-24
         frac = float(np.mean(vdot[live] < 0.0)) if np.any(live) else 1.0
-        worst = float(np.max(vdot[live] / v[live])) if np.any(live) else -np.inf
+        worst = float(np.max(vdot[live] / v[live])) if np.any(live) else float("nan")
         step = float(np.mean(v_next[live] < v[live])) if np.any(live) else 1.0
         out[name] = BlockStability(max_eig, rate, frac, worst, step)
-        ok = ok and max_eig < 0.0 and frac == 1.0 and step == 1.0
+        ok = ok and bool(np.any(live)) and max_eig < 0.0 and frac == 1.0 and step == 1.0
     return StabilityReport(
         position=out.get("position"),
         orientation=out.get("orientation"),
@@ -206,7 +239,8 @@ class ConvergenceReport:
     horizon : float
         Time budget, s.
     pos_tol : float
-        Position tolerance in demo units (None for a model without position).
+        Position tolerance in demo units (None for a model without position), at least
+        :data:`MIN_POS_TOL_M`.
     quat_tol : float
         Orientation tolerance ``arccos(|q . q*|)`` in rad (None without orientation).
     worst_final_pos_error, worst_final_quat_error : float or None
@@ -243,7 +277,18 @@ def check_convergence(
     the mean demo duration. A start has converged when its position is within
     ``pos_tol_fraction`` times the demos' extent (largest side of their bounding box) of ``p*``
     and its orientation within ``quat_tol`` rad of ``q*`` (only the blocks the model has count).
+    The position tolerance is never below :data:`MIN_POS_TOL_M`, however small the demos.
     """
+    _check_number("n_starts", n_starts, integer=True)
+    for name, value in (
+        ("scale", scale),
+        ("horizon_factor", horizon_factor),
+        ("pos_tol_fraction", pos_tol_fraction),
+        ("quat_tol", quat_tol),
+    ):
+        _check_number(name, value)
+    if dt is not None:
+        _check_number("dt", dt)
     rng = np.random.default_rng(random_state)
     dt = float(model.dt_ if dt is None else dt)
     pm, qm = _parts(model)
@@ -251,7 +296,9 @@ def check_convergence(
     horizon = horizon_factor * model.time_scale_
     n_steps = int(np.ceil(horizon / dt))
     lo, hi = model.pos_bounds_
-    pos_tol = pos_tol_fraction * float(np.max(hi - lo)) if pm is not None else None
+    pos_tol = None
+    if pm is not None:
+        pos_tol = max(pos_tol_fraction * float(np.max(hi - lo)), MIN_POS_TOL_M / _length_m(model))
     t_conv = np.full(n_starts, np.nan)
 
     def errors(p, q):

@@ -16,15 +16,22 @@ if TYPE_CHECKING:
     from se3ds_gym.demonstration import Demonstration
 
 __all__ = [
+    "MIN_MOTION_M",
+    "MIN_ROTATION_RAD",
     "QUAT_NORM_TOL",
     "check_array",
     "check_demos",
+    "check_motion",
     "check_pose_batch",
     "check_quat_wxyz",
 ]
 
 #: Largest deviation of a quaternion's norm from 1 that is renormalised instead of rejected.
 QUAT_NORM_TOL = 1e-3
+#: A demonstration whose position stays within this distance of its start (m) ...
+MIN_MOTION_M = 1e-4
+#: ... and whose orientation stays within this angle of its start (rad) does not move.
+MIN_ROTATION_RAD = 1e-3
 
 
 def check_array(x, name: str, shape: tuple[int | None, ...], *, allow_batch: bool = False):
@@ -144,3 +151,52 @@ def check_demos(demos) -> list[Demonstration]:
     if len(frames) > 1:
         raise ValueError(f"demos: all demonstrations must share one frame, got {frames}")
     return demos
+
+
+def check_motion(
+    demos: Sequence[Demonstration], *, position: bool = True, orientation: bool = True
+) -> None:
+    """Refuse demonstrations that do not move in any block a model learns.
+
+    A demo moves in position when some sample is more than :data:`MIN_MOTION_M` from its first
+    one, and in orientation when some sample is more than :data:`MIN_ROTATION_RAD` of rotation
+    from its first one. A demo that moves in none of the learned blocks teaches nothing but
+    zero velocities at one pose (a fit would look fine and mean nothing).
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration
+        Already checked with :func:`check_demos`.
+    position, orientation : bool
+        The blocks the model learns.
+
+    Raises
+    ------
+    ValueError
+        A demo that does not move (the message gives how far it moved and the floors).
+    """
+    from se3ds_gym.demonstration import POS_UNITS
+
+    blocks = [b for b, on in (("position", position), ("orientation", orientation)) if on]
+    for i, d in enumerate(demos):
+        min_motion = MIN_MOTION_M / POS_UNITS[d.pos_unit]
+        moved = float(np.max(np.linalg.norm(d.pos - d.pos[0], axis=1)))
+        cos_half = float(np.min(np.abs(d.quat @ d.quat[0])))
+        turned = 2.0 * float(np.arccos(np.clip(cos_half, 0.0, 1.0)))
+        if (position and moved > min_motion) or (orientation and turned > MIN_ROTATION_RAD):
+            continue
+        parts = []
+        if position:
+            parts.append(
+                f"its position stays within {moved:.3g} {d.pos_unit} of the start "
+                f"(needs > {min_motion:g} {d.pos_unit})"
+            )
+        if orientation:
+            parts.append(
+                f"its orientation within {turned:.3g} rad (needs > {MIN_ROTATION_RAD:g} rad)"
+            )
+        raise ValueError(
+            f"demos[{i}] ({d.name!r}) does not move in the learned {' or '.join(blocks)}: "
+            + " and ".join(parts)
+            + "; remove it or record a demonstration that moves"
+        )
