@@ -3,16 +3,22 @@
 :data:`LEARNED_ARRAYS` (the normalisation and the training curves) and :data:`LAYER_ARRAYS`
 (``W{i}``, ``b{i}`` of each linear layer ``i``) are the arrays of the file; :data:`LEARNED_META`
 the learned scalars of its header. :func:`save_policy` writes exactly these;
-:func:`load_policy` checks their shapes against the tables
-(:func:`se3ds_gym.model_file.check_model_arrays`) and restores exactly these. The layout is file
-version 1 (unchanged since the first release).
+:func:`load_policy` accepts no other member, checks their shapes against the tables
+(:func:`se3ds_gym.model_file.check_model_arrays`), restores exactly these and refuses a
+normalisation that cannot describe a model (scales that are not positive, a non-unit attractor,
+a non-positive time scale, an unknown unit). The layout is file version 1 (unchanged since the
+first release).
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
+import numpy as np
+
 from baselines._node_params import checked_params
+from se3ds_gym.demonstration import POS_UNITS
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import (
     ArraySpec,
@@ -68,6 +74,12 @@ LEARNED_META: dict[str, type] = {
 }
 
 
+#: The members a NODE model file may hold (the layer count is checked against the header).
+_MEMBERS = re.compile("|".join([*(s.name for s in LEARNED_ARRAYS), r"W\d+", r"b\d+"]))
+#: Largest ``|norm - 1|`` of the stored attractor quaternion.
+_UNIT_TOL = 1e-6
+
+
 def _layer_specs(n_layers: int) -> list[ArraySpec]:
     return [
         ArraySpec(s.name.format(i=i), tuple(e.format(i=i) for e in s.shape))
@@ -94,7 +106,9 @@ def save_policy(policy, path) -> Path:
 def load_policy(cls, path):
     """Read a policy of class ``cls`` written by :func:`save_policy` (the errors are those of
     :meth:`baselines.NODEPolicy.load`)."""
-    arrays, meta, _ = load_model_file(path, kind=FILE_KIND, versions=(FILE_VERSION,))
+    arrays, meta, _ = load_model_file(
+        path, kind=FILE_KIND, versions=(FILE_VERSION,), members=_MEMBERS
+    )
     try:
         params = dict(meta["params"])
         params["hidden_sizes"] = tuple(params["hidden_sizes"])
@@ -119,4 +133,31 @@ def load_policy(cls, path):
         raise ModelFileError(
             f"{path}: n_params {policy.n_params_} does not match the stored weights ({n_stored})"
         )
+    _check_loaded(policy, path)
     return policy
+
+
+def _check_loaded(policy, path) -> None:
+    """Refuse a loaded policy whose normalisation cannot describe a valid model."""
+    for name in ("pos_scale", "ori_std"):
+        v = getattr(policy, name + "_")
+        if not np.all(v > 0):
+            raise ModelFileError(
+                f"{path}: {name} must be finite and > 0 on every axis (it divides the state), "
+                f"got {v.tolist()}"
+            )
+    norm = float(np.linalg.norm(policy.quat_att_))
+    if abs(norm - 1.0) > _UNIT_TOL:
+        raise ModelFileError(
+            f"{path}: quat_att must be a unit quaternion (w, x, y, z), got a norm of {norm:.6g}"
+        )
+    if not (np.isfinite(policy.time_scale_) and policy.time_scale_ > 0):
+        raise ModelFileError(
+            f"{path}: time_scale must be a finite number > 0, got {policy.time_scale_!r}"
+        )
+    if policy.window_ < 2:
+        raise ModelFileError(f"{path}: window must be >= 2, got {policy.window_}")
+    if policy.pos_unit_ not in POS_UNITS:
+        raise ModelFileError(
+            f"{path}: pos_unit must be one of {sorted(POS_UNITS)}, got {policy.pos_unit_!r}"
+        )

@@ -29,7 +29,7 @@ from baselines._node_params import (
 from baselines._node_state import state_from_pose, twist_from_state_velocity
 from baselines._node_torch import VectorField, train_vector_field
 from se3ds_gym.errors import NotFittedError
-from se3ds_gym.validation import check_array, check_demos, check_pose_batch
+from se3ds_gym.validation import check_array, check_demos, check_motion, check_pose_batch
 
 __all__ = ["NODE_PRESETS", "NODEPolicy"]
 
@@ -237,6 +237,7 @@ class NODEPolicy(BaseEstimator):
         t_fit = time.perf_counter()
         demos = check_demos(demos)
         params = self._checked_params()
+        check_motion(demos)
         data, norm, prep = training_data(demos, params)
         window, time_scale = data.window, prep.time_scale
         demos = list(prep.demos)

@@ -45,7 +45,7 @@ from se3ds_gym.errors import NotFittedError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
-from se3ds_gym.validation import QUAT_NORM_TOL, check_demos, check_pose_batch
+from se3ds_gym.validation import QUAT_NORM_TOL, check_demos, check_motion, check_pose_batch
 
 __all__ = ["GatedLPVDS"]
 
@@ -55,6 +55,10 @@ MAX_CONDITION = 100.0
 #: Subsample sizes that keep the clustering and the P program independent of N.
 MAX_CLUSTER_SAMPLES = 1000
 MAX_LYAPUNOV_SAMPLES = 500
+#: ``stability_margin`` must stay below this times ``T / dt``: for a decay rate ``r``, one
+#: explicit Euler step of ``h`` keeps ``|I + h B| <= 1 - r h / 2`` only while ``r h < 4 / 3``
+#: (see :mod:`policies._sdp`).
+MAX_MARGIN_STEP = 4.0 / 3.0
 #: Rate (in 1 / mean demo duration) of the background component's fixed systems
 #: ``A = -rate I``: far-away states return within a few demo durations.
 BACKGROUND_MARGIN = 1.0
@@ -105,8 +109,13 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             "random_state": self.random_state,
             "align_attractor": check_align_attractor(self.align_attractor),
         }
-        if self.random_state is not None and not isinstance(self.random_state, numbers.Integral):
-            raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
+        rs = self.random_state
+        if rs is not None and (
+            isinstance(rs, bool) or not isinstance(rs, numbers.Integral) or not 0 <= rs < 2**32
+        ):
+            raise ValueError(
+                f"random_state: expected None or a seed, an int in [0, 2**32 - 1], got {rs!r}"
+            )
         if h["background_weight"] >= 1.0:
             raise ValueError(
                 f"background_weight: expected a number in [0, 1), got {h['background_weight']!r}"
@@ -165,7 +174,9 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         Raises
         ------
         ValueError
-            Empty input, mixed units or frames, invalid hyperparameters, or more components than
+            Empty input, mixed units or frames, a demo that does not move in the blocks the
+            model learns (:func:`se3ds_gym.validation.check_motion`), invalid hyperparameters,
+            a ``stability_margin`` the demos' time step cannot follow, or more components than
             the data supports.
         se3ds_gym.SolverError
             A convex program did not reach an optimal, certified solution (``.status`` holds
@@ -173,6 +184,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         """
         demos = check_demos(demos)
         h = self._hyper()
+        check_motion(demos, position=self._HAS_POS, orientation=self._HAS_QUAT)
         prep = prepare_demos(
             demos, smoothing_window=h["smoothing_window"], align_attractor=h["align_attractor"]
         )
@@ -180,6 +192,15 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         p_att, q_att = prep.attractor_pos, prep.attractor_quat
         time_scale = prep.time_scale
         margin = h["stability_margin"]
+        max_margin = MAX_MARGIN_STEP * time_scale / prep.dt
+        if not margin < max_margin:
+            raise ValueError(
+                f"stability_margin: {margin:g} asks every system to decay at "
+                f"{margin:g} / T = {margin / time_scale:.4g} 1/s (T = {time_scale:.4g} s, the "
+                f"mean demo duration), faster than one explicit Euler step of the demos' time "
+                f"step ({prep.dt:.4g} s) can follow; these demos allow stability_margin < "
+                f"{MAX_MARGIN_STEP:.4g} T / dt = {max_margin:.4g}"
+            )
 
         mixture, info = fit_mixture(
             pos if self._HAS_POS else None,

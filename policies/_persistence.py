@@ -5,7 +5,8 @@ dimensions ``k`` (components) and ``d`` (gating dimension, 3 per modelled block)
 has it, and where it lives on the estimator); :data:`LEARNED_META` lists the learned scalars
 and small dicts kept in the header. :meth:`ModelFileMixin.save` writes exactly these,
 :meth:`ModelFileMixin.load` checks each array's shape against the table
-(:func:`se3ds_gym.model_file.check_model_arrays`) and restores exactly these. The layout is
+(:func:`se3ds_gym.model_file.check_model_arrays`), restores exactly these and re-checks that
+they describe a valid, stable model (:mod:`policies._validity`). The layout is
 file version 1 (unchanged since the first release).
 """
 
@@ -18,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from policies._mixture import Mixture
+from policies._validity import check_loaded_model
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import (
     ArraySpec,
@@ -188,10 +190,16 @@ class ModelFileMixin:
         FileNotFoundError
             No such file.
         se3ds_gym.ModelFileError
-            Not a model file, another model kind, an unsupported version, or arrays of the wrong
-            shape.
+            Not a model file, another model kind, an unsupported version, arrays of the wrong
+            shape, or a model that is not valid and certified stable
+            (:func:`policies._validity.check_loaded_model` names the check).
         """
-        arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
+        arrays, meta, _ = load_model_file(
+            path,
+            kind=cls.__name__,
+            versions=(FILE_VERSION,),
+            members={s.name for s in cls._learned_arrays()},
+        )
         return cls._from_arrays(arrays, meta, path)
 
     @classmethod
@@ -217,6 +225,7 @@ class ModelFileMixin:
             model.mixture_ = Mixture(**mixture)
             for key, (attr, _, decode) in LEARNED_META.items():
                 setattr(model, attr, decode(meta[key]))
+            check_loaded_model(model, path)
             model._build_kernel()
         except ModelFileError:
             raise

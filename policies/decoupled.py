@@ -145,7 +145,14 @@ class DecoupledSE3DS(BaseEstimator):
     @classmethod
     def load(cls, path):
         """Read a file written by :meth:`save` (raises ``ModelFileError`` when it is not one)."""
-        arrays, meta, _ = load_model_file(path, kind="DecoupledSE3DS", versions=(FILE_VERSION,))
+        members = {
+            f"{name}/{s.name}"
+            for name, sub in (("position", LPVDS), ("orientation", QuaternionDS))
+            for s in sub._learned_arrays()
+        }
+        arrays, meta, _ = load_model_file(
+            path, kind="DecoupledSE3DS", versions=(FILE_VERSION,), members=members
+        )
         models = {}
         for name, sub in (("position", LPVDS), ("orientation", QuaternionDS)):
             if name not in meta or not isinstance(meta[name], dict):

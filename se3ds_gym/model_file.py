@@ -122,7 +122,7 @@ def _allowed(members, name: str) -> bool:
     return name in members
 
 
-def _checked_members(path: Path, zf: zipfile.ZipFile, members) -> list[tuple[str, zipfile.ZipInfo]]:
+def _checked_members(path: Path, zf: zipfile.ZipFile) -> list[tuple[str, zipfile.ZipInfo]]:
     """Check every member's zip and ``.npy`` headers; nothing is read beyond the headers."""
     infos = zf.infolist()
     if len(infos) > MAX_MEMBERS:
@@ -136,8 +136,6 @@ def _checked_members(path: Path, zf: zipfile.ZipFile, members) -> list[tuple[str
         if key in seen:
             raise ModelFileError(f"{path}: member {name!r} appears twice")
         seen.add(key)
-        if not _allowed(members, key):
-            raise ModelFileError(f"{path}: unexpected member {key!r} for this model kind")
         if info.compress_type != zipfile.ZIP_STORED or info.flag_bits & 0x1:
             raise ModelFileError(
                 f"{path}: member {key!r} is compressed or encrypted (model files store their "
@@ -175,6 +173,30 @@ def _checked_members(path: Path, zf: zipfile.ZipFile, members) -> list[tuple[str
             )
         out.append((key, info))
     return out
+
+
+def _parse_header(path: Path, raw: np.ndarray, kind: str, versions) -> tuple[dict, int]:
+    """The header's meta and version, after checking its format, kind and version."""
+    try:
+        if raw.ndim != 1 or raw.dtype != np.uint8:
+            raise ValueError(f"expected a 1-D uint8 array, got {raw.dtype} {raw.shape}")
+        header = json.loads(raw.tobytes().decode())
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ModelFileError(f"{path}: corrupt header ({exc})") from None
+    if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
+        raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
+    if header.get("kind") != kind:
+        raise ModelFileError(f"{path}: holds a {header.get('kind')!r} model, expected {kind!r}")
+    version = header.get("version")
+    if isinstance(version, bool) or version not in versions:
+        raise ModelFileError(
+            f"{path}: {kind} file version {version!r} is not supported "
+            f"(supported: {list(versions)})"
+        )
+    meta = header.get("meta")
+    if not isinstance(meta, dict):
+        raise ModelFileError(f"{path}: header meta must be a JSON object")
+    return meta, int(version)
 
 
 def load_model_file(
@@ -215,9 +237,19 @@ def load_model_file(
     path = model_file_path(path)
     try:
         with zipfile.ZipFile(path) as zf:
-            checked = _checked_members(path, zf, members)
+            checked = dict(_checked_members(path, zf))
+            if _HEADER not in checked:
+                raise ModelFileError(f"{path}: no __header__ (not a {MODEL_FORMAT} file)")
+            with zf.open(checked.pop(_HEADER)) as fp:
+                raw = np.lib.format.read_array(fp, allow_pickle=False)
+            meta, version = _parse_header(path, raw, kind, versions)
+            unexpected = [key for key in checked if not _allowed(members, key)]
+            if unexpected:
+                raise ModelFileError(
+                    f"{path}: unexpected member {unexpected[0]!r} for a {kind} model file"
+                )
             data = {}
-            for key, info in checked:
+            for key, info in checked.items():
                 with zf.open(info) as fp:
                     data[key] = np.lib.format.read_array(fp, allow_pickle=False)
     except ModelFileError:
@@ -231,28 +263,6 @@ def load_model_file(
         NotImplementedError,
     ) as exc:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from None
-    if _HEADER not in data:
-        raise ModelFileError(f"{path}: no __header__ (not a {MODEL_FORMAT} file)")
-    raw = data.pop(_HEADER)
-    try:
-        if raw.ndim != 1 or raw.dtype != np.uint8:
-            raise ValueError(f"expected a 1-D uint8 array, got {raw.dtype} {raw.shape}")
-        header = json.loads(raw.tobytes().decode())
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise ModelFileError(f"{path}: corrupt header ({exc})") from None
-    if not isinstance(header, dict) or header.get("format") != MODEL_FORMAT:
-        raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
-    if header.get("kind") != kind:
-        raise ModelFileError(f"{path}: holds a {header.get('kind')!r} model, expected {kind!r}")
-    version = header.get("version")
-    if isinstance(version, bool) or version not in versions:
-        raise ModelFileError(
-            f"{path}: {kind} file version {version!r} is not supported "
-            f"(supported: {list(versions)})"
-        )
-    meta = header.get("meta")
-    if not isinstance(meta, dict):
-        raise ModelFileError(f"{path}: header meta must be a JSON object")
     return data, meta, int(version)
 
 

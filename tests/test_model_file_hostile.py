@@ -98,7 +98,7 @@ def test_only_the_members_of_the_kind_are_accepted(tmp_path):
     path = _valid(tmp_path)
     got, _, _ = _load(path, members={"A", "k"})
     assert set(got) == {"A", "k"}
-    with pytest.raises(ModelFileError, match=r"m\.npz: unexpected member 'k' for this model kind"):
+    with pytest.raises(ModelFileError, match=r"m\.npz: unexpected member 'k' for a Toy model file"):
         _load(path, members={"A"})
     import re
 

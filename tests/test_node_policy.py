@@ -478,9 +478,20 @@ def test_overflowing_selection_loss_is_inf_and_never_kept():
     assert _finite_or_inf(torch.tensor(2.5)) == 2.5
 
 
-def test_demo_without_motion_is_handled(demos):
+def test_demo_without_motion_is_refused(demos):
     d = demos[0]
     still = Demonstration(t=d.t, pos=np.tile(d.pos[0], (d.n_samples, 1)),
+                          quat=np.tile(d.quat[0], (d.n_samples, 1)), pos_unit="cm",
+                          frame=d.frame)  # fmt: skip
+    with pytest.raises(ValueError, match=r"demos\[0\].*does not move in the learned position"):
+        NODEPolicy(**{**FAST, "n_iter": 3}).fit([still])
+
+
+def test_demo_with_little_motion_is_handled(demos):
+    d = demos[0]
+    # 0.05 cm along x and no rotation: every scale is at its floor
+    creep = np.linspace(0.0, 0.05, d.n_samples)[:, None] * np.array([[1.0, 0.0, 0.0]])
+    still = Demonstration(t=d.t, pos=d.pos[0] + creep,
                           quat=np.tile(d.quat[0], (d.n_samples, 1)), pos_unit="cm",
                           frame=d.frame)  # fmt: skip
     p = NODEPolicy(**{**FAST, "n_iter": 3}).fit([still])
