@@ -52,8 +52,18 @@ def check_array(x, name: str, shape: tuple[int | None, ...], *, allow_batch: boo
     Raises
     ------
     ValueError
-        Wrong shape, non-numeric, NaN or inf.
+        Wrong shape, non-numeric (strings, booleans, complex numbers), NaN or inf.
     """
+    kind = getattr(getattr(x, "dtype", None), "kind", None)
+    if kind is None and isinstance(x, list | tuple | complex | bool | str | bytes | np.generic):
+        try:
+            kind = np.asarray(x).dtype.kind
+        except (TypeError, ValueError):
+            kind = None  # ragged: refused below
+    what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "strings"}.get(kind)
+    if what is not None:
+        # numpy would read True as 1.0, drop imaginary parts and parse "1.5"
+        raise ValueError(f"{name}: expected a numeric array of real numbers, got {what}")
     try:
         arr = np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError) as exc:

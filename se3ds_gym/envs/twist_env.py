@@ -239,6 +239,11 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         self._rs_action = np.zeros(7)
         self._last_quat = np.array([1.0, 0.0, 0.0, 0.0])
         self._episode = 0
+        # Lifecycle: ``step`` needs an episode started by a reset that succeeded, and nothing
+        # runs after ``close``.
+        self._closed = False
+        self._live = False
+        self._reset_failure: str | None = None
         self._evaluation_key = None
         self._evaluation_cache = None
 
@@ -307,7 +312,24 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return self._rs
 
     # ================================================================ gymnasium API
+    def _check_open(self, call: str) -> None:
+        if self._closed:
+            raise gym.error.ClosedEnvironmentError(
+                f"{call}() after close(): this {type(self).__name__} is closed; make a new env"
+            )
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open("reset")
+        self._live = False
+        try:
+            out = self._reset(seed=seed, options=options)
+        except Exception as exc:
+            self._reset_failure = f"{type(exc).__name__}: {exc}"
+            raise
+        self._live, self._reset_failure = True, None
+        return out
+
+    def _reset(self, *, seed: int | None, options: dict | None):
         super().reset(seed=seed)
         pos0, quat0 = pose_from_reset_options(
             options, lambda: self._sample_initial_eef_pose(self.np_random)
@@ -336,6 +358,14 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return obs, info
 
     def step(self, action):
+        self._check_open("step")
+        if not self._live:
+            why = (
+                f"the last reset() failed ({self._reset_failure}); call reset() again"
+                if self._reset_failure is not None
+                else "call reset() first"
+            )
+            raise gym.error.ResetNeeded(f"step() without a started episode: {why}")
         a = check_array(action, "action (twist [v (m/s), omega (rad/s)])", (6,))
         clipped = np.clip(a, self.action_space.low, self.action_space.high)
         was_clipped = bool(np.any(clipped != a))
@@ -360,6 +390,10 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return self._renderer.render(self.data)
 
     def close(self):
+        """Release the renderer; ``step`` and ``reset`` raise afterwards (closing twice is
+        allowed)."""
+        self._closed = True
+        self._live = False
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None

@@ -1,0 +1,73 @@
+"""The env lifecycle: nothing runs after close, step needs an episode started by a reset that
+succeeded, and actions are real numbers."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from se3ds_gym.envs import UnreachablePoseError
+
+pytestmark = pytest.mark.sim
+
+BOX = "se3ds_gym/BoxOpening-v0"
+
+
+def test_step_and_reset_after_close_raise():
+    env = gym.make(BOX)
+    env.reset(seed=0)
+    env.step(np.zeros(6))
+    env.close()
+    env.close()  # closing twice is allowed
+    with pytest.raises(gym.error.ClosedEnvironmentError, match=r"step\(\) after close\(\)"):
+        env.unwrapped.step(np.zeros(6))
+    with pytest.raises(gym.error.ClosedEnvironmentError, match=r"reset\(\) after close\(\)"):
+        env.unwrapped.reset(seed=0)
+    with pytest.raises(gym.error.ClosedEnvironmentError):
+        env.step(np.zeros(6))  # through the registered wrappers too
+
+
+def test_step_after_a_failed_reset_raises(box_env):
+    env = box_env.unwrapped
+    env.reset(seed=0)
+    env.step(np.zeros(6))  # an episode is running
+    with pytest.raises(UnreachablePoseError):
+        env.reset(seed=0, options={"eef_pos": [1.5, 0.0, 1.0]})
+    with pytest.raises(
+        gym.error.ResetNeeded,
+        match=r"the last reset\(\) failed \(UnreachablePoseError: .*\); call reset\(\) again",
+    ):
+        env.step(np.zeros(6))
+    env.reset(seed=0)  # a good reset starts a new episode
+    env.step(np.zeros(6))
+
+
+def test_step_before_any_reset_raises():
+    from se3ds_gym.envs.box_opening import BoxOpeningEnv
+
+    env = BoxOpeningEnv()
+    try:
+        with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) first"):
+            env.step(np.zeros(6))
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [
+        (np.zeros(6, dtype=complex), "complex numbers"),
+        ([0.0, 0.0, 0.0, 0.0, 0.0, 1j], "complex numbers"),
+        (np.zeros(6, dtype=bool), "booleans"),
+        ([True, False, True, False, True, False], "booleans"),
+        (["0"] * 6, "strings"),
+        ("000000", "strings"),
+    ],
+    ids=["complex-array", "complex-list", "bool-array", "bool-list", "numeric-strings", "str"],
+)
+def test_non_real_actions_are_refused(box_env, action, message):
+    env = box_env.unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action .*: .*" + message):
+        env.step(action)
