@@ -12,6 +12,7 @@ module              what
 ``_weld``           the held body's grasp weld in the task's MJCF fragment
 ``_ik``             IK to a requested pose; the nominal posture by continuation
 ``_initial_pose``   default initial-pose distribution, reset options, their checks
+``_lifecycle``      no step without a good reset, nothing after close
 ``_rendering``      offscreen images and the choice of the OpenGL backend
 ``_sim_access``     poses of the grip site and bodies, the held body, the hand wrench
 ``reference``       the twist-integrated reference and the OSC goal that tracks it
@@ -38,6 +39,7 @@ from se3ds_gym.envs._initial_pose import (
     sample_pose_around,
     subtree_bodies,
 )
+from se3ds_gym.envs._lifecycle import Lifecycle
 from se3ds_gym.envs._mj_pose import quat_wxyz_from_mat, rotvec_from_quat_wxyz
 from se3ds_gym.envs._rendering import OffscreenRenderer
 from se3ds_gym.envs._scene import SceneEnv
@@ -239,11 +241,7 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         self._rs_action = np.zeros(7)
         self._last_quat = np.array([1.0, 0.0, 0.0, 0.0])
         self._episode = 0
-        # Lifecycle: ``step`` needs an episode started by a reset that succeeded, and nothing
-        # runs after ``close``.
-        self._closed = False
-        self._live = False
-        self._reset_failure: str | None = None
+        self._lifecycle = Lifecycle(type(self).__name__)
         self._evaluation_key = None
         self._evaluation_cache = None
 
@@ -312,21 +310,14 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return self._rs
 
     # ================================================================ gymnasium API
-    def _check_open(self, call: str) -> None:
-        if self._closed:
-            raise gym.error.ClosedEnvironmentError(
-                f"{call}() after close(): this {type(self).__name__} is closed; make a new env"
-            )
-
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self._check_open("reset")
-        self._live = False
+        self._lifecycle.start_reset()
         try:
             out = self._reset(seed=seed, options=options)
         except Exception as exc:
-            self._reset_failure = f"{type(exc).__name__}: {exc}"
+            self._lifecycle.end_reset(exc)
             raise
-        self._live, self._reset_failure = True, None
+        self._lifecycle.end_reset()
         return out
 
     def _reset(self, *, seed: int | None, options: dict | None):
@@ -358,14 +349,7 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return obs, info
 
     def step(self, action):
-        self._check_open("step")
-        if not self._live:
-            why = (
-                f"the last reset() failed ({self._reset_failure}); call reset() again"
-                if self._reset_failure is not None
-                else "call reset() first"
-            )
-            raise gym.error.ResetNeeded(f"step() without a started episode: {why}")
+        self._lifecycle.check_step()
         a = check_array(action, "action (twist [v (m/s), omega (rad/s)])", (6,))
         clipped = np.clip(a, self.action_space.low, self.action_space.high)
         was_clipped = bool(np.any(clipped != a))
@@ -392,8 +376,7 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
     def close(self):
         """Release the renderer; ``step`` and ``reset`` raise afterwards (closing twice is
         allowed)."""
-        self._closed = True
-        self._live = False
+        self._lifecycle.close()
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
