@@ -191,13 +191,18 @@ def test_mutated_demo_files(demo_file, edits, damage):
 @pytest.fixture(scope="module")
 def model_files(tmp_path_factory):
     from baselines import NODEPolicy
-    from policies import SE3LPVDS
+    from policies import SE3LPVDS, DecoupledSE3DS
 
     d = tmp_path_factory.mktemp("fuzz_models")
     demos = synthetic_demos(2, 30)
     lpv = SE3LPVDS(n_components=2).fit(demos)
+    dec = DecoupledSE3DS().fit(demos)
     node = NODEPolicy((8,), n_iter=3, eval_every=1, progress=False).fit(demos)
-    return {SE3LPVDS: lpv.save(d / "lpv"), NODEPolicy: node.save(d / "node")}
+    return {
+        SE3LPVDS: lpv.save(d / "lpv"),
+        DecoupledSE3DS: dec.save(d / "dec"),
+        NODEPolicy: node.save(d / "node"),
+    }
 
 
 def _members(path) -> dict[str, np.ndarray]:
@@ -300,7 +305,7 @@ def _check_loaded(model):
     assert np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))
 
 
-@pytest.mark.parametrize("cls_name", ["SE3LPVDS", "NODEPolicy"])
+@pytest.mark.parametrize("cls_name", ["SE3LPVDS", "DecoupledSE3DS", "NODEPolicy"])
 def test_mutated_model_files(model_files, cls_name):
     cls = next(c for c in model_files if c.__name__ == cls_name)
     valid = model_files[cls]
