@@ -43,6 +43,19 @@ def test_step_after_a_failed_reset_raises(box_env):
     env.step(np.zeros(6))
 
 
+def test_goal_env_step_after_a_failed_reset_raises(env_cache):
+    env = env_cache("se3ds_gym/BoxOpeningGoal-v0").unwrapped
+    env.reset(seed=0)
+    env.step(np.zeros(6))
+    with pytest.raises(ValueError, match="desired_goal"):
+        env.reset(seed=0, options={"desired_goal": np.full(env.goal_space.shape, 1e9)})
+    with pytest.raises(gym.error.ResetNeeded, match=r"the last reset\(\) failed \(ValueError"):
+        env.step(np.zeros(6))
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {"observation", "achieved_goal", "desired_goal"}
+    env.step(np.zeros(6))
+
+
 def test_step_before_any_reset_raises():
     from se3ds_gym.envs.box_opening import BoxOpeningEnv
 

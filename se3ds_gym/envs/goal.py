@@ -171,6 +171,11 @@ class GoalTaskMixin:
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """As the plain task; ``options["desired_goal"]`` (k,) sets the episode's goal
         instead of drawing it."""
+        return super().reset(seed=seed, options=options)
+
+    def _reset(self, *, seed: int | None, options: dict | None):
+        # Inside the plain env's lifecycle (a failed reset, bad options included, ends the
+        # episode): the goal options are checked and removed, the rest is the plain reset.
         options = {} if options is None else options
         if not isinstance(options, dict):
             raise ValueError(f"options: expected a dict or None, got {type(options).__name__}")
@@ -191,7 +196,7 @@ class GoalTaskMixin:
                     f"[{self.goal_space.low.tolist()}, {self.goal_space.high.tolist()}]"
                 )
             self._requested_goal = goal
-        obs, info = super().reset(seed=seed, options=plain_options)
+        obs, info = super()._reset(seed=seed, options=plain_options)
         goal_obs, _, _, _, info = self._goal_step_output(obs, info)
         return goal_obs, info
 
