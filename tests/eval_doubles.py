@@ -202,6 +202,16 @@ class KinematicPoseEnv(gym.Env):
         return self._obs(), float(ok), ok, False, {"is_success": ok}
 
 
+class RecordingDS(LinearPoseDS):
+    """Records the names of the demos of every ``fit`` (class-wide), to check training sets."""
+
+    fitted_on: ClassVar[list[tuple[str, ...]]] = []
+
+    def fit(self, demos):
+        type(self).fitted_on.append(tuple(d.name for d in demos))
+        return super().fit(demos)
+
+
 class CountingDS(LinearPoseDS):
     """Counts calls to ``fit`` (class-wide), to check that bad input fails before any fit."""
 

@@ -1,6 +1,7 @@
 """The evaluation harness: the paper's scenarios, metrics per episode, tables and figures.
 
-One harness scores every policy the same way (:func:`evaluate_offline`, :func:`evaluate_sim`);
+One harness scores every policy the same way (:func:`evaluate_offline`, :func:`evaluate_sim`,
+and :func:`evaluate_heldout` for the leave-one-demo-out scenario, which refits per demo);
 :func:`run_comparison` fits a set of policies on the same demos and evaluates them all, as
 independent units (:mod:`~se3ds_gym.evaluation.units`) that an executor runs in this process,
 in a local process pool or on a Ray cluster (:mod:`~se3ds_gym.evaluation.executors`), each
@@ -11,9 +12,10 @@ with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your ow
 
 Everything public is importable from here; the scoring, the offline and simulated
 reproductions and the pushes live in private modules (``_scoring``, ``_offline``, ``_sim``,
-``_pushes``).
+``_heldout``, ``_pushes``).
 """
 
+from se3ds_gym.evaluation._heldout import evaluate_heldout
 from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
 from se3ds_gym.evaluation._pushes import CommandedPush, SimPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances, score_episode, task_attractor
@@ -58,6 +60,8 @@ from se3ds_gym.evaluation.results import (
     task_scores,
 )
 from se3ds_gym.evaluation.scenarios import (
+    FITTED_SCENARIOS,
+    HELDOUT_SCENARIO,
     SCENARIOS,
     ScenarioConfig,
     ScenarioStart,
@@ -70,6 +74,8 @@ from se3ds_gym.evaluation.units import UnitFailure, UnitKey, UnitResult, plan_un
 
 __all__ = [
     "EPISODE_METRICS",
+    "FITTED_SCENARIOS",
+    "HELDOUT_SCENARIO",
     "MODES",
     "POLICY_REGISTRY",
     "SCENARIOS",
@@ -104,6 +110,7 @@ __all__ = [
     "check_scenarios",
     "data_references",
     "env_sources",
+    "evaluate_heldout",
     "evaluate_offline",
     "evaluate_sim",
     "fit_policy",

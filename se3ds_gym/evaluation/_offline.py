@@ -25,7 +25,7 @@ from se3ds_gym.evaluation.errors import EvaluationError
 from se3ds_gym.evaluation.results import EpisodeResult, FitResult, Trajectory
 from se3ds_gym.evaluation.scenarios import (
     ScenarioConfig,
-    check_scenarios,
+    check_fitted_scenarios,
     scenario_start,
     spatial_extent,
 )
@@ -115,7 +115,7 @@ def evaluate_offline(
     policy_name, task : str
         Labels of the results.
     scenarios : sequence of str
-        Subset of :data:`SCENARIOS`.
+        Subset of :data:`FITTED_SCENARIOS` (``heldout-demo``: :func:`evaluate_heldout`).
     seeds : sequence of int
     config : ScenarioConfig, optional
     tolerances : Tolerances, optional
@@ -127,7 +127,7 @@ def evaluate_offline(
     list of EpisodeResult
         Ordered by scenario, seed, demo.
     """
-    scenarios = check_scenarios(scenarios)
+    scenarios = check_fitted_scenarios(scenarios, "evaluate_offline")
     config = ScenarioConfig() if config is None else config
     tol = Tolerances() if tolerances is None else tolerances
     idx = list(range(len(demos))) if demo_indices is None else list(demo_indices)

@@ -30,7 +30,7 @@ from se3ds_gym.evaluation.results import EpisodeResult, Trajectory
 from se3ds_gym.evaluation.scenarios import (
     ScenarioConfig,
     ScenarioStart,
-    check_scenarios,
+    check_fitted_scenarios,
     scenario_start,
     spatial_extent,
 )
@@ -182,7 +182,7 @@ def evaluate_sim(
 
     Other parameters are those of :func:`evaluate_offline`.
     """
-    scenarios = check_scenarios(scenarios)
+    scenarios = check_fitted_scenarios(scenarios, "evaluate_sim")
     config = ScenarioConfig() if config is None else config
     tol = Tolerances() if tolerances is None else tolerances
     push = WrenchPush() if push is None else check_push(push)

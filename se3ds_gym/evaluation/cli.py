@@ -43,7 +43,13 @@ from se3ds_gym.evaluation.registry import (
     parse_param_overrides,
 )
 from se3ds_gym.evaluation.report import format_summary_table, write_report
-from se3ds_gym.evaluation.scenarios import SCENARIOS, ScenarioConfig, check_scenarios
+from se3ds_gym.evaluation.scenarios import (
+    FITTED_SCENARIOS,
+    HELDOUT_SCENARIO,
+    SCENARIOS,
+    ScenarioConfig,
+    check_scenarios,
+)
 from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison, stored_command
 
 __all__ = ["build_parser", "main"]
@@ -107,9 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--scenarios",
         type=_csv,
-        default=list(SCENARIOS),
+        default=list(FITTED_SCENARIOS),
         metavar="A,B",
-        help=f"subset of {','.join(SCENARIOS)} (default: all)",
+        help=f"subset of {','.join(SCENARIOS)} (default: {','.join(FITTED_SCENARIOS)}; "
+        f"{HELDOUT_SCENARIO} refits each policy once per demo, offline only)",
     )
     ev.add_argument(
         "--seeds", type=_ints, default=[0], metavar="0,1", help="scenario seeds (default: 0)"

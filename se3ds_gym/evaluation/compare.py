@@ -25,7 +25,7 @@ from se3ds_gym.evaluation.executors import Executor, SerialExecutor, Shared
 from se3ds_gym.evaluation.progress import UnitProgress
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import MODES, Comparison
-from se3ds_gym.evaluation.scenarios import ScenarioConfig, check_scenarios
+from se3ds_gym.evaluation.scenarios import HELDOUT_SCENARIO, ScenarioConfig, check_scenarios
 from se3ds_gym.evaluation.unit_store import UnitStore, assemble_comparison
 from se3ds_gym.evaluation.units import (
     EvalSettings,
@@ -319,6 +319,10 @@ def run_comparison(
     """
     scenarios = check_scenarios(scenarios)
     modes = check_modes(modes)
+    if HELDOUT_SCENARIO in scenarios and "offline" not in modes:
+        raise EvaluationError(
+            f"the {HELDOUT_SCENARIO!r} scenario runs offline only; add the 'offline' mode"
+        )
     if not sources:
         raise EvaluationError("no task to evaluate")
     if "sim" in modes and not any(s.env_id for s in sources):

@@ -237,7 +237,13 @@ def write_report(
         f"{sc.get('pos_offset_fraction', 0):.0%} of the demos' spatial extent and "
         f"{sc.get('angle_offset_deg', 0):g} degrees (random direction and axis, seeded) away "
         f"from the demo's first pose; `perturbed` pushes the state by an offset of the same "
-        f"size at {sc.get('perturb_at_fraction', 0):.0%} of the rollout.",
+        f"size at {sc.get('perturb_at_fraction', 0):.0%} of the rollout."
+        + (
+            " `heldout-demo` (offline only) fits the policy on all demos but one and "
+            "reproduces the left-out demo from its first pose, once per demo."
+            if "heldout-demo" in cfg.get("scenarios", [])
+            else ""
+        ),
         "",
     ]
     if cfg.get("push"):

@@ -6,6 +6,9 @@
   and a rotation of ``angle_offset_deg`` about a random axis (world frame).
 - ``perturbed``: start at the demo's first pose; at ``perturb_at_fraction`` of the rollout the
   state is displaced by an offset of the same kind.
+- ``heldout-demo`` (offline only): leave one demo out, fit the policy on the others, and
+  reproduce the left-out demo from its first pose (:func:`se3ds_gym.evaluation.evaluate_heldout`).
+  Reproducing the demos a policy was trained on rewards memorising; this one does not.
 
 Offsets are drawn from ``numpy.random.default_rng([seed, crc32(task), scenario, demo])``: they
 depend only on the seed, the task name, the scenario and the demo's index, so every policy (and
@@ -26,16 +29,23 @@ from se3ds_gym.evaluation.errors import UnknownNameError
 from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
 
 __all__ = [
+    "FITTED_SCENARIOS",
+    "HELDOUT_SCENARIO",
     "SCENARIOS",
     "ScenarioConfig",
     "ScenarioStart",
+    "check_fitted_scenarios",
     "check_scenarios",
     "scenario_start",
     "spatial_extent",
 ]
 
-#: The scenario names, in the paper's order.
-SCENARIOS = ("initial", "unmodeled", "perturbed")
+#: The scenarios that evaluate one fitted policy (the paper's three, in the paper's order).
+FITTED_SCENARIOS = ("initial", "unmodeled", "perturbed")
+#: The leave-one-demo-out scenario: one fit per demo, offline only.
+HELDOUT_SCENARIO = "heldout-demo"
+#: Every scenario name (an offset's seed depends on the scenario's index here).
+SCENARIOS = (*FITTED_SCENARIOS, HELDOUT_SCENARIO)
 
 
 def check_scenarios(names: Sequence[str]) -> tuple[str, ...]:
@@ -48,6 +58,18 @@ def check_scenarios(names: Sequence[str]) -> tuple[str, ...]:
         raise UnknownNameError(
             f"unknown scenario(s) {', '.join(map(repr, bad))}; valid scenarios: "
             f"{', '.join(SCENARIOS)}"
+        )
+    return names
+
+
+def check_fitted_scenarios(names: Sequence[str], where: str) -> tuple[str, ...]:
+    """Validate names for an evaluation of one fitted policy (``heldout-demo`` refits, so it is
+    refused with a pointer to :func:`se3ds_gym.evaluation.evaluate_heldout`)."""
+    names = check_scenarios(names)
+    if HELDOUT_SCENARIO in names:
+        raise UnknownNameError(
+            f"{where} evaluates one fitted policy; the {HELDOUT_SCENARIO!r} scenario refits it "
+            f"per demo (use evaluate_heldout); valid scenarios here: {', '.join(FITTED_SCENARIOS)}"
         )
     return names
 
@@ -154,7 +176,8 @@ def scenario_start(
         All demos of the task (their spatial extent sizes the position offsets).
     demo : int
         Index of the demo whose first pose is the reference.
-    scenario : {"initial", "unmodeled", "perturbed"}
+    scenario : {"initial", "unmodeled", "perturbed", "heldout-demo"}
+        ``heldout-demo`` starts at the demo's first pose, like ``initial``.
     seed : int
         Non-negative seed.
     task : str
@@ -175,7 +198,7 @@ def scenario_start(
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     d = demos[demo]
     n = d.n_samples if n_samples is None else int(n_samples)
-    if scenario == "initial":
+    if scenario in ("initial", HELDOUT_SCENARIO):
         return ScenarioStart(scenario, int(seed), demo, d.pos[0].copy(), d.quat[0].copy())
     key = [int(seed), zlib.crc32(task.encode()), SCENARIOS.index(scenario), int(demo)]
     rng = np.random.default_rng(key if attempt == 0 else [*key, int(attempt)])

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.evaluation._heldout import evaluate_heldout
 from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
 from se3ds_gym.evaluation._pushes import SimPush
 from se3ds_gym.evaluation._scoring import Tolerances
@@ -40,7 +41,7 @@ from se3ds_gym.evaluation._sim import evaluate_sim
 from se3ds_gym.evaluation.errors import EvaluationError
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import EpisodeResult, FitResult
-from se3ds_gym.evaluation.scenarios import ScenarioConfig
+from se3ds_gym.evaluation.scenarios import HELDOUT_SCENARIO, ScenarioConfig
 from se3ds_gym.preprocessing import resample
 
 __all__ = [
@@ -315,18 +316,29 @@ def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[Ep
     episodes: list[EpisodeResult] = []
     if sweep:
         return fit, episodes
+    fitted = tuple(sc for sc in s.scenarios if sc != HELDOUT_SCENARIO)
     common = {
         "policy_name": spec.name,
         "task": key.task,
-        "scenarios": s.scenarios,
+        "scenarios": fitted,
         "seeds": [key.seed],
         "config": s.config,
         "tolerances": s.tolerances,
     }
-    if "offline" in s.modes:
+    if "offline" in s.modes and fitted:
         # All scenarios in one batched rollout.
         episodes += evaluate_offline(policy, demos, **common)
-    if "sim" in s.modes and unit.env_spec is not None:
+    if "offline" in s.modes and HELDOUT_SCENARIO in s.scenarios:
+        # One more fit per demo, on the others (the fold fits are not the task's fit time).
+        episodes += evaluate_heldout(
+            spec,
+            demos,
+            task=key.task,
+            seeds=[key.seed],
+            config=s.config,
+            tolerances=s.tolerances,
+        )[0]
+    if "sim" in s.modes and unit.env_spec is not None and fitted:
         import gymnasium as gym
 
         # The registered step limit may be shorter than a demo.
