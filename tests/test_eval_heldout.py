@@ -60,7 +60,7 @@ def test_heldout_differs_from_initial_when_the_demo_matters(demos):
 def test_a_subset_of_demos_and_bad_input(demos):
     eps, fits = evaluate_heldout(REC, demos, task="t", demo_indices=[2])
     assert [e.demo for e in eps] == [2] and len(fits) == 1
-    with pytest.raises(EvaluationError, match="at least 2 demos.*got 1"):
+    with pytest.raises(EvaluationError, match=r"at least 2 demos.*got 1"):
         evaluate_heldout(REC, demos[:1], task="t")
     with pytest.raises(EvaluationError, match=r"out of range.*4 demos"):
         evaluate_heldout(REC, demos, task="t", demo_indices=[4])
@@ -69,9 +69,9 @@ def test_a_subset_of_demos_and_bad_input(demos):
 def test_single_fit_evaluations_refuse_the_heldout_scenario(demos):
     assert HELDOUT_SCENARIO in SCENARIOS
     m = LinearPoseDS().fit(demos)
-    with pytest.raises(UnknownNameError, match="evaluate_offline.*refits.*evaluate_heldout"):
+    with pytest.raises(UnknownNameError, match=r"evaluate_offline.*refits.*evaluate_heldout"):
         evaluate_offline(m, demos, policy_name="p", task="t", scenarios=[HELDOUT_SCENARIO])
-    with pytest.raises(UnknownNameError, match="evaluate_sim.*evaluate_heldout"):
+    with pytest.raises(UnknownNameError, match=r"evaluate_sim.*evaluate_heldout"):
         evaluate_sim(m, None, demos, policy_name="p", task="t", scenarios=[HELDOUT_SCENARIO])
 
 
