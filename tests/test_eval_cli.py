@@ -351,3 +351,38 @@ def test_script_wrapper_runs(tmp_path):
         timeout=120,
     )
     assert r.returncode == 0 and "--robotasks9" in r.stdout
+
+
+def test_heldout_demo_runs_offline_only_and_is_reported(dataset, fake_env, tmp_path, capsys):
+    out = tmp_path / "run"
+    code, stdout, err = _run(
+        [
+            "--env",
+            f"{fake_env}={dataset}",
+            "--policies",
+            LIN,
+            "--scenarios",
+            "initial,heldout-demo",
+            "--modes",
+            "offline,sim",
+            "--sim-demos",
+            "1",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capsys,
+    )
+    assert code == 0, err
+    # initial: 3 demos offline + 1 in sim; heldout-demo: 3 folds offline, none in sim
+    with (out / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 3 + 1 + 3 and {r["mode"] for r in rows} == {"offline", "sim"}
+    doc = json.loads((out / "results.json").read_text())
+    assert any(p.name.startswith("box") for p in (out / "figures").glob("*.png"))
+    held = [r for r in rows if r["scenario"] == "heldout-demo"]
+    assert len(held) == 3 and {r["mode"] for r in held} == {"offline"}
+    assert [r["demo"] for r in held] == ["0", "1", "2"]
+    assert "heldout-demo" in stdout
+    assert "`heldout-demo` (offline only)" in (out / "report.md").read_text()
+    assert len([f for f in doc["fits"] if not f["sweep"]]) == 1

@@ -113,7 +113,13 @@ def test_bad_names_and_config():
     with pytest.raises(UnknownNameError, match="no scenario given"):
         check_scenarios([])
     assert check_scenarios(["perturbed", "initial", "perturbed"]) == ("perturbed", "initial")
-    assert SCENARIOS == ("initial", "unmodeled", "perturbed")
+    # appended last: the offsets' seeds use the index, so the paper's three keep theirs
+    assert SCENARIOS == ("initial", "unmodeled", "perturbed", "heldout-demo")
+    d = synthetic_demos()
+    s = scenario_start(d, 1, "heldout-demo", seed=0, task="t")
+    assert s.scenario == "heldout-demo" and s.perturb_step is None
+    np.testing.assert_array_equal(s.pos0, d[1].pos[0])
+    np.testing.assert_array_equal(s.quat0, d[1].quat[0])
     with pytest.raises(ValueError, match="perturb_at_fraction"):
         ScenarioConfig(perturb_at_fraction=1.0)
     with pytest.raises(ValueError, match="angle_offset_deg"):
