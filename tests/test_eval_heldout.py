@@ -86,6 +86,8 @@ def test_comparison_runs_it_offline_next_to_the_other_scenarios(demos):
     assert [r.scenario for r in rows] == ["initial", HELDOUT_SCENARIO]
     only = run_comparison(src, [REC], scenarios=[HELDOUT_SCENARIO])
     assert [e.scenario for e in only.episodes] == [HELDOUT_SCENARIO] * 4
+    with pytest.raises(EvaluationError, match="offline only; add the 'offline' mode"):
+        run_comparison(src, [REC], scenarios=[HELDOUT_SCENARIO], modes=["sim"])
 
 
 def test_lpvds_policies_fit_one_model_per_fold():
