@@ -27,7 +27,7 @@ def main() -> None:
     args = p.parse_args()
 
     from se3ds_gym.evaluation import (
-        SCENARIOS,
+        FITTED_SCENARIOS,
         check_policies,
         robotasks9_sources,
         run_comparison,
@@ -50,7 +50,7 @@ def main() -> None:
     comp = run_comparison(
         sources,
         specs,
-        scenarios=SCENARIOS,
+        scenarios=FITTED_SCENARIOS,
         seeds=[int(s) for s in args.seeds.split(",")],
         modes=["offline"],
     )
@@ -63,7 +63,7 @@ def main() -> None:
     )
     print(
         f"policy {specs[0].name}: {len(sources)} tasks "
-        f"({', '.join(s.name for s in sources)}) x {len(SCENARIOS)} scenarios, "
+        f"({', '.join(s.name for s in sources)}) x {len(FITTED_SCENARIOS)} scenarios, "
         f"{len(comp.episodes)} episodes"
     )
     print(
