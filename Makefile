@@ -31,16 +31,18 @@ install: $(VENV)/.installed
 test: install
 	$(PY) -m pytest
 
-# The main job: SE(3) LPV-DS, its decoupled variant and NODE on the shipped sim datasets, three scenarios, offline and in sim,
-# within 10 minutes on 2 cores: NODE gets 500 training iterations per task (~2 min each here).
+# The main job: SE(3) LPV-DS (the paper's model), CLFSE3DS (follows non-monotone demos) and NODE on
+# the four shipped sim datasets, three scenarios, offline and in sim; NODE gets 500 training
+# iterations per task. BENCHMARKS.md records its wall time.
+MAIN_ENVS := --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
+	--env se3ds_gym/BookShelving-v0 --env se3ds_gym/PlateMoving-v0
 eval: install
-	$(VENV)/bin/se3ds-eval --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
-		--policies se3-lpvds,decoupled-se3ds,node --param node.n_iter=500 --out $(RESULTS)/main \
-		$(PARALLEL)
+	$(VENV)/bin/se3ds-eval $(MAIN_ENVS) --policies se3-lpvds,clf-se3ds,node \
+		--param node.n_iter=500 --out $(RESULTS)/main $(PARALLEL)
 
 # The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
 eval-robotasks9: install
-	$(VENV)/bin/se3ds-eval --robotasks9 $(ROBOTASKS9) --policies se3-lpvds,decoupled-se3ds,node \
+	$(VENV)/bin/se3ds-eval --robotasks9 $(ROBOTASKS9) --policies se3-lpvds,clf-se3ds,decoupled-se3ds,node \
 		--cost-sizes 300,1000,3000,9000 --out $(RESULTS)/robotasks9 $(PARALLEL)
 
 lint: install
