@@ -45,7 +45,7 @@ from se3ds_gym.errors import NotFittedError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
-from se3ds_gym.validation import QUAT_NORM_TOL, check_demos, check_motion, check_pose_batch
+from se3ds_gym.validation import check_demos, check_motion
 
 __all__ = ["GatedLPVDS"]
 
@@ -334,14 +334,6 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         )
         return g
 
-    @staticmethod
-    def _states(pos, quat):
-        fast = _kernels.fast_states(pos, quat, QUAT_NORM_TOL)
-        if fast is not None:
-            return fast
-        p, q, single = check_pose_batch(pos, quat)
-        return np.ascontiguousarray(p), np.ascontiguousarray(q), single
-
     def _check_fitted(self) -> None:
         if not hasattr(self, "_kernel") or not hasattr(self, "n_params_"):
             raise NotFittedError(
@@ -368,7 +360,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             orientation).
         """
         self._check_fitted()
-        p, q, single = self._states(pos, quat)
+        p, q, single = _kernels.checked_poses(pos, quat)
         lin, ang, _ = _kernels.evaluate(self._kernel, p, q)
         if single:
             return lin[0], ang[0]
@@ -389,6 +381,6 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             Nonnegative, each row sums to one.
         """
         self._check_fitted()
-        p, q, single = self._states(pos, quat)
+        p, q, single = _kernels.checked_poses(pos, quat)
         g = self._gamma_raw(p, q)
         return g[0] if single else g

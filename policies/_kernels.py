@@ -14,7 +14,9 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["evaluate", "fast_states"]
+from se3ds_gym.validation import QUAT_NORM_TOL, check_pose_batch
+
+__all__ = ["checked_poses", "evaluate", "fast_states"]
 
 _PARALLEL_MIN_BATCH = 2048
 
@@ -376,3 +378,16 @@ def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: boo
         lin, ang, gam, want_gamma, logs,
     )  # fmt: skip
     return lin, ang, (gam if want_gamma else None)
+
+
+def checked_poses(pos, quat):
+    """Validated pose batch ``(pos (B, 3), quat (B, 4), single)``, C-contiguous float64.
+
+    The policies' boundary check of ``predict``: :func:`fast_states` when it applies, otherwise
+    :func:`se3ds_gym.validation.check_pose_batch` (which raises the documented error).
+    """
+    fast = fast_states(pos, quat, QUAT_NORM_TOL)
+    if fast is not None:
+        return fast
+    p, q, single = check_pose_batch(pos, quat)
+    return np.ascontiguousarray(p), np.ascontiguousarray(q), single

@@ -74,7 +74,6 @@ from policies._clf_file import load_clf, save_clf
 from policies._wsaqf import fit_wsaqf
 from se3ds_gym.errors import NotFittedError, SE3DSError
 from se3ds_gym.preparation import prepare_demos
-from se3ds_gym.validation import QUAT_NORM_TOL, check_pose_batch
 
 __all__ = ["CLFSE3DS", "CertificateError"]
 
@@ -349,13 +348,6 @@ class CLFSE3DS(BaseEstimator):
                 f"This {type(self).__name__} instance is not fitted yet; call fit(demos) first"
             )
 
-    def _poses(self, pos, quat):
-        fast = _kernels.fast_states(pos, quat, QUAT_NORM_TOL)
-        if fast is not None:
-            return fast
-        p, q, single = check_pose_batch(pos, quat)
-        return np.ascontiguousarray(p), np.ascontiguousarray(q), single
-
     def predict(self, pos, quat):
         """World-frame twist commanded at one or a batch of poses.
 
@@ -374,7 +366,7 @@ class CLFSE3DS(BaseEstimator):
             rad/s, world frame.
         """
         self._check_fitted()
-        p, q, single = self._poses(pos, quat)
+        p, q, single = _kernels.checked_poses(pos, quat)
         lin, ang = _clf_kernels.evaluate(self._kernel, p, q)
         return (lin[0], ang[0]) if single else (lin, ang)
 
@@ -387,7 +379,7 @@ class CLFSE3DS(BaseEstimator):
             ``V >= 0``, zero only at ``(p*, +-q*)``; ``V(p, q) = V(p, -q)``.
         """
         self._check_fitted()
-        p, q, single = self._poses(pos, quat)
+        p, q, single = _kernels.checked_poses(pos, quat)
         v = _clf_kernels.lyapunov(self._kernel, p, q)
         return float(v[0]) if single else v
 
