@@ -14,47 +14,25 @@ kernels.
 from __future__ import annotations
 
 import argparse
-import os
 import time
-import timeit
 from pathlib import Path
 
-import numba
-import numpy as np
-
+from benchmarks import bench_policy_speed as speed
 from policies import CLFSE3DS, check_clf_certificate, check_convergence
-from se3ds_gym import load_robotasks9, quat_normalize
+from se3ds_gym import load_robotasks9
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robotasks9"
 
 
-def _load():
-    return tuple(round(x, 2) for x in os.getloadavg())
-
-
 def bench_predict(model, demos) -> None:
-    rng = np.random.default_rng(0)
-    d = demos[0]
-    p, q = d.pos[100].copy(), d.quat[100].copy()
-    model.predict(p, q)
-    n = 500
-    best = min(timeit.repeat(lambda: model.predict(p, q), number=n, repeat=7)) / n
-    print(
-        f"predict, one state:   {best * 1e6:8.1f} us   (target <= 50 us, ratio {best / 50e-6:.2f})"
+    speed.bench_predict(
+        model,
+        demos,
+        n_single=500,
+        batch=50_000,
+        batch_target=5e5,
+        detail=f"{len(model.samples_)} samples",
     )
-    pos = np.concatenate([x.pos for x in demos])
-    quat = np.concatenate([x.quat for x in demos])
-    b = 50_000
-    idx = rng.integers(0, len(pos), b)
-    pb = pos[idx] + rng.normal(scale=1.0, size=(b, 3))
-    qb = quat_normalize(quat[idx] + rng.normal(scale=0.02, size=(b, 4)))
-    model.predict(pb[:2000], qb[:2000])
-    t0, c0 = time.perf_counter(), time.process_time()
-    model.predict(pb, qb)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    print(f"predict, batch {b}: {b / wall:10.3g} states/s (target >= 5e5, ratio "
-          f"{b / wall / 5e5:.2f}); {b / cpu:.3g} states per CPU-second; "
-          f"{numba.get_num_threads()} numba threads, {len(model.samples_)} samples")  # fmt: skip
 
 
 def bench_fit(data) -> None:
@@ -68,7 +46,7 @@ def bench_fit(data) -> None:
         t_all = time.perf_counter() - t0
         print(f"  {task:22s} {t_fit:6.3f} s without the certificate, {t_all:6.3f} s with it "
               f"(target <= 1 s, ratio {t_all:.2f}); n_params {m.n_params_}")  # fmt: skip
-    print(f"  load average {_load()}")
+    print(f"  load average {speed._load()}")
 
 
 def bench_stability(data, skip_convergence: bool) -> None:
@@ -96,7 +74,7 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     model = CLFSE3DS().fit(first)
     print(f"first fit in this process (loads the compiled kernels): "
-          f"{time.perf_counter() - t0:.2f} s; load average {_load()}")  # fmt: skip
+          f"{time.perf_counter() - t0:.2f} s; load average {speed._load()}")  # fmt: skip
     bench_predict(model, first)
     bench_fit(data)
     bench_stability(data, args.skip_convergence)

@@ -35,23 +35,32 @@ def _load():
     return tuple(round(x, 2) for x in os.getloadavg())
 
 
-def bench_predict(model, demos) -> None:
+def bench_predict(
+    model,
+    demos,
+    *,
+    n_single: int = 2000,
+    batch: int = 200_000,
+    batch_target: float = 1e6,
+    detail: str | None = None,
+) -> None:
+    """Print the single-state latency (best of 7 repeats of ``n_single`` calls, target 50 us)
+    and the batch throughput (best of 3 calls on ``batch`` states near the demos)."""
     rng = np.random.default_rng(0)
     d = demos[0]
     p, q = d.pos[100].copy(), d.quat[100].copy()
     model.predict(p, q)
-    n = 2000
-    best = min(timeit.repeat(lambda: model.predict(p, q), number=n, repeat=7)) / n
+    best = min(timeit.repeat(lambda: model.predict(p, q), number=n_single, repeat=7)) / n_single
     print(
         f"predict, one state:   {best * 1e6:8.1f} us   (target <= 50 us, ratio {best / 50e-6:.2f})"
     )
     pos = np.concatenate([x.pos for x in demos])
     quat = np.concatenate([x.quat for x in demos])
-    b = 200_000
+    b = batch
     idx = rng.integers(0, len(pos), b)
     pb = pos[idx] + rng.normal(scale=1.0, size=(b, 3))
     qb = quat_normalize(quat[idx] + rng.normal(scale=0.02, size=(b, 4)))
-    model.predict(pb[:5000], qb[:5000])
+    model.predict(pb[: b // 40], qb[: b // 40])
     times, cpu = [], []
     for _ in range(3):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -59,10 +68,11 @@ def bench_predict(model, demos) -> None:
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     rate = b / min(times)
+    detail = f"K = {model.n_components_}" if detail is None else detail
     print(
-        f"predict, batch {b}: {rate:10.3g} states/s (target >= 1e6, ratio {rate / 1e6:.2f}); "
-        f"{b / min(cpu):.3g} states per CPU-second; {numba.get_num_threads()} numba threads, "
-        f"K = {model.n_components_}"
+        f"predict, batch {b}: {rate:10.3g} states/s (target >= {batch_target:g}, ratio "
+        f"{rate / batch_target:.2f}); {b / min(cpu):.3g} states per CPU-second; "
+        f"{numba.get_num_threads()} numba threads, {detail}"
     )
 
 
