@@ -3,11 +3,10 @@ are checked before reading, and every malformed layout is a DataFormatError nami
 
 from __future__ import annotations
 
-import tracemalloc
-
 import h5py
 import numpy as np
 import pytest
+from memory_probe import peak_mib
 
 from se3ds_gym import DataFormatError, Demonstration, load_demos_hdf5, save_demos_hdf5
 
@@ -111,16 +110,6 @@ def test_virtual_dataset_is_refused(tmp_path):
 
 
 # ---------------------------------------------------------------------------- size bombs
-def _peak_mib(fn) -> float:
-    tracemalloc.start()
-    try:
-        fn()
-    finally:
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    return peak / 2**20
-
-
 @pytest.mark.parametrize("n", [int(1e11), int(3e7)])
 def test_declared_huge_dataset_is_refused_before_reading(tmp_path, n):
     path = _valid(tmp_path)
@@ -135,7 +124,7 @@ def test_declared_huge_dataset_is_refused_before_reading(tmp_path, n):
         with pytest.raises(DataFormatError, match=rf"demo_0/t declares shape \({n},\)"):
             load_demos_hdf5(path)
 
-    assert _peak_mib(load) < 16
+    assert peak_mib(load) < 16
 
 
 def test_declared_size_must_be_stored(tmp_path):

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import io
 import json
-import tracemalloc
 import zipfile
 
 import numpy as np
 import pytest
+from memory_probe import peak_mib
 
 from se3ds_gym import ModelFileError
 from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
@@ -46,16 +46,6 @@ def _load(path, **kw):
     return load_model_file(path, kind="Toy", versions=(1,), **kw)
 
 
-def _peak_mib(fn) -> float:
-    tracemalloc.start()
-    try:
-        fn()
-    finally:
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    return peak / 2**20
-
-
 def test_compressed_zero_member_is_refused_before_inflating(tmp_path):
     path = tmp_path / "bomb.npz"
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
@@ -72,7 +62,7 @@ def test_compressed_zero_member_is_refused_before_inflating(tmp_path):
         with pytest.raises(ModelFileError, match=r"bomb\.npz: member 'A' is compressed"):
             _load(path)
 
-    assert _peak_mib(load) < 8
+    assert peak_mib(load) < 8
 
 
 @pytest.mark.parametrize("shape", [(10**11,), (3 * 10**7,), (4, 10**9)])
@@ -84,7 +74,7 @@ def test_declared_huge_member_is_refused_before_reading(tmp_path, shape):
         with pytest.raises(ModelFileError, match=r"huge\.npz: member 'A' declares shape"):
             _load(path)
 
-    assert _peak_mib(load) < 8
+    assert peak_mib(load) < 8
 
 
 def test_member_shorter_than_declared_is_refused(tmp_path):

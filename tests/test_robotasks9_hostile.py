@@ -4,10 +4,10 @@ read, and every bad file is a DataFormatError naming it."""
 from __future__ import annotations
 
 import io
-import tracemalloc
 
 import numpy as np
 import pytest
+from memory_probe import peak_mib
 
 from se3ds_gym import DataFormatError, load_robotasks9
 
@@ -26,16 +26,6 @@ def _header_only(path, shape, descr="<f8", data=b""):
     )
     path.write_bytes(buf.getvalue() + data)
     return path
-
-
-def _peak_mib(fn) -> float:
-    tracemalloc.start()
-    try:
-        fn()
-    finally:
-        _, peak = tracemalloc.get_traced_memory()
-        tracemalloc.stop()
-    return peak / 2**20
 
 
 def test_valid_file_loads(tmp_path):
@@ -72,7 +62,7 @@ def test_declared_huge_shape_is_refused_before_reading(tmp_path, shape):
         with pytest.raises(DataFormatError, match=r"bomb\.npy: declares shape"):
             load_robotasks9(path)
 
-    assert _peak_mib(load) < 16
+    assert peak_mib(load) < 16
 
 
 def test_truncated_data_is_refused(tmp_path):
