@@ -1,0 +1,86 @@
+"""What SE3LPVDS's guaranteed rate promises for the random-start convergence bound, and what a
+rate that delivers it costs in accuracy.
+
+The certificate gives ``V_b(t) <= V_b(0) exp(-2 r t)`` per block (``V_p = e^T P_p e``,
+``V_q = x^T P_q x``, ``r = stability_margin / T``). A start in the demos' bounding box scaled by
+2 (the farthest is a corner, ``R0`` from ``p*``) is within the position tolerance
+(``0.005`` times the largest box side) once ``V_p <= lambda_min(P_p) tol^2``, and a start
+anywhere on S^3 (``|x| <= pi / 2``) within 0.01 rad once ``V_q <= lambda_min(P_q) 0.01^2``, so
+the guarantee alone bounds the time to converge by ``ln(cond(P_b) (R0 / tol)^2) / (2 r)``. The
+script prints that bound for each task and the rate ``r T`` at which it equals the 10 T budget
+of ``check_convergence``; then, for each margin given, the mean over tasks of the offline
+``initial`` and ``heldout-demo`` scores (DTW in cm over the 1000 samples / quaternion error in
+rad) and the slowest of 1000 random starts.
+
+    python -m benchmarks.bench_policy_margin [--data DIR] [--margins 0.1,0.6]   (from the root)
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+from pathlib import Path
+
+import numpy as np
+
+from policies import SE3LPVDS, check_convergence
+from se3ds_gym import load_robotasks9
+from se3ds_gym.evaluation import evaluate_offline
+from se3ds_gym.evaluation._heldout import evaluate_heldout
+from se3ds_gym.evaluation.registry import resolve_policy
+
+DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robotasks9"
+HORIZON = 10.0  # check_convergence's budget, in mean demo durations
+POS_TOL_FRACTION, QUAT_TOL = 0.005, 0.01
+
+
+def guarantee(model) -> tuple[float, float]:
+    """(time bound in T at the model's margin, rate r T that makes it HORIZON), worst block."""
+    lo, hi = model.pos_bounds_
+    centre, side = 0.5 * (lo + hi), hi - lo
+    corners = np.array([centre + np.array(s) * side for s in itertools.product((-1, 1), repeat=3)])
+    r0 = float(np.linalg.norm(corners - model.attractor_pos_, axis=1).max())
+    tol = POS_TOL_FRACTION * float(side.max())
+    logs = [
+        np.log(np.linalg.cond(model.P_pos_) * (r0 / tol) ** 2),
+        np.log(np.linalg.cond(model.P_quat_) * (0.5 * np.pi / QUAT_TOL) ** 2),
+    ]
+    worst = max(logs)
+    return worst / (2.0 * model.stability_margin), worst / (2.0 * HORIZON)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
+    ap.add_argument("--margins", default="0.1,0.6")
+    args = ap.parse_args(argv)
+    data = load_robotasks9(args.data)
+    margins = [float(m) for m in args.margins.split(",")]
+    for task, demos in data.items():
+        bound, needed = guarantee(SE3LPVDS().fit(demos))
+        print(f"{task:22s} default margin: guaranteed <= {bound:.0f} T; r T >= {needed:.2f} "
+              f"guarantees {HORIZON:g} T")  # fmt: skip
+    for margin in margins:
+        spec = resolve_policy("se3-lpvds").with_params(stability_margin=margin)
+        scores = {"initial": [], "heldout-demo": []}
+        slowest = []
+        for task, demos in data.items():
+            model = spec.make().fit(demos)
+            eps = evaluate_offline(
+                model, demos, policy_name="se3-lpvds", task=task, scenarios=["initial"]
+            )
+            held, _ = evaluate_heldout(spec, demos, task=task)
+            for name, e in (("initial", eps), ("heldout-demo", held)):
+                scores[name].append(
+                    (np.mean([x.dtw for x in e]), np.median([x.quat_error for x in e]))
+                )
+            slowest.append(check_convergence(model, n_starts=1000).max_time / model.time_scale_)
+        line = ", ".join(
+            f"{name} {np.mean([s[0] for s in v]):.0f} / {np.mean([s[1] for s in v]):.4f}"
+            for name, v in scores.items()
+        )
+        print(f"stability_margin {margin:g}: {line}; slowest random start {max(slowest):.2f} T")
+
+
+if __name__ == "__main__":
+    main()
