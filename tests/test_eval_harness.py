@@ -29,6 +29,7 @@ from se3ds_gym.evaluation import (
     WrenchPush,
     evaluate_offline,
     evaluate_sim,
+    format_summary_table,
     run_sim_episode,
     scenario_start,
     score_episode,
@@ -164,7 +165,9 @@ def test_time_to_converge_and_final_errors(demos, linear):
     assert all(math.isnan(e.time_to_converge) for e in short)
 
 
-def _ep(task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, success=None):
+def _ep(
+    task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, success=None, n_ref=10
+):
     t = np.zeros(1)
     return EpisodeResult(
         policy=policy,
@@ -175,6 +178,7 @@ def _ep(task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, succ
         demo=demo,
         pos_unit="cm",
         dtw=dtw,
+        n_ref_samples=n_ref,
         quat_error=q,
         quat_error_dtw=q,
         final_pos_error=1.0,
@@ -467,3 +471,19 @@ def test_a_warmup_fit_runs_once_per_estimator_and_is_not_timed():
 
     assert POLICY_REGISTRY["se3-lpvds"].warmup_fit and not POLICY_REGISTRY["node"].warmup_fit
     assert POLICY_REGISTRY["se3-lpvds"].with_params(ridge=0.0).warmup_fit
+
+
+def test_dtw_per_sample_divides_each_episode_by_its_reference_length():
+    # Two demos of different lengths: the per-sample score is the mean of the ratios, not the
+    # ratio of the means; the summary averages the tasks' per-sample scores.
+    eps = [_ep("a", "initial", 100.0, 0.1, demo=0, n_ref=100)]
+    eps.append(_ep("a", "initial", 100.0, 0.1, demo=1, n_ref=50))
+    eps.append(_ep("b", "initial", 30.0, 0.1, demo=0, n_ref=10))
+    sa, sb = task_scores(eps)
+    assert sa.dtw_per_sample == pytest.approx((1.0 + 2.0) / 2)
+    assert sa.n_ref_samples == pytest.approx(75.0) and sb.dtw_per_sample == pytest.approx(3.0)
+    (row,) = summarize(eps, [])
+    assert row.dtw_per_sample_mean == pytest.approx((1.5 + 3.0) / 2)
+    assert row.n_ref_samples == pytest.approx((75.0 + 10.0) / 2)
+    table = format_summary_table([row])
+    assert "DTW per sample (cm)" in table and "| 2.25 | 42 |" in table

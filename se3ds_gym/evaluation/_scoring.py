@@ -156,6 +156,7 @@ def episode_result(policy_name, task, mode, start: ScenarioStart, demo, traj, sc
         seed=start.seed,
         demo=start.demo,
         pos_unit=demo.pos_unit,
+        n_ref_samples=int(demo.n_samples),
         perturb_step=start.perturb_step,
         trajectory=traj,
         **scores,

@@ -56,6 +56,8 @@ def format_summary_table(rows: Sequence[SummaryRow]) -> str:
             f"DTW mean ({unit})",
             "DTW median",
             "DTW Q1 / Q3",
+            f"DTW per sample ({unit})",
+            "samples",
             "quat err mean (rad)",
             "quat err median",
             "quat err Q1 / Q3",
@@ -75,6 +77,8 @@ def format_summary_table(rows: Sequence[SummaryRow]) -> str:
                 _f(r.dtw_mean),
                 _f(r.dtw_median),
                 f"{_f(r.dtw_q1)} / {_f(r.dtw_q3)}",
+                _f(r.dtw_per_sample_mean, ".3g"),
+                _f(r.n_ref_samples, ".0f"),
                 _f(r.quat_error_mean, ".3f"),
                 _f(r.quat_error_median, ".3f"),
                 f"{_f(r.quat_error_q1, '.3f')} / {_f(r.quat_error_q3, '.3f')}",
@@ -98,6 +102,8 @@ def _task_table(scores: Sequence[TaskScore], units: dict) -> str:
         "scenario",
         "policy",
         "DTW",
+        "samples",
+        "DTW / sample",
         "quat err",
         "quat err DTW path",
         "final pos err",
@@ -116,6 +122,8 @@ def _task_table(scores: Sequence[TaskScore], units: dict) -> str:
             s.scenario,
             s.policy,
             f"{_f(s.dtw)} {units[s.task]}",
+            _f(s.n_ref_samples, ".0f"),
+            f"{_f(s.dtw_per_sample, '.3g')} {units[s.task]}",
             _f(s.quat_error, ".3f"),
             _f(s.quat_error_dtw, ".3f"),
             f"{_f(s.final_pos_error, '.3g')} {units[s.task]}",
@@ -284,7 +292,10 @@ def write_report(
         "Per mode, scenario and policy: statistics across tasks of the task scores (a task's "
         "DTW score is the mean over its episodes, its quaternion-error score the median, as the "
         "RoboTasks9 authors define them). DTW is on positions, in the data's unit, not divided "
-        "by length; the quaternion error is `arccos(|q_ref . q|)` (half the rotation angle) "
+        "by length: a sum over the alignment of the reference demo's samples ('samples': their "
+        "number, mean over tasks) with the reproduction's, so it grows with the sampling; 'DTW "
+        "per sample' divides each episode's DTW by its reference's samples, which compares "
+        "across differently sampled protocols; the quaternion error is `arccos(|q_ref . q|)` (half the rotation angle) "
         "averaged over time-aligned samples; 'on DTW path' averages it along the positions' "
         "DTW alignment instead. Converged: the episode ends within "
         f"{cfg.get('tolerances', {}).get('pos_fraction', 0):.0%} of the extent and "

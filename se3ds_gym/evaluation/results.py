@@ -79,7 +79,11 @@ class EpisodeResult:
     pos_unit : str
         Unit of the positions and of ``dtw`` and ``final_pos_error``.
     dtw : float
-        :func:`se3ds_gym.dtw_distance` to the demo's positions (``inf`` if diverged).
+        :func:`se3ds_gym.dtw_distance` to the demo's positions (``inf`` if diverged): a sum over
+        the alignment of the demo's ``n_ref_samples`` samples with the reproduction's.
+    n_ref_samples : int
+        Number of samples of the reference demo (``dtw / n_ref_samples`` is the DTW per
+        sample, comparable between differently sampled protocols).
     quat_error : float
         Time-aligned :func:`se3ds_gym.quat_error` (rad, NaN if diverged).
     quat_error_dtw : float
@@ -114,6 +118,7 @@ class EpisodeResult:
     demo: int
     pos_unit: str
     dtw: float
+    n_ref_samples: int
     quat_error: float
     quat_error_dtw: float
     final_pos_error: float
@@ -170,7 +175,9 @@ class FitResult:
 class TaskScore:
     """Scores of one policy on one task in one mode and scenario (over demos and seeds).
 
-    ``dtw`` and ``final_pos_error`` are means (the authors' DTW score); the angle errors and
+    ``dtw`` and ``final_pos_error`` are means (the authors' DTW score), ``dtw_per_sample`` the
+    mean of each episode's ``dtw / n_ref_samples`` and ``n_ref_samples`` the mean number of
+    samples of the reference demos; the angle errors and
     ``time_to_converge`` are medians (the authors' quaternion-error score);
     ``time_to_converge`` is the median over the converged episodes only, and
     ``converged_fraction`` says how many did. ``success_rate`` is None offline.
@@ -183,6 +190,8 @@ class TaskScore:
     n_episodes: int
     n_diverged: int
     dtw: float
+    dtw_per_sample: float
+    n_ref_samples: float
     quat_error: float
     quat_error_dtw: float
     final_pos_error: float
@@ -222,6 +231,8 @@ def task_scores(episodes: Iterable[EpisodeResult]) -> list[TaskScore]:
                 n_episodes=len(eps),
                 n_diverged=sum(e.diverged for e in eps),
                 dtw=float(np.mean([e.dtw for e in eps])),
+                dtw_per_sample=float(np.mean([e.dtw / e.n_ref_samples for e in eps])),
+                n_ref_samples=float(np.mean([e.n_ref_samples for e in eps])),
                 quat_error=_median([e.quat_error for e in eps]),
                 quat_error_dtw=_median([e.quat_error_dtw for e in eps]),
                 final_pos_error=float(np.mean([e.final_pos_error for e in eps])),
@@ -239,7 +250,9 @@ class SummaryRow:
     """One row of the paper's table: statistics across tasks of the task scores.
 
     ``*_mean``, ``*_median``, ``*_q1``, ``*_q3``: mean, median, lower and upper quartile over
-    tasks of the task's DTW (``pos_unit``) and quaternion-error (rad) scores. ``fit_time_s``
+    tasks of the task's DTW (``pos_unit``) and quaternion-error (rad) scores;
+    ``dtw_per_sample_mean`` the mean over tasks of their ``dtw_per_sample`` and
+    ``n_ref_samples`` the mean over tasks of their reference demos' samples. ``fit_time_s``
     and ``n_params`` are means over the tasks' fits; ``success_rate`` is the mean over tasks
     (sim only).
     """
@@ -255,6 +268,8 @@ class SummaryRow:
     dtw_median: float
     dtw_q1: float
     dtw_q3: float
+    dtw_per_sample_mean: float
+    n_ref_samples: float
     quat_error_mean: float
     quat_error_median: float
     quat_error_q1: float
@@ -323,6 +338,8 @@ def summarize(episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]) -> l
                 dtw_median=d[1],
                 dtw_q1=d[2],
                 dtw_q3=d[3],
+                dtw_per_sample_mean=_stats([s.dtw_per_sample for s in ss])[0],
+                n_ref_samples=float(np.mean([s.n_ref_samples for s in ss])),
                 quat_error_mean=q[0],
                 quat_error_median=q[1],
                 quat_error_q1=q[2],

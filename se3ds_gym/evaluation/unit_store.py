@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 #: ``format`` and ``version`` of ``manifest.json``.
-STORE_FORMAT = ("se3ds-eval-units", 1)
+STORE_FORMAT = ("se3ds-eval-units", 2)
 
 _EPISODE_FIELDS = (
     "policy",
@@ -58,6 +58,7 @@ _EPISODE_FIELDS = (
     "seed",
     "demo",
     "pos_unit",
+    "n_ref_samples",
     "diverged",
     "success",
     "perturb_step",
@@ -300,6 +301,7 @@ class UnitStore:
                     "seed": int(e.seed),
                     "demo": int(e.demo),
                     "pos_unit": e.pos_unit,
+                    "n_ref_samples": int(e.n_ref_samples),
                     "diverged": bool(e.diverged),
                     "success": _opt_bool(e.success),
                     "perturb_step": _opt_int(e.perturb_step),
