@@ -165,9 +165,7 @@ def test_time_to_converge_and_final_errors(demos, linear):
     assert all(math.isnan(e.time_to_converge) for e in short)
 
 
-def _ep(
-    task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, success=None, n_ref=10
-):
+def _ep(task, scenario, dtw, q, policy="p", seed=0, demo=0, diverged=False, success=None, n_ref=10):
     t = np.zeros(1)
     return EpisodeResult(
         policy=policy,
