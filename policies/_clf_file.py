@@ -3,7 +3,7 @@
 Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``velocities``
 (M, 6), ``params`` (14,), ``pos_bounds`` (2, 3), and per block ``b`` in {pos, quat} the WSAQF
 ``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3). Header meta: the hyperparameters, the time
-scale and step, the unit and frame, ``n_params`` and the WSAQF objectives. The neighbour grid
+scale and step, the unit and frame, ``n_params`` and the WSAQF objectives. The samples' KD-tree
 is derived from the samples on load; the certificate is checked again on load.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from policies import _clf_kernels
+from policies import _kdtree
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
 from se3ds_gym.quaternion import matrix_from_quat
@@ -113,8 +113,6 @@ def from_state(model, state: dict):
         np.ascontiguousarray(q_att),
         np.ascontiguousarray(s3_tangent_basis(q_att)),
         np.ascontiguousarray(matrix_from_quat(q_att)),
-        np.ascontiguousarray(state["samples_"]),
-        np.ascontiguousarray(state["velocities_"]),
         np.ascontiguousarray(state["params_"]),
         np.ascontiguousarray(lp["P0"]),
         np.ascontiguousarray(lp["P"]),
@@ -122,7 +120,7 @@ def from_state(model, state: dict):
         np.ascontiguousarray(lq["P0"]),
         np.ascontiguousarray(lq["P"]),
         np.ascontiguousarray(lq["mu"]),
-        *_clf_kernels.build_grid(state["samples_"], float(state["params_"][1])),
+        *_kdtree.build(state["samples_"], state["velocities_"]),
     )
     for k, val in state.items():
         setattr(model, k, val)

@@ -2,7 +2,15 @@
 the Lyapunov correction, the one-step check and the twist, for one state or a batch.
 
 The math is that of :mod:`policies.clf_se3ds` (see its docstring);
-``tests/test_policy_clf.py`` checks the kernel against independent numpy computations.
+``tests/test_policy_clf.py`` checks the kernel against independent numpy computations. The
+kernel regression (:func:`_regress`) finds the nearest sample and the samples that get a weight
+with a KD-tree over the samples (:mod:`policies._kdtree`), exactly as a scan over all of them
+would. A batch runs in parallel in chunks of states, each allocating its scratch once.
+
+The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
+loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
+``params`` (14,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
+the seven arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11).
 """
 
 from __future__ import annotations
@@ -12,54 +20,38 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["GRID_CELL", "build_grid", "evaluate", "lyapunov"]
+from policies import _kdtree
+
+__all__ = ["evaluate", "lyapunov"]
 
 _PARALLEL_MIN_BATCH = 1024
+#: States per task of the parallel loop (each task allocates its scratch once).
+_CHUNK = 256
 #: Kernel weights below exp(-TRUNCATE / 2) of the nearest sample's are dropped.
 _TRUNCATE = 36.0
-#: Side of the position grid's cells in bandwidths (> sqrt(TRUNCATE), see the search).
-GRID_CELL = 9.0
-#: Largest number of cells along one axis (coarser cells for very small bandwidths).
-_MAX_CELLS_PER_AXIS = 64
-
-
-def build_grid(samples: np.ndarray, bandwidth: float):
-    """Position grid over the samples (M, 6): ``(lo (3,), dims (3,) int64, start (C + 1,)
-    int64, order (M,) int64, cell (1,))``; the samples of cell ``c`` are
-    ``order[start[c]:start[c + 1]]``."""
-    pos = samples[:, :3]
-    lo = pos.min(axis=0)
-    span = float(np.max(pos.max(axis=0) - lo))
-    cell = max(GRID_CELL * bandwidth, span / _MAX_CELLS_PER_AXIS, 1e-12)
-    dims = (np.floor((pos.max(axis=0) - lo) / cell).astype(np.int64) + 1).astype(np.int64)
-    c = np.minimum(np.floor((pos - lo) / cell).astype(np.int64), dims - 1)
-    flat = (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
-    order = np.argsort(flat, kind="stable").astype(np.int64)
-    counts = np.bincount(flat, minlength=int(np.prod(dims)))
-    start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    return lo, dims, start, order, np.array([cell])
 
 
 @numba.njit(cache=True, inline="always")
 def _chart(q0, q1, q2, q3, q_att, basis, out):  # pragma: no cover - compiled
     c = q0 * q_att[0] + q1 * q_att[1] + q2 * q_att[2] + q3 * q_att[3]
-    y = np.empty(3)
-    for j in range(3):
-        y[j] = basis[0, j] * q0 + basis[1, j] * q1 + basis[2, j] * q2 + basis[3, j] * q3
+    y0 = basis[0, 0] * q0 + basis[1, 0] * q1 + basis[2, 0] * q2 + basis[3, 0] * q3
+    y1 = basis[0, 1] * q0 + basis[1, 1] * q1 + basis[2, 1] * q2 + basis[3, 1] * q3
+    y2 = basis[0, 2] * q0 + basis[1, 2] * q1 + basis[2, 2] * q2 + basis[3, 2] * q3
     flip = c < 0.0
-    if c == 0.0:  # the tie rule of policies._chart._hemisphere
-        for j in range(3):
-            if y[j] != 0.0:
-                flip = y[j] < 0.0
-                break
+    if c == 0.0:  # the tie rule of policies._chart._hemisphere: the first nonzero y decides
+        if y0 != 0.0:
+            flip = y0 < 0.0
+        elif y1 != 0.0:
+            flip = y1 < 0.0
+        elif y2 != 0.0:
+            flip = y2 < 0.0
     if flip:
-        c = -c
-        for j in range(3):
-            y[j] = -y[j]
-    ny = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+        c, y0, y1, y2 = -c, -y0, -y1, -y2
+    ny = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
     s = math.atan2(ny, c) / ny if ny > 0.0 else 0.0
-    for j in range(3):
-        out[j] = s * y[j]
+    out[0] = s * y0
+    out[1] = s * y1
+    out[2] = s * y2
 
 
 @numba.njit(cache=True, inline="always")
@@ -88,14 +80,14 @@ def _wsaqf(y, p0, p, mu, grad):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, inline="always")
 def _value(pos, q0, q1, q2, q3, k, x_buf, y_buf, g_buf):  # pragma: no cover - compiled
-    p_att, sp, sq = k[0], k[6][12], k[6][13]
+    p_att, sp, sq = k[0], k[4][12], k[4][13]
     for j in range(3):
         y_buf[j] = (pos[j] - p_att[j]) / sp
-    v = _wsaqf(y_buf, k[7], k[8], k[9], g_buf)
+    v = _wsaqf(y_buf, k[5], k[6], k[7], g_buf)
     _chart(q0, q1, q2, q3, k[1], k[2], x_buf)
     for j in range(3):
         y_buf[j] = x_buf[j] / sq
-    return v + _wsaqf(y_buf, k[10], k[11], k[12], g_buf)
+    return v + _wsaqf(y_buf, k[8], k[9], k[10], g_buf)
 
 
 @numba.njit(cache=True, inline="always")
@@ -125,10 +117,10 @@ def _feasible(u, a1, b1, a2, b2):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _project2(f, a1, b1, a2, b2, u):  # pragma: no cover - compiled
-    """Closest point to ``f`` with ``a1 . u <= b1`` and ``a2 . u <= b2`` (3-D)."""
+def _project2(f, a1, b1, a2, b2, u, cand):  # pragma: no cover - compiled
+    """Closest point to ``f`` with ``a1 . u <= b1`` and ``a2 . u <= b2`` (3-D); ``cand`` is
+    scratch (3,)."""
     best = np.inf
-    cand = np.empty(3)
     for case in range(4):
         if case == 0:
             for j in range(3):
@@ -190,83 +182,73 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
         out[j] = r_att[j, 0] * b0 + r_att[j, 1] * b1 + r_att[j, 2] * b2
 
 
-@numba.njit(cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
-def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
-    p_att, q_att, basis, r_att, z, zd, prm = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+@numba.njit(cache=True)
+def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
+    """Truncated Gaussian-kernel sums at ``zq`` (6,) over the samples ``z_i`` of ``tree``
+    (:func:`policies._kdtree.build` of the samples and their velocities ``zd_i``).
+
+    With ``d_i = |z_i - zq|^2`` and ``dmin = min_i d_i``, the samples with
+    ``d_i - dmin <= TRUNCATE h^2`` get ``w_i = exp(-(d_i - dmin) / (2 h^2))`` (the nearest one
+    1), the others none. Writes ``f = sum_i w_i zd_i`` and ``m = sum_i w_i z_i`` (6,) and
+    returns ``(sum_i w_i, dmin)``. ``work``: the search scratch of :func:`_scratch`.
+    """
+    z, zd, start, end = tree[0], tree[1], tree[5], tree[6]
+    stack, stack_d2, leaves = work
+    dmin, _ = _kdtree.nearest(tree, zq, stack, stack_d2)
+    cut = _TRUNCATE * h * h
+    inv = 0.5 / (h * h)
+    n_leaves = _kdtree.leaves_near(tree, zq, dmin, cut, stack, leaves)
+    for j in range(6):
+        f[j] = 0.0
+        m[j] = 0.0
+    wsum = 0.0
+    for t in range(n_leaves):
+        for s in range(start[leaves[t]], end[leaves[t]]):
+            d2 = _kdtree.sqdist(z, s, zq)
+            if d2 - dmin > cut:
+                continue
+            ws = math.exp(-(d2 - dmin) * inv)
+            wsum += ws
+            for j in range(6):
+                f[j] += ws * zd[s, j]
+                m[j] += ws * z[s, j]
+    return wsum, dmin
+
+
+@numba.njit(cache=True)
+def _scratch(k):  # pragma: no cover - compiled
+    """Scratch of :func:`_state`: 15 vectors and the search's stacks and leaf list."""
+    n_leaves = k[14].shape[0] // 2 + 1  # the tree's lo
+    work = (
+        np.empty(_kdtree.STACK_SIZE, np.int64),
+        np.empty(_kdtree.STACK_SIZE),
+        np.empty(n_leaves, np.int64),
+    )
+    return np.empty((15, 6)), work
+
+
+@numba.njit(cache=True)
+def _state(i, pos, quat, k, scratch, lin, ang):  # pragma: no cover - compiled
+    p_att, q_att, basis, r_att, prm, tree = k[0], k[1], k[2], k[3], k[4], k[11:]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
     n_halvings = int(prm[11])
     sp, sq = prm[12], prm[13]
-    x = np.empty(3)
+    vec, work = scratch
+    x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
+    up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
     q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
     _chart(q0, q1, q2, q3, q_att, basis, x)
-    zq = np.empty(6)
     for j in range(3):
         zq[j] = pos[i, j] - p_att[j]
         zq[3 + j] = w * x[j]
     # kernel regression with a pull toward the local data
-    n = z.shape[0]
-    dist2 = np.empty(n)
-    idx = np.empty(n, np.int64)
-    cut = _TRUNCATE * h * h
-    # candidates from the 27 grid cells around the query: a sample outside them is more than one
-    # cell away, so when the nearest candidate's d^2 <= cell^2 - cut, the nearest sample and
-    # every sample that gets a weight are among them; otherwise every sample
-    lo, dims, start, order, cell = k[13], k[14], k[15], k[16], k[17][0]
-    cnt = 0
-    dmin = np.inf
-    ix = math.floor((zq[0] - lo[0]) / cell)
-    iy = math.floor((zq[1] - lo[1]) / cell)
-    iz = math.floor((zq[2] - lo[2]) / cell)
-    if -1 <= ix <= dims[0] and -1 <= iy <= dims[1] and -1 <= iz <= dims[2]:
-        for a in range(max(ix - 1, 0), min(ix + 2, dims[0])):
-            for bb in range(max(iy - 1, 0), min(iy + 2, dims[1])):
-                for cc in range(max(iz - 1, 0), min(iz + 2, dims[2])):
-                    ci = (a * dims[1] + bb) * dims[2] + cc
-                    for t in range(start[ci], start[ci + 1]):
-                        s = order[t]
-                        d2 = 0.0
-                        for j in range(6):
-                            u = z[s, j] - zq[j]
-                            d2 += u * u
-                        idx[cnt] = s
-                        dist2[cnt] = d2
-                        cnt += 1
-                        if d2 < dmin:
-                            dmin = d2
-    if cnt == 0 or dmin > cell * cell - cut:
-        cnt = n
-        dmin = np.inf
-        for s in range(n):
-            d2 = 0.0
-            for j in range(6):
-                u = z[s, j] - zq[j]
-                d2 += u * u
-            idx[s] = s
-            dist2[s] = d2
-            if d2 < dmin:
-                dmin = d2
-    inv = 0.5 / (h * h)
-    f = np.zeros(6)
-    m = np.zeros(6)
-    wsum = 0.0
-    for t in range(cnt):
-        s = idx[t]
-        d2 = dist2[t]
-        if d2 - dmin > cut:
-            continue
-        ws = math.exp(-(d2 - dmin) * inv)
-        wsum += ws
-        for j in range(6):
-            f[j] += ws * zd[s, j]
-            m[j] += ws * z[s, j]
+    wsum, dmin = _regress(zq, tree, h, work, f, m)
     r2 = 0.0
     for j in range(6):
         r2 += zq[j] * zq[j]
     b = math.exp(-0.5 * r2 / (r0 * r0))
-    fp = np.empty(3)
-    fq = np.empty(3)
     for j in range(6):
         fj = (1.0 - b) * (f[j] / wsum + kappa * (m[j] / wsum - zq[j])) - b * kappa * zq[j]
         if j < 3:
@@ -278,32 +260,24 @@ def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
     near = math.exp(-0.5 * dmin / (far_h * far_h))
     c = near * c_near + (1.0 - near) * c_far
     # the Lyapunov correction, block by block
-    yb = np.empty(3)
-    g = np.empty(3)
     for j in range(3):
         yb[j] = zq[j] / sp
-    vp = _wsaqf(yb, k[7], k[8], k[9], g)
+    vp = _wsaqf(yb, k[5], k[6], k[7], g)
     for j in range(3):
         g[j] /= sp
-    up = np.empty(3)
     _project(fp, g, c * vp, up)
     for j in range(3):
         yb[j] = x[j] / sq
-    vq = _wsaqf(yb, k[10], k[11], k[12], g)
+    vq = _wsaqf(yb, k[8], k[9], k[10], g)
     for j in range(3):
         g[j] /= sq
-    uq = np.empty(3)
     nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
     if nx > band:
-        _project2(fq, g, -c * vq, x, -0.5 * c * nx * nx, uq)
+        _project2(fq, g, -c * vq, x, -0.5 * c * nx * nx, uq, cand)
     else:
         _project(fq, g, c * vq, uq)
     # one Euler step at dt must decrease V: halve the velocity until it does
     v0 = vp + vq
-    om = np.empty(3)
-    xs = np.empty(3)
-    ps = np.empty(3)
-    xb = np.empty(3)
     scale = 1.0
     for _ in range(n_halvings + 1):
         for j in range(3):
@@ -333,14 +307,18 @@ def _state(i, pos, quat, k, lin, ang):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _serial(pos, quat, k, lin, ang):  # pragma: no cover - compiled
+    scratch = _scratch(k)
     for i in range(pos.shape[0]):
-        _state(i, pos, quat, k, lin, ang)
+        _state(i, pos, quat, k, scratch, lin, ang)
 
 
 @numba.njit(cache=True, parallel=True)
 def _parallel(pos, quat, k, lin, ang):  # pragma: no cover - compiled
-    for i in numba.prange(pos.shape[0]):
-        _state(i, pos, quat, k, lin, ang)
+    n = pos.shape[0]
+    for c in numba.prange((n + _CHUNK - 1) // _CHUNK):
+        scratch = _scratch(k)
+        for i in range(c * _CHUNK, min((c + 1) * _CHUNK, n)):
+            _state(i, pos, quat, k, scratch, lin, ang)
 
 
 @numba.njit(cache=True)

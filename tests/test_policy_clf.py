@@ -277,19 +277,24 @@ def test_invalid_hyperparameters_are_named(demos, kwargs, message):
         CLFSE3DS(**kwargs).fit(demos)
 
 
-def test_grid_search_gives_the_full_search_result(model, demos, rng):
-    from policies import _clf_kernels
+def test_tree_search_gives_the_scan_result(model, demos, rng):
+    from policies import _clf_kernels, _kdtree
 
     pos = np.concatenate([d.pos for d in demos])
     quat = np.concatenate([d.quat for d in demos])
-    i = rng.integers(0, len(pos), 400)
-    p = pos[i] + rng.normal(scale=0.5, size=(400, 3))
-    q = quat_normalize(quat[i] + rng.normal(scale=0.01, size=(400, 4)))
-    p = np.concatenate([p, model.attractor_pos_ + rng.normal(scale=50.0, size=(100, 3))])
-    q = np.concatenate([q, quat_normalize(rng.normal(size=(100, 4)))])
-    # one cell holding every sample: the candidates are all samples
-    full = model._kernel[:13] + _clf_kernels.build_grid(model.samples_, 1e9)
-    for a, b in zip(
-        _clf_kernels.evaluate(model._kernel, p, q), _clf_kernels.evaluate(full, p, q), strict=True
-    ):
-        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+    i = rng.integers(0, len(pos), 900)
+    p = pos[i] + rng.normal(scale=0.5, size=(900, 3))
+    q = quat_normalize(quat[i] + rng.normal(scale=0.01, size=(900, 4)))
+    p = np.concatenate([p, model.attractor_pos_ + rng.normal(scale=50.0, size=(200, 3))])
+    q = np.concatenate([q, quat_normalize(rng.normal(size=(200, 4)))])
+    # one leaf holding every sample: the search scans them all
+    scan = _kdtree.build(model.samples_, model.velocities_, leaf_size=len(model.samples_))
+    assert scan[3].shape[0] == 1
+    full = (*model._kernel[:11], *scan)
+    for b in (len(p), 7):  # the parallel and the serial loop
+        for a, c in zip(
+            _clf_kernels.evaluate(model._kernel, p[:b], q[:b]),
+            _clf_kernels.evaluate(full, p[:b], q[:b]),
+            strict=True,
+        ):
+            np.testing.assert_allclose(a, c, rtol=1e-9, atol=1e-12)
