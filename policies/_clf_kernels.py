@@ -193,18 +193,17 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
     returns ``(sum_i w_i, dmin)``. ``work``: the search scratch of :func:`_scratch`.
     """
     z, zd, start, end = tree[0], tree[1], tree[5], tree[6]
-    stack, stack_d2, leaves = work
-    dmin, _ = _kdtree.nearest(tree, zq, stack, stack_d2)
+    stack, stack_d2, leaves, d2_rows = work
     cut = _TRUNCATE * h * h
     inv = 0.5 / (h * h)
-    n_leaves = _kdtree.leaves_near(tree, zq, dmin, cut, stack, leaves)
+    dmin, n_leaves = _kdtree.search(tree, zq, cut, stack, stack_d2, leaves, d2_rows)
     for j in range(6):
         f[j] = 0.0
         m[j] = 0.0
     wsum = 0.0
     for t in range(n_leaves):
         for s in range(start[leaves[t]], end[leaves[t]]):
-            d2 = _kdtree.sqdist(z, s, zq)
+            d2 = d2_rows[s]
             if d2 - dmin > cut:
                 continue
             ws = math.exp(-(d2 - dmin) * inv)
@@ -223,6 +222,7 @@ def _scratch(k):  # pragma: no cover - compiled
         np.empty(_kdtree.STACK_SIZE, np.int64),
         np.empty(_kdtree.STACK_SIZE),
         np.empty(n_leaves, np.int64),
+        np.empty(k[11].shape[0]),  # the tree's points
     )
     return np.empty((15, 6)), work
 

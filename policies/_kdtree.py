@@ -1,5 +1,5 @@
-"""A KD-tree over a fixed point set (built with numpy, queried from numba): the exact nearest
-squared distance and the leaves that can hold a point within a margin of it.
+"""A KD-tree over a fixed point set (built with numpy, searched from numba): the exact nearest
+squared distance and the leaves that can hold a point within a margin of it, in one descent.
 
 Layout: a complete binary tree of depth ``D`` stored implicitly (the children of node ``i``
 are ``2 i + 1`` and ``2 i + 2``, the leaves are the last ``2^D`` nodes). Each split halves its
@@ -7,11 +7,11 @@ node's points along the axis of largest spread, so every leaf holds ``floor`` or
 ``M / 2^D <= leaf_size`` points. The points are reordered so that every node's points are the
 contiguous rows ``start[i]:end[i]``, and each node keeps the tight bounding box of its points.
 
-Exactness: the squared distance of a point and the squared distance of a box are computed with
-the same operations in the same order and without contraction (these functions are compiled
-without fast-math flags). Rounding is monotone, so the box distance never exceeds the distance
-of a point inside the box in floating point either, and both searches prune only boxes that
-cannot hold an answer: their results are those of a scan over every point.
+Exactness: the squared distance of a point (summed axis by axis in axis order) and the squared
+distance of a box (the same, over the per-axis gaps) are computed without contraction (these
+functions are compiled without fast-math flags). Rounding is monotone, so the box distance
+never exceeds the distance of a point inside the box in floating point either, and the search
+prunes only boxes that cannot hold an answer: its results are those of a scan over every point.
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["LEAF_SIZE", "STACK_SIZE", "build", "leaves_near", "nearest", "sqdist"]
+__all__ = ["LEAF_SIZE", "STACK_SIZE", "build", "search"]
 
 #: Largest number of points in a leaf.
-LEAF_SIZE = 8
-#: Length of the search stacks (the depth plus one suffices; a tree deeper than 62 would need
+LEAF_SIZE = 16
+#: Length of the search stack (the depth plus one suffices; a tree deeper than 62 would need
 #: more than 2^62 points).
 STACK_SIZE = 64
 
@@ -35,9 +35,10 @@ def build(points: np.ndarray, values: np.ndarray, leaf_size: int = LEAF_SIZE) ->
     -------
     tuple
         ``(points (M, D), values (M, E), order (M,) int64, lo (N, D), hi (N, D),
-        start (N,) int64, end (N,) int64)``: the points and values reordered by leaf
-        (``points[r] == original[order[r]]``), the nodes' bounding boxes and row ranges,
-        ``N = 2^(D + 1) - 1`` nodes. Contiguous float64 / int64 arrays.
+        start (N,) int64, end (N,) int64, columns (D, M))``: the points and values reordered
+        by leaf (``points[r] == original[order[r]]``), the nodes' bounding boxes and row
+        ranges (``N = 2^(depth + 1) - 1`` nodes), and the reordered points axis by axis (so
+        that the distances of a leaf's points vectorise). Contiguous float64 / int64 arrays.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     m = points.shape[0]
@@ -74,41 +75,53 @@ def build(points: np.ndarray, values: np.ndarray, leaf_size: int = LEAF_SIZE) ->
         lo[i] = np.minimum(lo[2 * i + 1], lo[2 * i + 2])
         hi[i] = np.maximum(hi[2 * i + 1], hi[2 * i + 2])
     vals = np.ascontiguousarray(np.asarray(values, dtype=np.float64)[order])
-    return pts, vals, order, lo, hi, start, end
-
-
-@numba.njit(cache=True, inline="always")
-def sqdist(points, r, zq):  # pragma: no cover - compiled
-    """Squared distance of row ``r`` of ``points`` to ``zq``."""
-    d2 = 0.0
-    for j in range(points.shape[1]):
-        u = points[r, j] - zq[j]
-        d2 += u * u
-    return d2
+    return pts, vals, order, lo, hi, start, end, np.ascontiguousarray(pts.T)
 
 
 @numba.njit(cache=True, inline="always")
 def _box_sqdist(lo, hi, i, zq):  # pragma: no cover - compiled
+    # the gap to the box per axis (at most one of the two differences is positive), without
+    # branches: they would be mispredicted half of the time
     d2 = 0.0
     for j in range(lo.shape[1]):
-        u = lo[i, j] - zq[j]
-        if u < 0.0:
-            u = zq[j] - hi[i, j]
-            if u < 0.0:
-                u = 0.0
+        u = max(lo[i, j] - zq[j], zq[j] - hi[i, j], 0.0)
         d2 += u * u
     return d2
 
 
 @numba.njit(cache=True)
-def nearest(tree, zq, stack, stack_d2):  # pragma: no cover - compiled
-    """``(d2, r)``: the smallest squared distance from ``zq`` to the tree's points and the row
-    (in the tree's order) of the first point at that distance found; ``stack`` (int64) and
-    ``stack_d2`` (float64) are scratch arrays of length ``STACK_SIZE``."""
-    pts, lo, hi, start, end = tree[0], tree[3], tree[4], tree[5], tree[6]
+def search(tree, zq, cut, stack, stack_d2, leaves, d2):  # pragma: no cover - compiled
+    """The nearest squared distance ``dmin`` from ``zq`` and the leaves that can hold a point
+    with ``d2 - dmin <= cut``, in one nearer-child-first descent.
+
+    A node is skipped when its box has ``d2_box - d > cut`` for the smallest ``d`` found so
+    far (``d >= dmin``, so then also ``d2_box - dmin > cut``, and ``d2_box > dmin``): the kept
+    leaves hold the nearest point and every point with ``d2 - dmin <= cut`` (the differences
+    rounded the same way).
+
+    Parameters
+    ----------
+    tree : tuple
+        From :func:`build`.
+    zq : ndarray, shape (D,)
+    cut : float
+        ``>= 0``.
+    stack, stack_d2 : ndarray, shape (STACK_SIZE,)
+        int64 / float64 scratch.
+    leaves : ndarray, shape (L,)
+        int64, receives the kept leaves (``L`` = number of leaves suffices).
+    d2 : ndarray, shape (M,)
+        Receives the squared distances of the kept leaves' points (rows in the tree's order).
+
+    Returns
+    -------
+    (float, int)
+        ``dmin`` and the number of kept leaves.
+    """
+    lo, hi, start, end, cols = tree[3], tree[4], tree[5], tree[6], tree[7]
     first_leaf = lo.shape[0] // 2
     best = np.inf
-    best_r = -1
+    n = 0
     top = 0
     stack[0] = 0
     stack_d2[0] = _box_sqdist(lo, hi, 0, zq)
@@ -116,52 +129,33 @@ def nearest(tree, zq, stack, stack_d2):  # pragma: no cover - compiled
         i = stack[top]
         bd = stack_d2[top]
         top -= 1
-        if bd >= best:
+        if bd - best > cut:
             continue
         if i >= first_leaf:
-            for r in range(start[i], end[i]):
-                d2 = sqdist(pts, r, zq)
-                if d2 < best:
-                    best = d2
-                    best_r = r
+            s, e = start[i], end[i]
+            for r in range(s, e):
+                d2[r] = 0.0
+            for j in range(cols.shape[0]):  # axis by axis: vectorised over the leaf's points
+                for r in range(s, e):
+                    u = cols[j, r] - zq[j]
+                    d2[r] += u * u
+            for r in range(s, e):
+                if d2[r] < best:
+                    best = d2[r]
+            leaves[n] = i
+            n += 1
             continue
         a, b = 2 * i + 1, 2 * i + 2
         da = _box_sqdist(lo, hi, a, zq)
         db = _box_sqdist(lo, hi, b, zq)
         if da > db:  # the nearer child is popped first
             a, b, da, db = b, a, db, da
-        if db < best:
+        if db - best <= cut:
             top += 1
             stack[top] = b
             stack_d2[top] = db
-        if da < best:
+        if da - best <= cut:
             top += 1
             stack[top] = a
             stack_d2[top] = da
-    return best, best_r
-
-
-@numba.njit(cache=True)
-def leaves_near(tree, zq, dmin, cut, stack, leaves):  # pragma: no cover - compiled
-    """Number of leaves written to ``leaves`` (int64, at least one slot per leaf): every leaf
-    whose box has ``d2_box - dmin <= cut``, so that every point with ``d2 - dmin <= cut``
-    (both differences rounded the same way) is in one of them. ``stack`` as in
-    :func:`nearest`."""
-    lo, hi = tree[3], tree[4]
-    first_leaf = lo.shape[0] // 2
-    n = 0
-    top = 0
-    stack[0] = 0
-    while top >= 0:
-        i = stack[top]
-        top -= 1
-        if _box_sqdist(lo, hi, i, zq) - dmin > cut:
-            continue
-        if i >= first_leaf:
-            leaves[n] = i
-            n += 1
-        else:
-            stack[top + 1] = 2 * i + 2
-            stack[top + 2] = 2 * i + 1
-            top += 2
-    return n
+    return best, n

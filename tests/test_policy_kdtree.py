@@ -23,28 +23,30 @@ def _scan_sqdist(points, zq):
 
 
 def _work(tree):
-    n_leaves = tree[3].shape[0] // 2 + 1
     return (
         np.empty(_kdtree.STACK_SIZE, np.int64),
         np.empty(_kdtree.STACK_SIZE),
-        np.empty(n_leaves, np.int64),
+        np.empty(tree[3].shape[0] // 2 + 1, np.int64),
+        np.empty(tree[0].shape[0]),
     )
 
 
 def _check_against_scan(points, tree, zq, cut):
-    """Nearest distance and neighbour set from the tree equal the scan's; returns the number of
-    leaves the range search kept."""
-    stack, stack_d2, leaves = _work(tree)
-    d, r = _kdtree.nearest(tree, zq, stack, stack_d2)
+    """The tree's nearest distance and neighbour set equal the scan's; returns the number of
+    leaves the search kept."""
+    stack, stack_d2, leaves, d2_rows = _work(tree)
+    d, n = _kdtree.search(tree, zq, cut, stack, stack_d2, leaves, d2_rows)
     d2 = _scan_sqdist(points, zq)
     dmin = d2.min()
     assert d == dmin
-    assert _scan_sqdist(tree[0][r : r + 1], zq)[0] == dmin
-    n = _kdtree.leaves_near(tree, zq, d, cut, stack, leaves)
-    rows = np.concatenate([np.arange(tree[5][i], tree[6][i]) for i in leaves[:n]])
-    assert np.all(leaves[:n] >= tree[3].shape[0] // 2)  # leaves only, each once
-    assert len(set(leaves[:n].tolist())) == n
-    found = tree[2][rows[_scan_sqdist(tree[0][rows], zq) - d <= cut]]
+    kept = leaves[:n]
+    assert np.all(kept >= tree[3].shape[0] // 2)  # leaves only, each once
+    assert len(set(kept.tolist())) == n
+    rows = np.concatenate([np.arange(tree[5][i], tree[6][i]) for i in kept])
+    # the distances it wrote are the scan's, bit for bit, and the nearest point is among them
+    np.testing.assert_array_equal(d2_rows[rows], _scan_sqdist(tree[0][rows], zq))
+    assert d2_rows[rows].min() == dmin
+    found = tree[2][rows[d2_rows[rows] - d <= cut]]
     np.testing.assert_array_equal(np.sort(found), np.flatnonzero(d2 - dmin <= cut))
     return n
 
@@ -63,8 +65,9 @@ def test_build_reorders_the_points_by_leaf_with_tight_boxes(rng):
     pts = _curves(rng, n_curves=3, n_per=101)
     vals = rng.normal(size=(len(pts), 6))
     tree = _kdtree.build(pts, vals, leaf_size=8)
-    p, v, order, lo, hi, start, end = tree
+    p, v, order, lo, hi, start, end, cols = tree
     np.testing.assert_array_equal(p, pts[order])
+    np.testing.assert_array_equal(cols, p.T)
     np.testing.assert_array_equal(v, vals[order])
     np.testing.assert_array_equal(np.sort(order), np.arange(len(pts)))
     first_leaf = lo.shape[0] // 2
