@@ -182,7 +182,7 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
         out[j] = r_att[j, 0] * b0 + r_att[j, 1] * b1 + r_att[j, 2] * b2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
     """Truncated Gaussian-kernel sums at ``zq`` (6,) over the samples ``z_i`` of ``tree``
     (:func:`policies._kdtree.build` of the samples and their velocities ``zd_i``).
@@ -227,7 +227,7 @@ def _scratch(k):  # pragma: no cover - compiled
     return np.empty((15, 6)), work
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _state(i, pos, quat, k, scratch, lin, ang):  # pragma: no cover - compiled
     p_att, q_att, basis, r_att, prm, tree = k[0], k[1], k[2], k[3], k[4], k[11:]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
