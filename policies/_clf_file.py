@@ -1,10 +1,15 @@
-"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 1).
+"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 2).
 
 Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``velocities``
-(M, 6), ``params`` (14,), ``pos_bounds`` (2, 3), and per block ``b`` in {pos, quat} the WSAQF
-``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3). Header meta: the hyperparameters, the time
-scale and step, the unit and frame, ``n_params`` and the WSAQF objectives. The samples' KD-tree
-is derived from the samples on load; the certificate is checked again on load.
+(M, 6), ``params`` (19,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
+``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3), and, for a model with a prior flow, the
+prior's :class:`policies.SE3LPVDS` arrays prefixed ``prior_`` (its own file layout). Header
+meta: the hyperparameters, the time scale and step, the unit and frame, ``n_params``, the WSAQF
+objectives and the prior's header (or null). The samples' KD-tree is derived from the samples
+on load; the certificate is checked again on load.
+
+Version 1 (no prior, ``params`` (14,): without the fade, uphill-rate and far-pull entries)
+still loads: it is the model with ``prior="none"``, ``uphill_rate=0`` and ``far_pull=0``.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from policies import _kdtree
+from policies._clf_prior import check_prior_attractor, prior_arrays, prior_from_arrays
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
 from se3ds_gym.quaternion import matrix_from_quat
@@ -19,13 +25,19 @@ from se3ds_gym.s3 import s3_tangent_basis
 
 __all__ = ["FILE_VERSION", "from_state", "load_clf", "save_clf"]
 
-FILE_VERSION = 1
+FILE_VERSION = 2
+#: Versions this module reads (1: before the prior flow).
+READ_VERSIONS = (1, 2)
 
 
 def save_clf(model, path):
     """Write the fitted model to a versioned, code-free ``.npz`` model file
-    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 1)."""
+    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 2)."""
     arrays = {n: getattr(model, n + "_") for n in _ARRAYS}
+    prior_meta = None
+    if model.prior_ is not None:
+        extra, prior_meta = prior_arrays(model.prior_)
+        arrays.update(extra)
     for b in ("pos", "quat"):
         for k, a in getattr(model, f"lyapunov_{b}_").items():
             arrays[f"{k}_{b}"] = a
@@ -37,6 +49,7 @@ def save_clf(model, path):
         "frame": model.frame_,
         "n_params": model.n_params_,
         "lyapunov_objective": dict(model.lyapunov_objective_),
+        "prior": prior_meta,
     }
     return save_model_file(
         path, kind=type(model).__name__, version=FILE_VERSION, arrays=arrays, meta=meta
@@ -53,22 +66,35 @@ def load_clf(cls, path):
         Not a model file, another kind or version, arrays of the wrong shape, or a model
         that fails its certificate.
     """
-    arrays, meta, _ = load_model_file(path, kind=cls.__name__, versions=(FILE_VERSION,))
+    arrays, meta, version = load_model_file(path, kind=cls.__name__, versions=READ_VERSIONS)
     try:
         n_terms = int(meta["params"]["n_terms"])
+        n_params = 14 if version == 1 else 19
         m = arrays["samples"].shape[0] if "samples" in arrays else 0
         expected = {
             "attractor_pos": (3,),
             "attractor_quat": (4,),
             "samples": (m, 6),
             "velocities": (m, 6),
-            "params": (14,),
+            "params": (n_params,),
             "pos_bounds": (2, 3),
         }
         for b in ("pos", "quat"):
             expected.update({f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)})
-        check_model_arrays(path, arrays, expected)
+        prior_meta = meta.get("prior") if version > 1 else None
+        own = {k: v for k, v in arrays.items() if not k.startswith("prior_")}
+        check_model_arrays(path, own, expected)
         state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
+        if version == 1:  # no prior: the regression is not faded
+            state["params_"] = np.append(state["params_"], [0.0, 0.0, 0.0, 0.0, 0.0])
+        state["prior_"] = None
+        if prior_meta is not None:
+            state["prior_"] = prior_from_arrays(arrays, prior_meta, path)
+            check_prior_attractor(
+                state["prior_"], state["attractor_pos_"], state["attractor_quat_"]
+            )
+        elif len(own) != len(arrays):
+            raise ValueError("prior arrays without a prior header")
         for b in ("pos", "quat"):
             state[f"lyapunov_{b}_"] = {
                 k: arrays[f"{k}_{b}"].astype(np.float64) for k in ("P0", "P", "mu")
@@ -82,7 +108,13 @@ def load_clf(cls, path):
             lyapunov_objective_=dict(meta["lyapunov_objective"]),
             certificate_=None,
         )
-        model = from_state(cls(**meta["params"]), state)
+        params = dict(meta["params"])
+        if version == 1:  # the hyperparameters added since, at the values version 1 used
+            for name, value in _VERSION_1_PARAMS.items():
+                params.setdefault(name, value)
+        if (params.get("prior", "none") == "none") != (state["prior_"] is None):
+            raise ValueError(f"prior {params.get('prior')!r} does not match the arrays")
+        model = from_state(cls(**params), state)
     except ModelFileError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
@@ -95,6 +127,9 @@ def load_clf(cls, path):
     model.certificate_ = report
     return model
 
+
+#: Hyperparameters added after version 1, at the values that reproduce a version 1 model.
+_VERSION_1_PARAMS = {"prior": "none", "uphill_rate": 0.0, "far_pull": 0.0}
 
 _ARRAYS = ("attractor_pos", "attractor_quat", "samples", "velocities", "params", "pos_bounds")
 

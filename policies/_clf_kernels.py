@@ -9,7 +9,7 @@ would. A batch runs in parallel in chunks of states, each allocating its scratch
 
 The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
 loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
-``params`` (14,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
+``params`` (19,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
 the seven arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11).
 """
 
@@ -105,6 +105,16 @@ def _project(f, g, rho, u):  # pragma: no cover - compiled
     lam = (gf + rho) / gg if (gg > 0.0 and gf + rho > 0.0) else 0.0
     for j in range(3):
         u[j] = f[j] - lam * g[j]
+
+
+@numba.njit(cache=True, inline="always")
+def _required_rate(f, g, v, c, c_up):  # pragma: no cover - compiled
+    """``rho / W``: ``c`` where ``f`` already descends ``W`` at rate ``c``, rising continuously
+    to ``c_up`` (when larger) as ``f`` turns uphill."""
+    if c_up <= c or v <= 0.0:
+        return c
+    t = -(g[0] * f[0] + g[1] * f[1] + g[2] * f[2]) / (c * v)
+    return c + (c_up - c) * min(1.0, max(0.0, 1.0 - t))
 
 
 @numba.njit(cache=True, inline="always")
@@ -216,7 +226,7 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _scratch(k):  # pragma: no cover - compiled
-    """Scratch of :func:`_state`: 15 vectors and the search's stacks and leaf list."""
+    """Scratch of :func:`_state`: 16 vectors and the search's stacks and leaf list."""
     n_leaves = k[14].shape[0] // 2 + 1  # the tree's lo
     work = (
         np.empty(_kdtree.STACK_SIZE, np.int64),
@@ -224,20 +234,22 @@ def _scratch(k):  # pragma: no cover - compiled
         np.empty(n_leaves, np.int64),
         np.empty(k[11].shape[0]),  # the tree's points
     )
-    return np.empty((15, 6)), work
+    return np.empty((16, 6)), work
 
 
 @numba.njit(cache=True, inline="always")
-def _state(i, pos, quat, k, scratch, lin, ang):  # pragma: no cover - compiled
+def _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang):  # pragma: no cover - compiled
     p_att, q_att, basis, r_att, prm, tree = k[0], k[1], k[2], k[3], k[4], k[11:]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
     n_halvings = int(prm[11])
-    sp, sq = prm[12], prm[13]
+    sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
+    kappa_far, r_far = prm[17], prm[18]
     vec, work = scratch
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
+    prior = vec[15]
     q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
     _chart(q0, q1, q2, q3, q_att, basis, x)
     for j in range(3):
@@ -249,8 +261,28 @@ def _state(i, pos, quat, k, scratch, lin, ang):  # pragma: no cover - compiled
     for j in range(6):
         r2 += zq[j] * zq[j]
     b = math.exp(-0.5 * r2 / (r0 * r0))
+    # the prior's flow (v, w sum_k gamma_k A_k x) plus the regressed residual, which fades
+    # away from the samples
+    for j in range(3):
+        prior[j] = plin[i, j]
+        acc = 0.0
+        for kk in range(pgam.shape[1]):
+            g_k = pgam[i, kk]
+            acc += g_k * (pa[kk, j, 0] * x[0] + pa[kk, j, 1] * x[1] + pa[kk, j, 2] * x[2])
+        prior[3 + j] = w * acc
+    a = 1.0
+    if fade_h > 0.0:
+        over = max(0.0, math.sqrt(dmin) - flat_h)
+        a = math.exp(-0.5 * over * over / (fade_h * fade_h))
+    # far from the samples, a pull back toward them
+    pf = 0.0
+    if r_far > 0.0:
+        u2 = dmin / (r_far * r_far)
+        pf = kappa_far * (1.0 - math.exp(-0.5 * u2 * u2))
     for j in range(6):
-        fj = (1.0 - b) * (f[j] / wsum + kappa * (m[j] / wsum - zq[j])) - b * kappa * zq[j]
+        res = f[j] / wsum + kappa * (m[j] / wsum - zq[j])
+        back = pf * (m[j] / wsum - zq[j])
+        fj = (1.0 - b) * (prior[j] + a * res + back) - b * kappa * zq[j]
         if j < 3:
             fp[j] = fj
         else:
@@ -265,17 +297,18 @@ def _state(i, pos, quat, k, scratch, lin, ang):  # pragma: no cover - compiled
     vp = _wsaqf(yb, k[5], k[6], k[7], g)
     for j in range(3):
         g[j] /= sp
-    _project(fp, g, c * vp, up)
+    _project(fp, g, _required_rate(fp, g, vp, c, c_up) * vp, up)
     for j in range(3):
         yb[j] = x[j] / sq
     vq = _wsaqf(yb, k[8], k[9], k[10], g)
     for j in range(3):
         g[j] /= sq
     nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+    cq = _required_rate(fq, g, vq, c, c_up)
     if nx > band:
-        _project2(fq, g, -c * vq, x, -0.5 * c * nx * nx, uq, cand)
+        _project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
     else:
-        _project(fq, g, c * vq, uq)
+        _project(fq, g, cq * vq, uq)
     # one Euler step at dt must decrease V: halve the velocity until it does
     v0 = vp + vq
     scale = 1.0
@@ -306,19 +339,19 @@ def _state(i, pos, quat, k, scratch, lin, ang):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _serial(pos, quat, k, lin, ang):  # pragma: no cover - compiled
+def _serial(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     scratch = _scratch(k)
     for i in range(pos.shape[0]):
-        _state(i, pos, quat, k, scratch, lin, ang)
+        _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang)
 
 
 @numba.njit(cache=True, parallel=True)
-def _parallel(pos, quat, k, lin, ang):  # pragma: no cover - compiled
+def _parallel(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     n = pos.shape[0]
     for c in numba.prange((n + _CHUNK - 1) // _CHUNK):
         scratch = _scratch(k)
         for i in range(c * _CHUNK, min((c + 1) * _CHUNK, n)):
-            _state(i, pos, quat, k, scratch, lin, ang)
+            _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang)
 
 
 @numba.njit(cache=True)
@@ -330,12 +363,19 @@ def _lyapunov(pos, quat, k, out):  # pragma: no cover - compiled
         out[i] = _value(pos[i], quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], k, x, y, g)
 
 
-def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray):
-    """Linear velocity (B, 3) and world angular velocity (B, 3) at contiguous float64 poses."""
+def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray, prior: tuple | None = None):
+    """Linear velocity (B, 3) and world angular velocity (B, 3) at contiguous float64 poses.
+
+    ``prior``: the prior flow there, ``(v (B, 3), gamma (B, K), A_quat (K, 3, 3))`` (its linear
+    velocity, its gates and its orientation systems in chart coordinates), or None (no prior).
+    """
     b = pos.shape[0]
     lin = np.empty((b, 3))
     ang = np.empty((b, 3))
-    (_parallel if b >= _PARALLEL_MIN_BATCH else _serial)(pos, quat, k, lin, ang)
+    if prior is None:
+        prior = (np.zeros((b, 3)), np.zeros((b, 1)), np.zeros((1, 3, 3)))
+    fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
+    fn(pos, quat, k, *prior, lin, ang)
     return lin, ang
 
 

@@ -11,20 +11,40 @@ samples ``z_i``, with a pull toward the local data::
     f(z) = sum_i w_i(z) (zd_i + kappa (z_i - z)),   w_i ~ exp(-|z - z_i|^2 / (2 h^2))
 
 (weights normalised, computed relative to the nearest sample so that they never underflow far
-from the data), blended to ``-kappa z`` within ``r0`` of the attractor (so ``f(0) = 0``), each
-block's speed clipped to ``speed_limit`` times the largest demonstrated speed. It has no
-stability of its own.
+from the data). With a prior flow ``f0`` (``prior="se3lpvds"``: an :class:`policies.SE3LPVDS`
+fitted to the same demonstrations, :mod:`policies._clf_prior`) the regression models only the
+prior's residual, fades away from the samples, and a second pull brings states that are far
+from every sample back toward them::
+
+    f(z) = f0(z) + a(d) sum_i w_i(z) (r_i + kappa (z_i - z))
+                 + kappa_far b(d) sum_i w_i(z) (z_i - z),            r_i = zd_i - f0(z_i),
+    a(d) = exp(-max(0, d - c_0 h)^2 / (2 (c_r h)^2)),   b(d) = 1 - exp(-(d / (c_f h))^4 / 2),
+
+``d`` the distance to the nearest sample, ``c_0``, ``c_r``, ``c_f`` = ``residual_radius``,
+``residual_width``, ``far_pull_radius``, ``kappa_far`` = ``far_pull / T``. On the
+demonstrations ``f`` reproduces them; a few bandwidths away it is the prior's flow, which
+carries a start's offset along instead of pulling it onto the nearest demonstration; far away
+(``d`` of the order of ``c_f h``) it heads back to the data (``prior="none"``: ``f0 = 0``,
+``a = 1``). Finally ``f`` is blended to ``-kappa z`` within ``r0`` of the attractor (so
+``f(0) = 0``, whatever the prior) and each block's speed is clipped to ``speed_limit`` times
+the largest demonstrated speed. The regressor needs no stability of its own: the correction
+below applies to any continuous, bounded ``f`` with ``f(0) = 0``.
 
 Lyapunov function and correction
 --------------------------------
 ``V(p, q) = W_p(e / s_p) + W_q(x / s_q)``, one WSAQF per block (:mod:`policies._wsaqf`, fitted
 to the demonstrations so that they descend it), ``s`` the blocks' RMS spreads. Each block's
-velocity is corrected minimally: with ``g = grad W_b`` and ``rho = c(z) W_b``::
+velocity is corrected minimally: with ``g = grad W_b`` and ``rho = c_b(z) W_b``::
 
-    u_b = f_b - max(0, g . f_b + rho) / |g|^2 g          so that   g . u_b <= -rho,
+    u_b = f_b - max(0, g . f_b + rho) / |g|^2 g          so that   g . u_b <= -rho.
 
-``c(z)`` blending from ``rate / T`` near the data to ``far_rate / T`` beyond ``far_scale h``
-(``T`` the mean demo duration). In the band ``|x| > band_fraction * pi / 2`` the orientation
+The guaranteed rate ``c(z)`` blends from ``rate / T`` near the data to ``far_rate / T`` beyond
+``far_scale h`` (``T`` the mean demo duration). The required rate ``c_b`` is ``c`` where
+``f_b`` already descends ``W_b`` at rate ``c`` (``f_b`` is then left alone) and rises
+continuously to ``uphill_rate / T`` (when larger) as ``f_b`` turns uphill,
+``c_b = c + (c_up - c) clip(1 + g . f_b / (c W_b), 0, 1)``: a regressor that only descends
+slowly is corrected gently, one that climbs is turned firmly (it would otherwise creep along a
+level set at the guaranteed rate). In the band ``|x| > band_fraction * pi / 2`` the orientation
 velocity is instead the closest one to ``f_q`` with both ``g . u <= -rho`` and
 ``x . u <= -(c / 2) |x|^2``. Finally the velocity ``(u_p, u_q)`` is halved (at most
 ``n_halvings`` times) until one explicit Euler step of the rollout (:func:`se3ds_gym.integrate_pose`
@@ -37,12 +57,15 @@ Stability argument
 1. ``W_p``, ``W_q`` are positive definite, radially unbounded, C^1 and strictly increasing
    along rays (``y . grad W >= 2 y^T P0 y``, :mod:`policies._wsaqf`), so ``grad W != 0`` away
    from the origin: the correction is defined everywhere but at the attractor, where ``u = 0``.
-2. The correction gives ``g . u_b <= -c W_b`` (if ``g . f_b <= -rho`` then ``u_b = f_b``,
-   otherwise ``g . u_b = -rho``), and the halving multiplies the velocity by ``s >= 2^-n``,
-   so ``Vdot <= -c_min V`` with ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the
-   Filippov solutions where ``s`` or the band switch, since every velocity in their convex
-   hulls satisfies the bound and ``grad V`` is continuous): ``V`` decays exponentially, and so
-   do ``|e|`` and ``|x|`` (the condition numbers of ``P0`` are bounded).
+2. The correction gives ``g . u_b <= -rho <= -c W_b`` (if ``g . f_b <= -rho`` then
+   ``u_b = f_b``, otherwise ``g . u_b = -rho``; ``c_b >= c``), and the halving multiplies the
+   velocity by ``s >= 2^-n``, so ``Vdot <= -c_min V`` with
+   ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the Filippov solutions where ``s``
+   or the band switch, since every velocity in their convex hulls satisfies the bound and
+   ``grad V`` is continuous): ``V`` decays exponentially, and so do ``|e|`` and ``|x|`` (the
+   condition numbers of ``P0`` are bounded). Nothing here depends on the regressor beyond
+   ``f(0) = 0`` and boundedness: the prior, the residual's fade and the far pull change only
+   ``f``.
 3. Rotations by pi. ``W_q`` is not even, so ``V`` is not continuous on SO(3) across the set
    ``|x| = pi/2``, where the representative switches from ``x`` to ``-x``. In the band,
    ``d|x|/dt = x . u_q / |x| <= -(c s / 2) |x| < 0``: a solution starting in the open ball
@@ -71,6 +94,7 @@ from policies import _clf_kernels, _kernels
 from policies._chart import chart, chart_velocity
 from policies._clf_file import from_state as _from_state
 from policies._clf_file import load_clf, save_clf
+from policies._clf_prior import PRIOR_OPTIONS, fit_prior, prior_flow, prior_velocity
 from policies._wsaqf import fit_wsaqf
 from se3ds_gym.errors import NotFittedError, SE3DSError
 from se3ds_gym.preparation import prepare_demos
@@ -111,12 +135,28 @@ class CLFSE3DS(BaseEstimator):
         ``w``: demo extents per rad of the chart coordinates in the kernel's distance.
     pull : float
         ``kappa`` in 1 / (mean demo duration): rate of the pull toward the local data.
+    prior : {"se3lpvds", "none"}
+        The prior flow ``f0`` whose residual the kernel regression models.
+    residual_width : float
+        ``c_r``: beyond ``residual_radius``, the residual fades over this many bandwidths
+        (ignored without a prior).
+    residual_radius : float
+        ``c_0``: the residual is kept whole up to this many bandwidths from the nearest sample
+        (ignored without a prior).
+    far_pull : float
+        ``kappa_far`` in 1 / (mean demo duration): the pull back toward the data far from it
+        (0: none).
+    far_pull_radius : float
+        ``c_f``: the far pull takes over at about this many bandwidths from the nearest sample.
     n_terms : int
         Asymmetric terms ``L`` of each block's WSAQF.
     rate : float
         Guaranteed rate of ``V`` near the data, in 1 / (mean demo duration).
     far_rate : float
         The same beyond ``far_scale`` bandwidths from the nearest sample.
+    uphill_rate : float
+        The rate required of a regressor that points uphill, in 1 / (mean demo duration)
+        (used where it exceeds the guaranteed rate).
     far_scale : float
     band_fraction : float
         The orientation band starts at ``band_fraction * pi / 2``; must be in (0, 1).
@@ -147,12 +187,16 @@ class CLFSE3DS(BaseEstimator):
     samples_ : ndarray, shape (M, 6)
         Regression samples ``z_i = [p - p*, w chart(q)]``.
     velocities_ : ndarray, shape (M, 6)
-        Their velocities (demo units / s).
+        Their regression targets (demo units / s): the demonstrated velocities ``zd_i``, minus
+        the prior's ``g(z_i)`` when there is one.
+    prior_ : SE3LPVDS or None
+        The prior flow.
     lyapunov_pos_, lyapunov_quat_ : dict of str to ndarray
         ``P0`` (3, 3), ``P`` (L, 3, 3), ``mu`` (L, 3) of each block's WSAQF.
-    params_ : ndarray, shape (14,)
+    params_ : ndarray, shape (19,)
         The kernel's scalars (w, h, kappa, r0, speed limits, rates, far width, band, dt,
-        halvings, block spreads).
+        halvings, block spreads, the residual's fade width ``c_r h`` (0: no fade) and radius
+        ``c_0 h``, the uphill rate, ``kappa_far`` and ``c_f h``).
     lyapunov_objective_ : dict of str to float
     time_scale_, dt_ : float
         Mean demo duration and median step, s.
@@ -171,9 +215,15 @@ class CLFSE3DS(BaseEstimator):
         *,
         orientation_scale=2.0,
         pull=20.0,
+        prior="se3lpvds",
+        residual_width=1.0,
+        residual_radius=0.5,
         n_terms=3,
-        rate=0.5,
-        far_rate=2.0,
+        rate=0.1,
+        far_rate=0.1,
+        uphill_rate=0.25,
+        far_pull=20.0,
+        far_pull_radius=20.0,
         far_scale=3.0,
         band_fraction=0.85,
         origin_radius=0.01,
@@ -189,9 +239,15 @@ class CLFSE3DS(BaseEstimator):
         self.bandwidth = bandwidth
         self.orientation_scale = orientation_scale
         self.pull = pull
+        self.prior = prior
+        self.residual_width = residual_width
+        self.residual_radius = residual_radius
         self.n_terms = n_terms
         self.rate = rate
         self.far_rate = far_rate
+        self.uphill_rate = uphill_rate
+        self.far_pull = far_pull
+        self.far_pull_radius = far_pull_radius
         self.far_scale = far_scale
         self.band_fraction = band_fraction
         self.origin_radius = origin_radius
@@ -218,6 +274,13 @@ class CLFSE3DS(BaseEstimator):
             )
         }
         h["pull"] = _positive("pull", self.pull, allow_zero=True)
+        h["uphill_rate"] = _positive("uphill_rate", self.uphill_rate, allow_zero=True)
+        h["far_pull"] = _positive("far_pull", self.far_pull, allow_zero=True)
+        h["far_pull_radius"] = _positive("far_pull_radius", self.far_pull_radius)
+        h["residual_width"] = _positive("residual_width", self.residual_width)
+        h["residual_radius"] = _positive("residual_radius", self.residual_radius, allow_zero=True)
+        if self.prior not in PRIOR_OPTIONS:
+            raise ValueError(f'Invalid prior "{self.prior}". Must be one of {list(PRIOR_OPTIONS)}')
         for n in ("n_terms", "n_halvings"):
             h[n] = _positive(n, getattr(self, n), integer=True, allow_zero=True)
         for n in ("max_samples", "max_iter"):
@@ -238,7 +301,8 @@ class CLFSE3DS(BaseEstimator):
 
     # ------------------------------------------------------------------ fit
     def fit(self, demos, y=None):
-        """Fit the regression and the two Lyapunov functions, then certify the model.
+        """Fit the prior flow, the regression and the two Lyapunov functions, then certify the
+        model.
 
         Parameters
         ----------
@@ -255,6 +319,8 @@ class CLFSE3DS(BaseEstimator):
         ------
         ValueError
             Empty input, mixed units or frames, or invalid hyperparameters.
+        se3ds_gym.SolverError
+            The prior's convex programs failed (:meth:`policies.SE3LPVDS.fit`).
         CertificateError
             The fitted model failed :func:`policies.check_clf_certificate` (with ``certify``);
             the estimator is left as it was.
@@ -290,8 +356,21 @@ class CLFSE3DS(BaseEstimator):
         keep = np.unique(
             np.linspace(0, len(e) - 1, min(len(e), h["max_samples"])).round().astype(int)
         )
-        z = np.concatenate([e, w * x], axis=1)
-        zd = np.concatenate([v, w * xd], axis=1)
+        z = np.concatenate([e, w * x], axis=1)[keep]
+        zd = np.concatenate([v, w * xd], axis=1)[keep]
+        prior, fade, flat = None, 0.0, 0.0
+        if self.prior == "se3lpvds":
+            prior = fit_prior(
+                demos,
+                smoothing_window=self.smoothing_window,
+                align_attractor=self.align_attractor,
+                random_state=self.random_state,
+                attractor=(p_att, q_att),
+            )
+            pk, qk = np.ascontiguousarray(prep.pos[keep]), np.ascontiguousarray(prep.quat[keep])
+            zd = zd - prior_velocity(prior, q_att, w, pk, qk)
+            fade = h["residual_width"] * bw
+            flat = h["residual_radius"] * bw
         params = np.array(
             [
                 w,
@@ -308,13 +387,19 @@ class CLFSE3DS(BaseEstimator):
                 float(h["n_halvings"]),
                 s_p,
                 s_q,
+                fade,
+                flat,
+                h["uphill_rate"] / t_scale,
+                h["far_pull"] / t_scale,
+                h["far_pull_radius"] * bw,
             ]
         )
         state = {
             "attractor_pos_": p_att,
             "attractor_quat_": q_att,
-            "samples_": np.ascontiguousarray(z[keep]),
-            "velocities_": np.ascontiguousarray(zd[keep]),
+            "samples_": np.ascontiguousarray(z),
+            "velocities_": np.ascontiguousarray(zd),
+            "prior_": prior,
             "lyapunov_pos_": fits["pos"][0],
             "lyapunov_quat_": fits["quat"][0],
             "lyapunov_objective_": {"pos": fits["pos"][1], "quat": fits["quat"][1]},
@@ -328,6 +413,7 @@ class CLFSE3DS(BaseEstimator):
         state["n_params_"] = int(
             state["samples_"].size + state["velocities_"].size
             + sum(a.size for b in ("lyapunov_pos_", "lyapunov_quat_") for a in state[b].values())
+            + (0 if prior is None else prior.n_params_)
         )  # fmt: skip
         candidate = _from_state(type(self)(**self.get_params()), state)
         report = None
@@ -367,7 +453,8 @@ class CLFSE3DS(BaseEstimator):
         """
         self._check_fitted()
         p, q, single = _kernels.checked_poses(pos, quat)
-        lin, ang = _clf_kernels.evaluate(self._kernel, p, q)
+        f0 = None if self.prior_ is None else prior_flow(self.prior_, p, q)
+        lin, ang = _clf_kernels.evaluate(self._kernel, p, q, f0)
         return (lin[0], ang[0]) if single else (lin, ang)
 
     def lyapunov(self, pos, quat):

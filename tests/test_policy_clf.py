@@ -10,7 +10,7 @@ from policy_synthetic import synthetic_demos
 from sklearn.base import clone
 
 from policies import CLFSE3DS, CertificateError, check_clf_certificate
-from policies._chart import chart, quat_from_chart
+from policies._chart import chart, chart_velocity_from_angular_velocity, quat_from_chart
 from policies._wsaqf import MAX_CONDITION, _objective, fit_wsaqf, wsaqf_value_grad
 from se3ds_gym import Demonstration, ModelFileError, NotFittedError, integrate_pose
 from se3ds_gym.quaternion import quat_normalize
@@ -170,19 +170,35 @@ def test_reproduces_a_demo_that_moves_away_from_the_goal(model, demos):
     assert np.max(np.linalg.norm(r.pos[0] - d.pos, axis=1)) < 0.05 * np.ptp(d.pos, axis=0).max()
 
 
+def independent_regression(model, pos, quat):
+    """The regressor ``f`` (B, 6) of the module docstring, in numpy (the prior through its own
+    ``predict`` and the inverse chart Jacobian), away from the attractor's blend."""
+    w, h, kappa = model.params_[0], model.params_[1], model.params_[2]
+    fade, flat, kappa_far, r_far = model.params_[[14, 15, 17, 18]]
+    x = chart(model.attractor_quat_, quat)
+    zq = np.concatenate([pos - model.attractor_pos_, w * x], axis=1)
+    d2 = np.sum((model.samples_[None] - zq[:, None]) ** 2, axis=2)
+    dmin = d2.min(axis=1, keepdims=True)
+    wt = np.exp(-(d2 - dmin) / (2 * h * h))
+    wt /= wt.sum(axis=1, keepdims=True)
+    to_data = wt @ model.samples_ - zq
+    res = wt @ model.velocities_ + kappa * to_data
+    back = kappa_far * (1 - np.exp(-0.5 * (dmin / r_far**2) ** 2)) * to_data if r_far > 0 else 0
+    if model.prior_ is None:
+        return res + back
+    lin, ang = model.prior_.predict(pos, quat)
+    xdot = chart_velocity_from_angular_velocity(model.attractor_quat_, x, ang)
+    a = np.exp(-0.5 * np.maximum(0.0, np.sqrt(dmin) - flat) ** 2 / fade**2)
+    return np.concatenate([lin, w * xdot], axis=1) + a * res + back
+
+
 def test_predict_matches_an_independent_numpy_regression_away_from_corrections(model, demos):
     # at the demos' own samples, far from the attractor, the correction is mostly inactive:
-    # the twist is the kernel regression's
+    # the twist is the regression's
     d = demos[1]
     i = np.arange(10, 60, 5)
     lin, _ = model.predict(d.pos[i], d.quat[i])
-    w, h, kappa = model.params_[:3]
-    zq = np.concatenate([d.pos[i] - model.attractor_pos_, w * chart(model.attractor_quat_,
-                         d.quat[i])], axis=1)  # fmt: skip
-    d2 = np.sum((model.samples_[None] - zq[:, None]) ** 2, axis=2)
-    wt = np.exp(-(d2 - d2.min(axis=1, keepdims=True)) / (2 * h * h))
-    wt /= wt.sum(axis=1, keepdims=True)
-    f = wt @ model.velocities_ + kappa * (wt @ model.samples_ - zq)
+    f = independent_regression(model, d.pos[i], d.quat[i])
     close = np.linalg.norm(lin - f[:, :3], axis=1) < 1e-6 * (1 + np.linalg.norm(f[:, :3], axis=1))
     assert close.mean() >= 0.5
 
@@ -267,6 +283,8 @@ def test_bad_input_is_refused_like_the_other_estimators(demos, model):
         ({"max_samples": 0}, "max_samples: expected an int > 0"),
         ({"band_fraction": 1.0}, r"band_fraction: expected a number in \(0, 1\)"),
         ({"certify": "yes"}, "certify: expected a bool"),
+        ({"prior": "gmm"}, r'Invalid prior "gmm". Must be one of \['),
+        ({"residual_width": 0.0}, "residual_width: expected a finite number > 0"),
         ({"random_state": 1.5}, "random_state"),
         ({"smoothing_window": -0.1}, "smoothing_window"),
         ({"align_attractor": "yes"}, "align_attractor"),
