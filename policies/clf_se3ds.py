@@ -123,9 +123,9 @@ def _positive(name, value, *, integer=False, allow_zero=False):
 class CLFSE3DS(BaseEstimator):
     """Globally asymptotically stable pose policy that follows non-monotone demonstrations.
 
-    A kernel regression of the demonstrated velocities, corrected wherever it would make a
-    learned non-quadratic Lyapunov function rise (see the module docstring for the model and
-    the proof).
+    An SE3LPVDS flow plus a kernel regression of what it misses near the demonstrations,
+    corrected wherever it would make a learned non-quadratic Lyapunov function fall too slowly
+    (see the module docstring for the model and the proof).
 
     Parameters
     ----------
