@@ -3,9 +3,9 @@
 - :class:`LPVDS`: position only (paper Sec. II-A); ``predict`` returns zero angular velocity.
 - :class:`QuaternionDS`: orientation only (Sec. III); ``predict`` returns zero linear velocity.
 - :class:`SE3LPVDS`: the coupled model (Sec. IV), one mixture gating both systems.
-- :class:`CLFSE3DS`: an SE3LPVDS flow plus a kernel regression of what it misses near the
-  demonstrations, made stable by a learned non-quadratic Lyapunov function (follows demos that
-  move away from the goal and back).
+- :class:`CLFSE3DS`: a kernel regression of the demonstrations (optionally of an SE3LPVDS
+  flow's residual) made stable by a learned non-quadratic Lyapunov function (follows demos
+  that move away from the goal and back).
 - :class:`DecoupledSE3DS`: an LPVDS and a QuaternionDS side by side (paper Fig. 3's comparison).
 - :func:`check_stability`, :func:`check_convergence`: numerical checks of a fitted model;
   :func:`check_clf_certificate` for :class:`CLFSE3DS`.

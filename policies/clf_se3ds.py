@@ -123,9 +123,10 @@ def _positive(name, value, *, integer=False, allow_zero=False):
 class CLFSE3DS(BaseEstimator):
     """Globally asymptotically stable pose policy that follows non-monotone demonstrations.
 
-    An SE3LPVDS flow plus a kernel regression of what it misses near the demonstrations,
-    corrected wherever it would make a learned non-quadratic Lyapunov function fall too slowly
-    (see the module docstring for the model and the proof).
+    A kernel regression of the demonstrated velocities (optionally of what an SE3LPVDS flow
+    misses near them), corrected wherever it would make a learned non-quadratic Lyapunov
+    function fall too slowly (see the module docstring for the model and the proof).
+    BENCHMARKS.md compares the two regressors and gives the settings measured with the prior.
 
     Parameters
     ----------
@@ -215,14 +216,14 @@ class CLFSE3DS(BaseEstimator):
         *,
         orientation_scale=2.0,
         pull=20.0,
-        prior="se3lpvds",
+        prior="none",
         residual_width=1.0,
         residual_radius=0.5,
         n_terms=3,
-        rate=0.1,
-        far_rate=0.1,
-        uphill_rate=0.25,
-        far_pull=20.0,
+        rate=0.5,
+        far_rate=2.0,
+        uphill_rate=0.0,
+        far_pull=0.0,
         far_pull_radius=20.0,
         far_scale=3.0,
         band_fraction=0.85,

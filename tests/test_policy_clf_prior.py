@@ -31,9 +31,16 @@ def demos():
     return synthetic_demos(n_demos=3, n_samples=120, seed=11)
 
 
+#: The settings BENCHMARKS.md measures with the prior (a low guaranteed rate, a firmer one
+#: where the regressor climbs, the far pull).
+WITH_PRIOR = dict(prior="se3lpvds", rate=0.1, far_rate=0.1, uphill_rate=0.25, far_pull=20.0)
+
+
 @pytest.fixture(scope="module", params=["se3lpvds", "none"])
 def fitted(request, demos):
-    return CLFSE3DS(prior=request.param).fit(demos)
+    if request.param == "none":
+        return CLFSE3DS().fit(demos)
+    return CLFSE3DS(**WITH_PRIOR).fit(demos)
 
 
 def _off_data_poses(model, rng, n=200):
@@ -106,7 +113,7 @@ def _rewrite(path, out, drop=(), replace=None):
 
 
 def test_a_file_whose_prior_does_not_match_is_refused(demos, tmp_path):
-    model = CLFSE3DS(prior="se3lpvds").fit(demos)
+    model = CLFSE3DS(**WITH_PRIOR).fit(demos)
     path = model.save(tmp_path / "clf")
     moved = _rewrite(
         path,

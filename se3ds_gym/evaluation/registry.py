@@ -145,7 +145,7 @@ register_policy(
 register_policy(
     "clf-se3ds",
     "policies:CLFSE3DS",
-    description="SE3LPVDS flow + kernel residual, made stable by a learned non-quadratic CLF",
+    description="kernel regression made stable by a learned non-quadratic Lyapunov function",
     warmup_fit=True,
 )
 register_policy(
