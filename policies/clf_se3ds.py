@@ -85,8 +85,6 @@ the continuous-time rate and the one-step decrease, and ``fit`` refuses a model 
 
 from __future__ import annotations
 
-import numbers
-
 import numpy as np
 from sklearn.base import BaseEstimator
 
@@ -94,7 +92,8 @@ from policies import _clf_kernels, _kernels
 from policies._chart import chart, chart_velocity
 from policies._clf_file import from_state as _from_state
 from policies._clf_file import load_clf, save_clf
-from policies._clf_prior import PRIOR_OPTIONS, fit_prior, prior_flow, prior_velocity
+from policies._clf_params import check_hyperparameters
+from policies._clf_prior import fit_prior, prior_flow, prior_velocity
 from policies._wsaqf import fit_wsaqf
 from se3ds_gym.errors import NotFittedError, SE3DSError
 from se3ds_gym.preparation import prepare_demos
@@ -107,17 +106,6 @@ MAX_LYAPUNOV_SAMPLES = 1000
 
 class CertificateError(SE3DSError, RuntimeError):
     """A fitted model failed its sampled stability certificate (the message gives the reason)."""
-
-
-def _positive(name, value, *, integer=False, allow_zero=False):
-    bad = isinstance(value, bool) or not isinstance(value, numbers.Real)
-    if integer:
-        bad = bad or not isinstance(value, numbers.Integral)
-    if bad or not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        kind = "an int" if integer else "a finite number"
-        op = ">=" if allow_zero else ">"
-        raise ValueError(f"{name}: expected {kind} {op} 0, got {value!r}")
-    return int(value) if integer else float(value)
 
 
 class CLFSE3DS(BaseEstimator):
@@ -262,43 +250,7 @@ class CLFSE3DS(BaseEstimator):
         self.random_state = random_state
 
     def _hyper(self) -> dict:
-        h = {
-            n: _positive(n, getattr(self, n))
-            for n in (
-                "bandwidth",
-                "orientation_scale",
-                "rate",
-                "far_rate",
-                "far_scale",
-                "origin_radius",
-                "speed_limit",
-            )
-        }
-        h["pull"] = _positive("pull", self.pull, allow_zero=True)
-        h["uphill_rate"] = _positive("uphill_rate", self.uphill_rate, allow_zero=True)
-        h["far_pull"] = _positive("far_pull", self.far_pull, allow_zero=True)
-        h["far_pull_radius"] = _positive("far_pull_radius", self.far_pull_radius)
-        h["residual_width"] = _positive("residual_width", self.residual_width)
-        h["residual_radius"] = _positive("residual_radius", self.residual_radius, allow_zero=True)
-        if self.prior not in PRIOR_OPTIONS:
-            raise ValueError(f'Invalid prior "{self.prior}". Must be one of {list(PRIOR_OPTIONS)}')
-        for n in ("n_terms", "n_halvings"):
-            h[n] = _positive(n, getattr(self, n), integer=True, allow_zero=True)
-        for n in ("max_samples", "max_iter"):
-            h[n] = _positive(n, getattr(self, n), integer=True)
-        h["band_fraction"] = _positive("band_fraction", self.band_fraction)
-        if h["band_fraction"] >= 1.0:
-            raise ValueError(
-                f"band_fraction: expected a number in (0, 1), got {self.band_fraction!r}"
-            )
-        if not isinstance(self.certify, (bool, np.bool_)):
-            raise ValueError(f"certify: expected a bool, got {self.certify!r}")
-        if self.random_state is not None and (
-            isinstance(self.random_state, bool)
-            or not isinstance(self.random_state, numbers.Integral)
-        ):
-            raise ValueError(f"random_state: expected an int or None, got {self.random_state!r}")
-        return h
+        return check_hyperparameters(self)
 
     # ------------------------------------------------------------------ fit
     def fit(self, demos, y=None):
