@@ -45,6 +45,7 @@ def test_zero_push_changes_nothing(box_env):
     active = [i["push_active"] for i in infos[1:]]
     assert active == [False] * 5 + [True] * 10 + [False] * 15
     assert all(set(PUSH_INFO_KEYS) <= set(i) for i in infos)
+    assert not any(i["policy_paused"] for i in infos)  # a zero push pauses nothing
     assert not any(np.any(i["push_force_world"]) for i in infos)
     rec = wrapped.record
     assert (rec.start_step, rec.end_step, rec.n_steps) == (5, 14, 10)
@@ -68,6 +69,7 @@ def test_push_displaces_the_hand_and_reanchors(box_env):
         assert info["push_active"] == (2 <= k <= 11)
         want = force if info["push_active"] else np.zeros(3)
         assert np.array_equal(info["push_force_world"], want)
+    assert not any(i["policy_paused"] for i in infos)  # pause_policy=False: the policy acts
     assert not np.any(box_env.unwrapped.data.xfrc_applied)  # cleared when the push ended
     # Re-anchored: the policy (here a zero twist) continues from the pushed pose.
     assert np.linalg.norm(trace[-1]["eef_pos"] - rec.pos_end) < 0.004
@@ -96,9 +98,13 @@ def test_by_offset_reaches_the_requested_displacement(box_env):
     assert w.pause_policy and w.stop_offset_m == pytest.approx(0.05)
     assert np.allclose(w.force_world, [0.0, -120.0, 0.0])
     # A policy pushing the other way is paused during the push.
-    trace, _ = _rollout(w, np.tile([0.0, 0.05, 0.0, 0.0, 0.0, 0.0], (20, 1)))
+    trace, infos = _rollout(w, np.tile([0.0, 0.05, 0.0, 0.0, 0.0, 0.0], (20, 1)))
     rec = w.record
     assert rec.stopped_early and rec.n_steps < 10
+    # info says which steps were the push's: exactly those of the push.
+    paused = [i["policy_paused"] for i in infos]
+    assert paused == [i["push_active"] for i in infos]
+    assert paused == [False] * 3 + [True] * rec.n_steps + [False] * (18 - rec.n_steps)
     assert 0.04 < np.linalg.norm(rec.offset_m) < 0.065
     assert np.allclose(rec.offset_m, rec.pos_end - rec.pos_start, atol=1e-9)
     # After the push the policy moves the hand again (+y at 5 cm/s).

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from eval_doubles import (
@@ -291,6 +292,65 @@ def test_a_push_is_anything_with_the_sim_push_protocol(demos):
         )
 
 
+def test_the_push_steps_are_added_to_the_episode(demos):
+    """The policy acts n_samples - 1 times in every scenario: the steps whose action a push
+    replaces, and those in which the env paused the policy, come on top."""
+
+    class Counting:
+        n_calls = 0
+
+        def predict(self, pos, quat):
+            self.n_calls += 1
+            return np.zeros(3), np.zeros(3)
+
+    class PausingEnv(gym.Wrapper):
+        """Pauses the policy (executes a zero twist) at steps 2 and 3, as HandPush does."""
+
+        def reset(self, **kw):
+            self.k = 0
+            return self.env.reset(**kw)
+
+        def step(self, action):
+            paused = self.k in (2, 3)
+            self.k += 1
+            obs, r, term, trunc, info = self.env.step(np.zeros(6) if paused else action)
+            return obs, r, term, trunc, {**info, "policy_paused": paused}
+
+    class PausingPush:
+        def describe(self):
+            return {"kind": "pausing"}
+
+        def check_env(self, env):
+            pass
+
+        def apply(self, env, start):
+            return PausingEnv(env), {}
+
+    env = KinematicPoseEnv(dt=0.05, max_lin=10.0, max_ang=10.0)
+    s = scenario_start(demos, 0, "perturbed", seed=0, task="t")
+    for push, n_push, n_predict in (
+        (CommandedPush(0.3), 6, 39),  # 6 replaced steps, the policy is not asked then
+        (PausingPush(), 2, 41),  # 2 paused steps, the policy's action is discarded
+    ):
+        policy = Counting()
+        traj, _, _ = run_sim_episode(policy, env, s, 40, env_seed=0, push=push)
+        assert len(traj.t) == 40 + n_push
+        assert policy.n_calls == n_predict
+    policy = Counting()
+    traj, _, _ = run_sim_episode(policy, env, replace(s, perturb_step=None), 40, env_seed=0)
+    assert len(traj.t) == 40 and policy.n_calls == 39
+
+    class EndlessPause(PausingPush):
+        def apply(self, env, start):
+            wrapped = PausingEnv(env)
+            wrapped.step = lambda a: (*env.step(np.zeros(6))[:4], {"policy_paused": True})
+            return wrapped, {}
+
+    # A push that never lets go is cut off at twice the episode.
+    traj, _, _ = run_sim_episode(Counting(), env, s, 40, env_seed=0, push=EndlessPause())
+    assert len(traj.t) == 79
+
+
 def test_evaluation_all_names_exist():
     import se3ds_gym.evaluation as ev
 
@@ -419,14 +479,17 @@ def test_wrench_push_needs_a_pushable_env(demos, linear):
 
 @pytest.mark.sim
 def test_wrench_push_moves_the_simulated_hand_by_the_offset():
-    import gymnasium as gym
-
     import se3ds_gym  # noqa: F401  (registers the envs)
     from se3ds_gym.evaluation.scenarios import ScenarioStart
 
     class Still:
         def predict(self, pos, quat):
             return np.zeros(3), np.zeros(3)
+
+    class RecordingWrenchPush(WrenchPush):
+        def apply(self, env, start):
+            self.wrapped, actions = super().apply(env, start)
+            return self.wrapped, actions
 
     env = gym.make("se3ds_gym/BoxOpening-v0")
     try:
@@ -443,9 +506,12 @@ def test_wrench_push_moves_the_simulated_hand_by_the_offset():
             perturb_pos=offset,
             perturb_quat=np.array([1.0, 0.0, 0.0, 0.0]),
         )
-        traj, _, _ = run_sim_episode(Still(), env, s, 30, env_seed=0, push=WrenchPush())
+        push = RecordingWrenchPush()
+        traj, _, _ = run_sim_episode(Still(), env, s, 30, env_seed=0, push=push)
     finally:
         env.close()
+    # The push's steps (the policy paused) come on top of the episode's 29 steps.
+    assert len(traj.t) == 30 + push.wrapped.record.n_steps
     before = traj.pos[4] - p0
     moved = traj.pos[-1] - traj.pos[4]
     assert np.linalg.norm(before) < 0.003  # nothing happens before the push

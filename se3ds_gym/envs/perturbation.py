@@ -24,6 +24,7 @@ __all__ = ["PUSH_INFO_KEYS", "HandPush", "PushRecord"]
 #: Keys :class:`HandPush` adds to ``info`` at every ``reset`` and ``step``.
 PUSH_INFO_KEYS = (
     "push_active",
+    "policy_paused",
     "push_start_step",
     "push_end_step",
     "push_force_world",
@@ -158,6 +159,9 @@ class HandPush(gym.Wrapper):
 
     ``push_active`` (bool)
         This step was in the push (for a zero wrench: in its window).
+    ``policy_paused`` (bool)
+        This step executed a zero twist instead of the action (``pause_policy`` and a
+        non-zero wrench): the step was the push's, not the policy's.
     ``push_start_step``, ``push_end_step`` (int)
         This episode's start step; the last step of the push once it has ended, else -1.
     ``push_force_world`` (3,) N, ``push_torque_world`` (3,) N m
@@ -307,7 +311,7 @@ class HandPush(gym.Wrapper):
         self.record = None
         self._offset = np.zeros(3)
         self._rotation = np.zeros(3)
-        self._add_info(info, False)
+        self._add_info(info, False, False)
         return obs, info
 
     def step(self, action):
@@ -315,7 +319,8 @@ class HandPush(gym.Wrapper):
         k = self._k
         if k == self.start_step_:
             self._begin(base)
-        if self._active and self.pause_policy and not self._is_zero:
+        paused = self._active and self.pause_policy and not self._is_zero
+        if paused:
             # Still reject a malformed action, then execute a zero twist instead.
             check_array(action, "action (twist [v (m/s), omega (rad/s)])", (6,))
             action = np.zeros(6)
@@ -340,7 +345,7 @@ class HandPush(gym.Wrapper):
             )
             if hit or n_done >= self._n_push or terminated or truncated:
                 self._finish(base, k, stopped_early=hit and n_done < self._n_push, pos=pos)
-        self._add_info(info, active)
+        self._add_info(info, active, paused)
         return obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ internals
@@ -369,8 +374,9 @@ class HandPush(gym.Wrapper):
             pos_end=pos.copy(),
         )
 
-    def _add_info(self, info, active) -> None:
+    def _add_info(self, info, active, paused) -> None:
         info["push_active"] = bool(active)
+        info["policy_paused"] = bool(paused)
         info["push_start_step"] = int(self.start_step_)
         info["push_end_step"] = int(self._end)
         info["push_force_world"] = self._force.copy() if active else np.zeros(3)

@@ -3,7 +3,9 @@
 A reproduction is the closed loop of the policy and the env: ``reset`` with the scenario's
 start pose in ``options``, one ``step`` per control period with the predicted twist as the
 action, and the executed end-effector path compared with the demo. The ``perturbed``
-scenario's push is a :class:`~se3ds_gym.evaluation.SimPush`. The env's ``reset`` seed of an
+scenario's push is a :class:`~se3ds_gym.evaluation.SimPush`; the steps it takes are added to
+the episode, so that the policy acts for the demo's duration in every scenario. The env's
+``reset`` seed of an
 episode depends only on the scenario seed, the task and the demo, so that every policy meets
 the same env.
 """
@@ -68,21 +70,31 @@ def run_sim_episode(
     env_seed: int,
     push: SimPush | None = None,
 ):
-    """One closed-loop episode of ``n_samples`` observations (``n_samples - 1`` steps).
+    """One closed-loop episode in which the policy acts ``n_samples - 1`` times.
 
     The episode runs for the demo's duration even when the env reports ``terminated`` (the
     se3ds-gym envs terminate on task success, while their demos go on to the end pose), so
     that the executed path is compared with the whole demo; it stops early only when the env
     truncates or the policy returns a non-finite twist.
 
+    Steps that belong to the push are not counted in that duration: the ones whose action
+    the push replaces (:meth:`SimPush.apply`) and the ones in which the env executed a zero
+    twist instead of the action (``info["policy_paused"]``, the paused policy of
+    :class:`~se3ds_gym.envs.HandPush`). The offline ``perturbed`` scenario displaces the state
+    between two samples; in simulation the push takes time, and without this a push would
+    also shorten the time the policy has for the task, by up to a second (the wrench push's
+    longest duration). The episode then has ``n_samples`` plus that many observations, at
+    most ``2 n_samples - 1`` (a push that never ends is cut off there).
+
     Parameters
     ----------
     policy : fitted estimator with ``predict(pos, quat)``
     env : gymnasium.Env
-        As for :func:`evaluate_sim`.
+        As for :func:`evaluate_sim`; its step limit, if any, must allow
+        ``2 (n_samples - 1)`` steps when the episode is pushed.
     start : ScenarioStart
     n_samples : int
-        Observations of the episode.
+        Observations of the episode without the push's steps.
     env_seed : int
         Seed of ``env.reset``.
     push : SimPush, optional
@@ -107,15 +119,19 @@ def run_sim_episode(
             raise EvaluationError("the perturbed scenario in simulation needs a push")
         env, pushes = check_push(push).apply(env, start)
     obs, info = env.reset(seed=env_seed, options={"eef_pos": start.pos0, "eef_quat": start.quat0})
-    pos = np.full((n_samples, 3), np.nan)
-    quat = np.full((n_samples, 4), np.nan)
+    n_policy = n_samples - 1
+    max_steps = 2 * n_policy if start.perturb_step is not None else n_policy
+    pos = np.full((max_steps + 1, 3), np.nan)
+    quat = np.full((max_steps + 1, 4), np.nan)
     pos[0], quat[0] = _obs_pose(obs)
     reported = "is_success" in info
     success = bool(info.get("is_success", False))
     n_clipped = 0
     k_last = 0
-    for k in range(n_samples - 1):
-        if k in pushes:
+    k = 0
+    while n_policy > 0 and k < max_steps:
+        replaced = k in pushes
+        if replaced:
             action = pushes[k]
         else:
             v, w = policy.predict(pos[k], quat[k])
@@ -127,7 +143,10 @@ def run_sim_episode(
         n_clipped += int(np.any(clipped != action))
         obs, _, _terminated, truncated, info = env.step(clipped.astype(env.action_space.dtype))
         pos[k + 1], quat[k + 1] = _obs_pose(obs)
-        k_last = k + 1
+        k += 1
+        k_last = k
+        if not (replaced or info.get("policy_paused", False)):
+            n_policy -= 1
         reported = reported or "is_success" in info
         success = success or bool(info.get("is_success", False))
         if truncated:
@@ -166,7 +185,8 @@ def evaluate_sim(
         Fitted on demos in the env's unit and frame (the shipped datasets: metres, world).
     env : gymnasium.Env
         A se3ds-gym env (Dict observation with ``eef_pos``, ``eef_quat``; twist action;
-        ``reset(options={"eef_pos", "eef_quat"})``; ``env.unwrapped.dt``).
+        ``reset(options={"eef_pos", "eef_quat"})``; ``env.unwrapped.dt``), with a step
+        limit, if any, of at least twice the longest demo (see :func:`run_sim_episode`).
     demos : sequence of Demonstration
         Sampled at the env's control period.
     push : SimPush, optional

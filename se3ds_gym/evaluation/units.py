@@ -341,8 +341,9 @@ def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[Ep
     if "sim" in s.modes and unit.env_spec is not None and fitted:
         import gymnasium as gym
 
-        # The registered step limit may be shorter than a demo.
-        env = gym.make(unit.env_spec, max_episode_steps=max(d.n_samples for d in demos))
+        # The registered step limit may be shorter than a demo; a pushed episode adds the
+        # push's steps (run_sim_episode).
+        env = gym.make(unit.env_spec, max_episode_steps=2 * max(d.n_samples for d in demos))
         try:
             k = len(demos) if s.sim_demos is None else min(s.sim_demos, len(demos))
             episodes += evaluate_sim(
