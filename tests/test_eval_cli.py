@@ -228,6 +228,45 @@ def test_list_policies(capsys):
     assert code == 0 and "se3-lpvds" in out and "baselines:NODEPolicy" in out
 
 
+def test_sim_redraws_an_unreachable_first_start(dataset, tmp_path, capsys):
+    """The sim env's very first reset may be an unreachable start, redrawn by evaluate_sim:
+    the run goes on (gymnasium's passive env checker would fail the next step)."""
+    from eval_doubles import FakeUnreachableError, KinematicPoseEnv
+
+    from se3ds_gym import load_demos_hdf5
+    from se3ds_gym.envs import UnreachablePoseError
+    from se3ds_gym.evaluation import scenario_start
+
+    class Env(KinematicPoseEnv):
+        """Raises the se3ds-gym envs' error for an unreachable start, as they do."""
+
+        def reset(self, **kw):
+            try:
+                return super().reset(**kw)
+            except FakeUnreachableError as exc:
+                raise UnreachablePoseError(str(exc)) from exc
+
+    demos = load_demos_hdf5(dataset)
+    env_id, task = "se3ds_gym/TestUnreachable-v0", "TestUnreachable"
+    first = scenario_start(demos, 0, "unmodeled", seed=0, task=task)
+    gym.register(
+        env_id,
+        entry_point=lambda **kw: Env(**kw),
+        kwargs={"dt": 0.05, "unreachable_above_z": first.pos0[2] - 1e-9},
+    )
+    out = tmp_path / "o"
+    try:
+        argv = ["--env", f"{env_id}={dataset}", "--policies", LIN, "--scenarios", "unmodeled"]
+        argv += ["--modes", "sim", "--out", str(out), "--no-progress"]
+        code, _, err = _run(argv, capsys)
+    finally:
+        del gym.registry[env_id]
+    assert code == 0, err
+    episodes = json.loads((out / "results.json").read_text())["episodes"]
+    assert len(episodes) == 3
+    assert next(e for e in episodes if e["demo"] == 0)["start_attempt"] >= 1
+
+
 # -------------------------------------------------------------------------- end to end
 def _check_outputs(out: Path, n_rows: int, modes: set[str]):
     for name in ("results.csv", "results.json", "report.md", "trajectories.npz"):

@@ -342,8 +342,13 @@ def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[Ep
         import gymnasium as gym
 
         # The registered step limit may be shorter than a demo; a pushed episode adds the
-        # push's steps (run_sim_episode).
-        env = gym.make(unit.env_spec, max_episode_steps=2 * max(d.n_samples for d in demos))
+        # push's steps (run_sim_episode). No passive env checker: evaluate_sim redraws a start
+        # whose reset raises, and after a failed first reset the checker fails the first step.
+        env = gym.make(
+            unit.env_spec,
+            max_episode_steps=2 * max(d.n_samples for d in demos),
+            disable_env_checker=True,
+        )
         try:
             k = len(demos) if s.sim_demos is None else min(s.sim_demos, len(demos))
             episodes += evaluate_sim(
