@@ -79,25 +79,15 @@ def _wsaqf(y, p0, p, mu, grad):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _value_pos(pos, k, y_buf, g_buf):  # pragma: no cover - compiled
-    p_att, sp = k[0], k[4][12]
+def _value(pos, q0, q1, q2, q3, k, x_buf, y_buf, g_buf):  # pragma: no cover - compiled
+    p_att, sp, sq = k[0], k[4][12], k[4][13]
     for j in range(3):
         y_buf[j] = (pos[j] - p_att[j]) / sp
-    return _wsaqf(y_buf, k[5], k[6], k[7], g_buf)
-
-
-@numba.njit(cache=True, inline="always")
-def _value_quat(q0, q1, q2, q3, k, x_buf, y_buf, g_buf):  # pragma: no cover - compiled
-    sq = k[4][13]
+    v = _wsaqf(y_buf, k[5], k[6], k[7], g_buf)
     _chart(q0, q1, q2, q3, k[1], k[2], x_buf)
     for j in range(3):
         y_buf[j] = x_buf[j] / sq
-    return _wsaqf(y_buf, k[8], k[9], k[10], g_buf)
-
-
-@numba.njit(cache=True, inline="always")
-def _value(pos, q0, q1, q2, q3, k, x_buf, y_buf, g_buf):  # pragma: no cover - compiled
-    return _value_pos(pos, k, y_buf, g_buf) + _value_quat(q0, q1, q2, q3, k, x_buf, y_buf, g_buf)
+    return v + _wsaqf(y_buf, k[8], k[9], k[10], g_buf)
 
 
 @numba.njit(cache=True, inline="always")
@@ -319,25 +309,17 @@ def _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang):  # pragma: no co
         _project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
     else:
         _project(fq, g, cq * vq, uq)
-    # one Euler step at dt must decrease V. A step moves the position by dt v and the orientation
-    # by exp(dt omega), so W_p and W_q change independently: halve each block's velocity until
-    # its own W decreases by (s_b / 2) dt c W_b (then V does by at least the smaller share)
-    sp_ = 1.0
-    for _ in range(n_halvings):
-        if vp <= 0.0:
-            break
+    # one Euler step at dt must decrease V: halve the velocity until it does
+    v0 = vp + vq
+    scale = 1.0
+    for _ in range(n_halvings + 1):
         for j in range(3):
-            ps[j] = pos[i, j] + dt * sp_ * up[j]
-        if _value_pos(ps, k, yb, g) <= vp - 0.5 * sp_ * dt * c * vp:
-            break
-        sp_ *= 0.5
-    sq_ = 1.0
-    for it in range(n_halvings + 1):
-        for j in range(3):
-            xs[j] = sq_ * uq[j]
+            xs[j] = scale * uq[j]
         _omega(x, xs, r_att, om)
-        if vq <= 0.0 or it == n_halvings:
+        if v0 <= 0.0:
             break
+        for j in range(3):
+            ps[j] = pos[i, j] + dt * scale * up[j]
         th = dt * math.sqrt(om[0] * om[0] + om[1] * om[1] + om[2] * om[2])
         ch = math.cos(0.5 * th)
         sh = 0.5 * dt * (math.sin(0.5 * th) / (0.5 * th) if th > 1e-12 else 1.0)
@@ -347,12 +329,12 @@ def _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang):  # pragma: no co
         n2 = d0 * q2 - d1 * q3 + d2 * q0 + d3 * q1
         n3 = d0 * q3 + d1 * q2 - d2 * q1 + d3 * q0
         nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-        wq1 = _value_quat(n0 / nn, n1 / nn, n2 / nn, n3 / nn, k, xb, yb, g)
-        if wq1 <= vq - 0.5 * sq_ * dt * c * vq:
+        v1 = _value(ps, n0 / nn, n1 / nn, n2 / nn, n3 / nn, k, xb, yb, g)
+        if v1 <= v0 - 0.5 * scale * dt * c * v0:
             break
-        sq_ *= 0.5
+        scale *= 0.5
     for j in range(3):
-        lin[i, j] = sp_ * up[j]
+        lin[i, j] = scale * up[j]
         ang[i, j] = om[j]
 
 

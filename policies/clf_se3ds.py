@@ -46,14 +46,11 @@ continuously to ``uphill_rate / T`` (when larger) as ``f_b`` turns uphill,
 slowly is corrected gently, one that climbs is turned firmly (it would otherwise creep along a
 level set at the guaranteed rate). In the band ``|x| > band_fraction * pi / 2`` the orientation
 velocity is instead the closest one to ``f_q`` with both ``g . u <= -rho`` and
-``x . u <= -(c / 2) |x|^2``. Finally each block's velocity is halved, independently of the
-other's (at most ``n_halvings`` times), until its part of one explicit Euler step of the rollout
-(:func:`se3ds_gym.integrate_pose` at the demos' step ``dt_``) decreases its ``W_b`` by at least
-``(s_b / 2) dt c W_b`` (``s_b`` the scale kept). The step moves the position by ``dt v`` and the
-orientation by ``exp(dt omega)``, so ``W_p`` and ``W_q`` change independently and ``V``
-decreases by the sum: a stiff ``W_q`` never slows the position. The twist is ``v = s_p u_p``,
-``omega = R(q*) J_l(2x) (2 s_q u_q)`` (the chart velocity ``s_q u_q``,
-:func:`policies._chart.angular_velocity_from_chart_velocity`).
+``x . u <= -(c / 2) |x|^2``. Finally the velocity ``(u_p, u_q)`` is halved (at most
+``n_halvings`` times) until one explicit Euler step of the rollout (:func:`se3ds_gym.integrate_pose`
+at the demos' step ``dt_``) decreases ``V`` by at least ``(s / 2) dt c V`` (``s`` the scale
+kept). The twist is ``v = s u_p``, ``omega = R(q*) J_l(2x) (2 s u_q)`` (the chart velocity
+``s u_q``, :func:`policies._chart.angular_velocity_from_chart_velocity`).
 
 Stability argument
 ------------------
@@ -61,17 +58,17 @@ Stability argument
    along rays (``y . grad W >= 2 y^T P0 y``, :mod:`policies._wsaqf`), so ``grad W != 0`` away
    from the origin: the correction is defined everywhere but at the attractor, where ``u = 0``.
 2. The correction gives ``g . u_b <= -rho <= -c W_b`` (if ``g . f_b <= -rho`` then
-   ``u_b = f_b``, otherwise ``g . u_b = -rho``; ``c_b >= c``), and the halving multiplies each
-   block's velocity by ``s_b >= 2^-n``, so ``Wdot_b <= -2^-n c W_b`` and ``Vdot <= -c_min V``
-   with ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the Filippov solutions where
-   ``s_b`` or the band switch, since every velocity in their convex hulls satisfies the bound and
+   ``u_b = f_b``, otherwise ``g . u_b = -rho``; ``c_b >= c``), and the halving multiplies the
+   velocity by ``s >= 2^-n``, so ``Vdot <= -c_min V`` with
+   ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the Filippov solutions where ``s``
+   or the band switch, since every velocity in their convex hulls satisfies the bound and
    ``grad V`` is continuous): ``V`` decays exponentially, and so do ``|e|`` and ``|x|`` (the
    condition numbers of ``P0`` are bounded). Nothing here depends on the regressor beyond
    ``f(0) = 0`` and boundedness: the prior, the residual's fade and the far pull change only
    ``f``.
 3. Rotations by pi. ``W_q`` is not even, so ``V`` is not continuous on SO(3) across the set
    ``|x| = pi/2``, where the representative switches from ``x`` to ``-x``. In the band,
-   ``d|x|/dt = x . u_q / |x| <= -(c s_q / 2) |x| < 0``: a solution starting in the open ball
+   ``d|x|/dt = x . u_q / |x| <= -(c s / 2) |x| < 0``: a solution starting in the open ball
    never reaches ``|x| = pi/2``, and one starting on it (the tie rule of the chart picks one
    representative) enters the open ball at once. The band's two constraints are always
    compatible: ``u = -k x`` satisfies ``g . u = -k x . g < 0`` (by 1) and ``x . u = -k |x|^2``,
@@ -157,8 +154,7 @@ class CLFSE3DS(BaseEstimator):
     speed_limit : float
         Largest regressor speed per block, in multiples of the largest demonstrated speed.
     n_halvings : int
-        Halvings of each block's velocity allowed to make its part of one Euler step at
-        ``dt_`` decrease its ``W``.
+        Halvings of the velocity allowed to make one Euler step at ``dt_`` decrease ``V``.
     max_samples : int
         Largest number of training samples the regression keeps (evenly strided).
     max_iter : int

@@ -142,15 +142,6 @@ def test_commanded_twist_decreases_v_in_continuous_time_and_over_one_step(model,
     assert np.all((v_h - v0) / h <= -0.5 * c_min * v0)
     v_dt = model.lyapunov(*integrate_pose(pos, quat, lin, ang, model.dt_))
     assert np.all(v_dt < v0)
-    # each block's part of the step decreases its own W (V(p, q*) = W_p, V(p*, q) = W_q): a
-    # block that needs halving does not slow the other
-    p1, q1 = integrate_pose(pos, quat, lin, ang, model.dt_)
-    q_att = np.broadcast_to(model.attractor_quat_, quat.shape)
-    p_att = np.broadcast_to(model.attractor_pos_, pos.shape)
-    moved = np.linalg.norm(lin, axis=1) > 0
-    assert np.all(model.lyapunov(p1, q_att)[moved] < model.lyapunov(pos, q_att)[moved])
-    turned = np.linalg.norm(ang, axis=1) > 0
-    assert np.all(model.lyapunov(p_att, q1)[turned] < model.lyapunov(p_att, quat)[turned])
 
 
 def test_random_starts_on_both_covers_and_at_pi_converge(model, rng):

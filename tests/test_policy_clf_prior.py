@@ -134,15 +134,5 @@ def test_version_1_files_of_the_first_release_load_and_predict_the_same():
     assert model.prior == "none" and model.prior_ is None
     assert model.certificate_.passed
     lin, ang = model.predict(ref["pos"], ref["quat"])
-    # The first release halved both blocks together until one Euler step decreased V; each
-    # block is now halved on its own. The stored arrays give the same corrected velocity, so
-    # every twist block equals the release's up to a power-of-two factor, and most are equal.
-    for new, old in ((lin, ref["lin_vel"]), (ang, ref["ang_vel"])):
-        same = np.all(np.abs(new - old) <= 1e-12, axis=1)
-        assert same.mean() >= 0.9
-        n_new, n_old = np.linalg.norm(new, axis=1), np.linalg.norm(old, axis=1)
-        k = np.log2(n_new[~same] / n_old[~same])
-        assert np.all(np.abs(k - np.round(k)) < 1e-9) and np.all(np.abs(k) <= 17)
-        np.testing.assert_allclose(
-            new[~same] / n_new[~same, None], old[~same] / n_old[~same, None], atol=1e-9
-        )
+    np.testing.assert_allclose(lin, ref["lin_vel"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ang, ref["ang_vel"], rtol=0, atol=1e-12)
