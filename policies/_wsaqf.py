@@ -25,18 +25,25 @@ v_i) > 0`` (the demonstration climbs ``W``) and of ``-w psi_i^2`` otherwise (``w
 slight reward for descending), by L-BFGS with the analytic gradient. The parametrisation keeps
 the properties above for every parameter value: ``P_l = L_l L_l^T`` and ``P0 = d S / tr S`` with
 ``S = L_0 L_0^T + (tr(L_0 L_0^T) / MAX_CONDITION + eps) I``, so that the condition number of
-``P0`` stays below ``MAX_CONDITION + 1``.
+``P0`` stays below ``MAX_CONDITION + 1``. The criterion depends only on the direction of
+``grad W``, not on its scale, so unbounded asymmetric terms can drift to huge norms and far
+centres (a ``W`` that spans many orders of magnitude over the demonstrations, whose steep walls
+then throttle the corrected velocity): the fit keeps every entry of ``L_l`` within
+``+-FACTOR_BOUND`` and every centre ``mu_l`` within the bounding box of the samples (``y`` is
+normalised by the block's spread, so both bounds are in spread units).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import Bounds, minimize
 
 __all__ = ["MAX_CONDITION", "fit_wsaqf", "wsaqf_value_grad"]
 
 #: Bound on the condition number of ``P0`` (minus one), kept by the parametrisation.
 MAX_CONDITION = 100.0
+#: Largest absolute entry of an asymmetric term's factor ``L_l`` (box constraint of the fit).
+FACTOR_BOUND = 2.0
 _EPS = 1e-3
 _DESCENT_REWARD = 1e-4
 
@@ -141,12 +148,20 @@ def fit_wsaqf(y, velocity, *, n_terms: int, max_iter: int, random_state=None):
     if len(y_k) == 0:
         return np.eye(d), np.zeros((n_terms, d, d)), np.zeros((n_terms, d)), 0.0
     theta0 = _initial_theta(y_k, n_terms, np.random.default_rng(random_state))
+    nt = d * (d + 1) // 2
+    lo = [-np.inf] * nt
+    hi = [np.inf] * nt
+    for _ in range(n_terms):
+        lo += [-FACTOR_BOUND] * nt + list(y_k.min(axis=0))
+        hi += [FACTOR_BOUND] * nt + list(y_k.max(axis=0))
+    lo, hi = np.array(lo), np.array(hi)
     res = minimize(
         _objective,
-        theta0,
+        np.clip(theta0, lo, hi),
         args=(y_k, u, n_terms),
         jac=True,
         method="L-BFGS-B",
+        bounds=Bounds(lo, hi),
         options={"maxiter": int(max_iter)},
     )
     _, _, _, p0, _, ps, mus = _unpack(res.x, d, n_terms)

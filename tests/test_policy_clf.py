@@ -11,7 +11,13 @@ from sklearn.base import clone
 
 from policies import CLFSE3DS, CertificateError, check_clf_certificate
 from policies._chart import chart, chart_velocity_from_angular_velocity, quat_from_chart
-from policies._wsaqf import MAX_CONDITION, _objective, fit_wsaqf, wsaqf_value_grad
+from policies._wsaqf import (
+    FACTOR_BOUND,
+    MAX_CONDITION,
+    _objective,
+    fit_wsaqf,
+    wsaqf_value_grad,
+)
 from se3ds_gym import Demonstration, ModelFileError, NotFittedError, integrate_pose
 from se3ds_gym.quaternion import quat_normalize
 
@@ -87,6 +93,25 @@ def test_wsaqf_fit_gradient_and_condition_bound():
     ev = np.linalg.eigvalsh(p0)
     assert ev.min() > 0 and ev.max() / ev.min() <= MAX_CONDITION + 1 + 1e-9
     assert all(np.linalg.eigvalsh(pl).min() >= -1e-12 for pl in p)
+
+
+def test_wsaqf_fit_keeps_the_asymmetric_terms_bounded_on_a_stiff_dataset():
+    # The shipped BoxOpening demos' orientation block: without bounds the criterion (which
+    # ignores the scale of grad W) drove these terms to norms ~4e4 with centres ~100 spreads
+    # away, and W spanned 12 orders of magnitude over the demos.
+    from se3ds_gym.envs import load_default_demos
+
+    m = CLFSE3DS(certify=False, random_state=0).fit(load_default_demos("se3ds_gym/BoxOpening-v0"))
+    lyap = m.lyapunov_quat_
+    bound = 6 * FACTOR_BOUND**2  # |L|_F^2 <= 6 entries of at most FACTOR_BOUND
+    assert all(np.linalg.eigvalsh(pl).max() <= bound + 1e-9 for pl in lyap["P"])
+    demos = load_default_demos("se3ds_gym/BoxOpening-v0")
+    x = np.concatenate([chart(m.attractor_quat_, d.quat) for d in demos]) / m.params_[13]
+    assert np.all(lyap["mu"] >= x.min(axis=0) - 1e-9) and np.all(lyap["mu"] <= x.max(axis=0) + 1e-9)
+    pos = np.concatenate([d.pos for d in demos])
+    quat = np.concatenate([d.quat for d in demos])
+    v = m.lyapunov(pos, quat)
+    assert v.max() / np.median(v) < 1e6
 
 
 def test_a_curved_demo_that_climbs_a_quadratic_descends_the_learned_wsaqf():
