@@ -25,8 +25,7 @@ import numpy as np
 
 from policies import SE3LPVDS, check_convergence
 from se3ds_gym import load_robotasks9
-from se3ds_gym.evaluation import evaluate_offline
-from se3ds_gym.evaluation._heldout import evaluate_heldout
+from se3ds_gym.evaluation import evaluate_heldout, evaluate_offline
 from se3ds_gym.evaluation.registry import resolve_policy
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robotasks9"
