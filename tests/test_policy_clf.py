@@ -101,11 +101,11 @@ def test_wsaqf_fit_keeps_the_asymmetric_terms_bounded_on_a_stiff_dataset():
     # away, and W spanned 12 orders of magnitude over the demos.
     from se3ds_gym.envs import load_default_demos
 
-    m = CLFSE3DS(certify=False, random_state=0).fit(load_default_demos("se3ds_gym/BoxOpening-v0"))
+    demos = load_default_demos("se3ds_gym/BoxOpening-v0")
+    m = CLFSE3DS(certify=False, random_state=0).fit(demos)
     lyap = m.lyapunov_quat_
     bound = 6 * FACTOR_BOUND**2  # |L|_F^2 <= 6 entries of at most FACTOR_BOUND
     assert all(np.linalg.eigvalsh(pl).max() <= bound + 1e-9 for pl in lyap["P"])
-    demos = load_default_demos("se3ds_gym/BoxOpening-v0")
     x = np.concatenate([chart(m.attractor_quat_, d.quat) for d in demos]) / m.params_[13]
     assert np.all(lyap["mu"] >= x.min(axis=0) - 1e-9) and np.all(lyap["mu"] <= x.max(axis=0) + 1e-9)
     pos = np.concatenate([d.pos for d in demos])
