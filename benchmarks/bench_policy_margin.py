@@ -1,5 +1,5 @@
-"""What SE3LPVDS's guaranteed rate promises for the random-start convergence bound, and what a
-rate that delivers it costs in accuracy.
+"""What SE3LPVDS's guarantees promise for the random-start convergence bound, and what
+delivering it costs in accuracy: a larger margin, or the convergence-horizon floor (the default).
 
 The certificate gives ``V_b(t) <= V_b(0) exp(-2 r t)`` per block (``V_p = e^T P_p e``,
 ``V_q = x^T P_q x``, ``r = stability_margin / T``). A start in the demos' bounding box scaled by
@@ -8,9 +8,11 @@ The certificate gives ``V_b(t) <= V_b(0) exp(-2 r t)`` per block (``V_p = e^T P_
 anywhere on S^3 (``|x| <= pi / 2``) within 0.01 rad once ``V_q <= lambda_min(P_q) 0.01^2``, so
 the guarantee alone bounds the time to converge by ``ln(cond(P_b) (R0 / tol)^2) / (2 r)``. The
 script prints that bound for each task and the rate ``r T`` at which it equals the 10 T budget
-of ``check_convergence``; then, for each margin given, the mean over tasks of the offline
-``initial`` and ``heldout-demo`` scores (DTW in cm over the 1000 samples / quaternion error in
-rad) and the slowest of 1000 random starts.
+of ``check_convergence``, and the bound the default ``convergence_horizon`` guarantees
+(:mod:`policies._horizon`). Then, for the margin alone (``convergence_horizon=None``) at each
+margin given and for the defaults, the mean over tasks of the offline ``initial``,
+``unmodeled``, ``perturbed`` and ``heldout-demo`` scores (DTW in cm over the 1000 samples /
+quaternion error in rad) and the slowest of 1000 random starts.
 
     python -m benchmarks.bench_policy_margin [--data DIR] [--margins 0.1,0.6]   (from the root)
 """
@@ -24,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from policies import SE3LPVDS, check_convergence
+from policies._horizon import guaranteed_time
 from se3ds_gym import load_robotasks9
 from se3ds_gym.evaluation import evaluate_heldout, evaluate_offline
 from se3ds_gym.evaluation.registry import resolve_policy
@@ -56,20 +59,36 @@ def main(argv=None) -> None:
     data = load_robotasks9(args.data)
     margins = [float(m) for m in args.margins.split(",")]
     for task, demos in data.items():
-        bound, needed = guarantee(SE3LPVDS().fit(demos))
-        print(f"{task:22s} default margin: guaranteed <= {bound:.0f} T; r T >= {needed:.2f} "
-              f"guarantees {HORIZON:g} T")  # fmt: skip
-    for margin in margins:
-        spec = resolve_policy("se3-lpvds").with_params(stability_margin=margin)
-        scores = {"initial": [], "heldout-demo": []}
+        model = SE3LPVDS().fit(demos)
+        bound, needed = guarantee(model)
+        floor = guaranteed_time(
+            model.floor_,
+            p_pos=model.P_pos_,
+            p_quat=model.P_quat_,
+            pos_bounds=model.pos_bounds_,
+            attractor_pos=model.attractor_pos_,
+        )
+        floor_t = floor / model.time_scale_
+        print(f"{task:22s} margin {model.stability_margin:g} alone: guaranteed <= {bound:.0f} T; "
+              f"r T >= {needed:.2f} guarantees {HORIZON:g} T; convergence_horizon "
+              f"{model.convergence_horizon:g}: guaranteed <= {floor_t:.2f} T")  # fmt: skip
+    settings = [(f"stability_margin {m:g}, no horizon", dict(stability_margin=m,
+                 convergence_horizon=None)) for m in margins]  # fmt: skip
+    settings.append(("defaults (horizon floor)", {}))
+    scenarios = ["initial", "unmodeled", "perturbed"]
+    for label, params in settings:
+        spec = resolve_policy("se3-lpvds").with_params(**params)
+        scores = {name: [] for name in [*scenarios, "heldout-demo"]}
         slowest = []
         for task, demos in data.items():
             model = spec.make().fit(demos)
             eps = evaluate_offline(
-                model, demos, policy_name="se3-lpvds", task=task, scenarios=["initial"]
+                model, demos, policy_name="se3-lpvds", task=task, scenarios=scenarios
             )
             held, _ = evaluate_heldout(spec, demos, task=task)
-            for name, e in (("initial", eps), ("heldout-demo", held)):
+            groups = {name: [e for e in eps if e.scenario == name] for name in scenarios}
+            groups["heldout-demo"] = held
+            for name, e in groups.items():
                 scores[name].append(
                     (np.mean([x.dtw for x in e]), np.median([x.quat_error for x in e]))
                 )
@@ -78,7 +97,7 @@ def main(argv=None) -> None:
             f"{name} {np.mean([s[0] for s in v]):.0f} / {np.mean([s[1] for s in v]):.4f}"
             for name, v in scores.items()
         )
-        print(f"stability_margin {margin:g}: {line}; slowest random start {max(slowest):.2f} T")
+        print(f"{label}: {line}; slowest random start {max(slowest):.2f} T")
 
 
 if __name__ == "__main__":

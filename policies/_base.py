@@ -38,6 +38,7 @@ from sklearn.base import BaseEstimator
 
 from policies import _kernels
 from policies._chart import chart, chart_velocity
+from policies._horizon import check_horizon, floor_constants
 from policies._mixture import candidate_components, fit_mixture
 from policies._persistence import ModelFileMixin
 from policies._sdp import learn_lyapunov, solve_linear_systems_joint
@@ -108,6 +109,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             ),
             "random_state": self.random_state,
             "align_attractor": check_align_attractor(self.align_attractor),
+            "convergence_horizon": check_horizon(getattr(self, "convergence_horizon", None)),
         }
         rs = self.random_state
         if rs is not None and (
@@ -284,6 +286,15 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
                 learned["A_quat_"], learned["P_quat_"] = a, p
         learned["solver_status_"] = status
         learned["training_mse_"] = training_mse
+        if h["convergence_horizon"] is not None:  # raises here if the demos' step cannot follow
+            floor_constants(
+                h["convergence_horizon"] * time_scale,
+                p_pos=learned["P_pos_"] if self._HAS_POS else None,
+                p_quat=learned["P_quat_"] if self._HAS_QUAT else None,
+                pos_bounds=learned["pos_bounds_"],
+                attractor_pos=p_att,
+                dt=prep.dt,
+            )
         for attr, value in learned.items():
             setattr(self, attr, value)
         self.n_params_ = self._count_params()
@@ -305,8 +316,12 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
 
     # ------------------------------------------------------------------ evaluation
     @classmethod
-    def _kernel_arrays(cls, mixture, attractor_pos, attractor_quat, a_pos, a_quat) -> dict:
-        """The arrays of :mod:`policies._kernels` for these parameters."""
+    def _kernel_arrays(
+        cls, mixture, attractor_pos, attractor_quat, a_pos, a_quat, p_pos=None, p_quat=None,
+        floor=None,
+    ) -> dict:  # fmt: skip
+        """The arrays of :mod:`policies._kernels` for these parameters (``floor``: the
+        constants of :mod:`policies._horizon`; None, the default, for no floor)."""
         arrays = mixture.kernel_arrays()
         arrays.update(
             has_pos=bool(cls._HAS_POS),
@@ -317,13 +332,31 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             q_att=np.ascontiguousarray(attractor_quat),
             basis_att=np.ascontiguousarray(s3_tangent_basis(attractor_quat)),
             r_att=np.ascontiguousarray(matrix_from_quat(attractor_quat)),
+            p_pos=np.ascontiguousarray(np.eye(3) if p_pos is None else p_pos, dtype=float),
+            p_quat=np.ascontiguousarray(np.eye(3) if p_quat is None else p_quat, dtype=float),
+            floor=np.zeros(4) if floor is None else np.ascontiguousarray(floor, dtype=float),
         )
         return arrays
 
-    def _build_kernel(self) -> None:
-        self._kernel = self._kernel_arrays(
-            self.mixture_, self.attractor_pos_, self.attractor_quat_, self.A_pos_, self.A_quat_
+    def _floor_constants(self, horizon) -> np.ndarray:
+        """The floor's constants (:mod:`policies._horizon`) for ``horizon`` mean demo durations
+        (None: no floor)."""
+        return floor_constants(
+            None if horizon is None else horizon * self.time_scale_,
+            p_pos=self.P_pos_ if self._HAS_POS else None,
+            p_quat=self.P_quat_ if self._HAS_QUAT else None,
+            pos_bounds=self.pos_bounds_,
+            attractor_pos=self.attractor_pos_,
+            dt=self.dt_,
         )
+
+    def _build_kernel(self) -> None:
+        horizon = check_horizon(getattr(self, "convergence_horizon", None))
+        self.floor_ = self._floor_constants(horizon)
+        self._kernel = self._kernel_arrays(
+            self.mixture_, self.attractor_pos_, self.attractor_quat_, self.A_pos_, self.A_quat_,
+            self.P_pos_, self.P_quat_, self.floor_,
+        )  # fmt: skip
 
     def _gamma_raw(self, pos, quat, kernel=None):
         _, _, g = _kernels.evaluate(

@@ -40,6 +40,7 @@ def fit_prior(demos, *, smoothing_window, align_attractor, random_state, attract
         share for ``f(0) = 0``.
     """
     prior = SE3LPVDS(
+        convergence_horizon=None,  # the CLF correction guarantees the rate of the whole policy
         smoothing_window=smoothing_window,
         align_attractor=align_attractor,
         random_state=random_state,

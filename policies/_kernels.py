@@ -21,6 +21,25 @@ __all__ = ["checked_poses", "evaluate", "fast_states"]
 _PARALLEL_MIN_BATCH = 2048
 
 
+@numba.njit(cache=True, inline="always")
+def _floor(y0, y1, y2, u0, u1, u2, p, k, v_s):  # pragma: no cover - compiled
+    """The minimal correction of :mod:`policies._horizon`: ``u`` plus a component along ``-P y``
+    so that ``d(y^T P y)/dt = 2 y^T P u <= -phi(V)``."""
+    g0 = p[0, 0] * y0 + p[0, 1] * y1 + p[0, 2] * y2
+    g1 = p[1, 0] * y0 + p[1, 1] * y1 + p[1, 2] * y2
+    g2 = p[2, 0] * y0 + p[2, 1] * y1 + p[2, 2] * y2
+    v = g0 * y0 + g1 * y1 + g2 * y2
+    gg = g0 * g0 + g1 * g1 + g2 * g2
+    if not gg > 0.0:
+        return u0, u1, u2
+    phi = k * math.sqrt(v) if v >= v_s else k * v / math.sqrt(v_s)
+    viol = g0 * u0 + g1 * u1 + g2 * u2 + 0.5 * phi
+    if viol > 0.0:
+        a = viol / gg
+        return u0 - a * g0, u1 - a * g1, u2 - a * g2
+    return u0, u1, u2
+
+
 @numba.njit(cache=True, inline="always", fastmath={"contract", "arcp", "nsz"})
 def _state(
     i,
@@ -38,6 +57,9 @@ def _state(
     q_att,
     basis_att,
     r_att,
+    p_pos,
+    p_quat,
+    floor,
     lin,
     ang,
     gam,
@@ -159,6 +181,10 @@ def _state(
                 ak = a_pos[k]
                 acc += logs[i, k] * (ak[r, 0] * e0 + ak[r, 1] * e1 + ak[r, 2] * e2)
             lin[i, r] = acc
+        if floor[0] > 0.0:
+            lin[i, 0], lin[i, 1], lin[i, 2] = _floor(
+                e0, e1, e2, lin[i, 0], lin[i, 1], lin[i, 2], p_pos, floor[0], floor[1]
+            )
     else:
         lin[i, 0], lin[i, 1], lin[i, 2] = 0.0, 0.0, 0.0
     if has_quat:
@@ -180,6 +206,8 @@ def _state(
             xd0 += g * (ak[0, 0] * x0 + ak[0, 1] * x1 + ak[0, 2] * x2)
             xd1 += g * (ak[1, 0] * x0 + ak[1, 1] * x1 + ak[1, 2] * x2)
             xd2 += g * (ak[2, 0] * x0 + ak[2, 1] * x1 + ak[2, 2] * x2)
+        if floor[2] > 0.0:
+            xd0, xd1, xd2 = _floor(x0, x1, x2, xd0, xd1, xd2, p_quat, floor[2], floor[3])
         # w = J_l(r) v with r = 2x, v = 2 xdot
         r0, r1, r2 = 2.0 * x0, 2.0 * x1, 2.0 * x2
         v0, v1, v2 = 2.0 * xd0, 2.0 * xd1, 2.0 * xd2
@@ -222,6 +250,9 @@ def _serial(
     q_att,
     basis_att,
     r_att,
+    p_pos,
+    p_quat,
+    floor,
     lin,
     ang,
     gam,
@@ -245,6 +276,9 @@ def _serial(
             q_att,
             basis_att,
             r_att,
+            p_pos,
+            p_quat,
+            floor,
             lin,
             ang,
             gam,
@@ -269,6 +303,9 @@ def _parallel(
     q_att,
     basis_att,
     r_att,
+    p_pos,
+    p_quat,
+    floor,
     lin,
     ang,
     gam,
@@ -292,6 +329,9 @@ def _parallel(
             q_att,
             basis_att,
             r_att,
+            p_pos,
+            p_quat,
+            floor,
             lin,
             ang,
             gam,
@@ -354,7 +394,9 @@ def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: boo
     arrays : dict
         The model's kernel arrays (``has_pos``, ``has_quat``, mixture arrays from
         :meth:`policies._mixture.Mixture.kernel_arrays`, ``a_pos`` (K, 3, 3), ``p_att`` (3,),
-        ``a_quat`` (K, 3, 3), ``q_att`` (4,), ``basis_att`` (4, 3), ``r_att`` (3, 3)).
+        ``a_quat`` (K, 3, 3), ``q_att`` (4,), ``basis_att`` (4, 3), ``r_att`` (3, 3), ``p_pos``,
+        ``p_quat`` (3, 3) and ``floor`` (4,): the constants of :mod:`policies._horizon`, zeros
+        for no floor).
     pos : ndarray, shape (B, 3), float64, C-contiguous
     quat : ndarray, shape (B, 4), unit wxyz, float64, C-contiguous
 
@@ -375,7 +417,7 @@ def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: boo
         pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
         arrays["precision"], arrays["log_norm"], arrays["a_pos"], arrays["p_att"],
         arrays["a_quat"], arrays["q_att"], arrays["basis_att"], arrays["r_att"],
-        lin, ang, gam, want_gamma, logs,
+        arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam, want_gamma, logs,
     )  # fmt: skip
     return lin, ang, (gam if want_gamma else None)
 

@@ -207,6 +207,9 @@ class ModelFileMixin:
         try:
             k = int(meta["n_components"])
             params = dict(meta["params"])
+            if "convergence_horizon" in cls().get_params() and "convergence_horizon" not in params:
+                # written before the horizon floor existed: the model it was fitted as
+                params["convergence_horizon"] = None
             specs = cls._learned_arrays()
             dims = {"k": k, "d": 3 * len(cls._blocks())}
             check_model_arrays(path, arrays, expected_shapes(specs, dims))

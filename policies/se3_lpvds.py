@@ -19,7 +19,9 @@ class SE3LPVDS(GatedLPVDS):
 
     so a position perturbation also holds the orientation in its current linear system (paper
     Fig. 3). Each block has its own Lyapunov function, ``V = (p - p*)^T P_p (p - p*) + x^T P_q x``
-    decreases at rate at least ``2 r`` (see :mod:`policies._chart`).
+    decreases at rate at least ``2 r`` (see :mod:`policies._chart`), and with a
+    ``convergence_horizon`` each block's velocity is corrected, only where it descends too
+    slowly, so that every start in the demos' box scaled by 2 converges within that horizon.
 
     Parameters
     ----------
@@ -39,6 +41,13 @@ class SE3LPVDS(GatedLPVDS):
         (BENCHMARKS.md, "Policies": lower DTW on RoboTasks9 and on the simulated datasets).
     stability_margin : float
         Guaranteed exponential rate ``r`` of ``V``, in units of 1 / (mean demo duration).
+    convergence_horizon : float or None
+        Guaranteed time to converge, in mean demo durations, from any start in the demos'
+        bounding box scaled by 2 with any orientation, to within half a percent of the box's
+        largest side and 0.01 rad (the tolerances of :func:`policies.check_convergence`): a
+        minimal correction of the systems' velocity wherever they would bring ``sqrt(V)``
+        closer to the attractor more slowly than at a constant speed (:mod:`policies._horizon`).
+        None: the paper's model, whose guarantee is the margin's alone.
     position_lyapunov : {"learned", "identity"}
         Position ``P_p`` learned from the demonstrated directions or ``I``.
     orientation_lyapunov : {"identity", "learned"}
@@ -86,7 +95,9 @@ class SE3LPVDS(GatedLPVDS):
     training_mse_ : dict of str to float
     n_params_ : int
     time_scale_ : float
-        Mean demo duration in s (the unit of ``stability_margin``).
+        Mean demo duration in s (the unit of ``stability_margin`` and ``convergence_horizon``).
+    floor_ : ndarray, shape (4,)
+        The horizon floor's constants ``[k_pos, V_s_pos, k_quat, V_s_quat]`` (zeros: none).
     dt_ : float
         Median time step of the demos, s.
     pos_bounds_ : ndarray, shape (2, 3)
@@ -104,6 +115,7 @@ class SE3LPVDS(GatedLPVDS):
         covariance_floor=0.1,
         orientation_covariance_floor=0.5,
         stability_margin=0.1,
+        convergence_horizon=8.0,
         position_lyapunov="learned",
         orientation_lyapunov="identity",
         ridge=1e-4,
@@ -118,6 +130,7 @@ class SE3LPVDS(GatedLPVDS):
         self.covariance_floor = covariance_floor
         self.orientation_covariance_floor = orientation_covariance_floor
         self.stability_margin = stability_margin
+        self.convergence_horizon = convergence_horizon
         self.position_lyapunov = position_lyapunov
         self.orientation_lyapunov = orientation_lyapunov
         self.ridge = ridge
