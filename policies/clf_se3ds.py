@@ -208,7 +208,7 @@ class CLFSE3DS(BaseEstimator):
         residual_width=1.0,
         residual_radius=0.5,
         n_terms=3,
-        rate=0.5,
+        rate=0.25,
         far_rate=2.0,
         uphill_rate=0.0,
         far_pull=0.0,
