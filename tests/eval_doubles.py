@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import ClassVar
 
 import gymnasium as gym
@@ -209,6 +210,15 @@ class RecordingDS(LinearPoseDS):
 
     def fit(self, demos):
         type(self).fitted_on.append(tuple(d.name for d in demos))
+        return super().fit(demos)
+
+
+class SlowFitDS(LinearPoseDS):
+    """Takes a quarter of a second to fit, so that a run of several units lasts long enough to be
+    interrupted half-way, however fast the machine."""
+
+    def fit(self, demos):
+        time.sleep(0.25)
         return super().fit(demos)
 
 

@@ -191,7 +191,7 @@ def test_resume_refuses_a_different_run(small_comparison, tmp_path):
 # ------------------------------------------------------------------ resume after a kill
 def _cli_args(data: Path, out: Path) -> list[str]:
     return [
-        "--robotasks9", str(data), "--policies", "se3-lpvds,decoupled-se3ds",
+        "--robotasks9", str(data), "--policies", "se3-lpvds,eval_doubles:SlowFitDS",
         "--seeds", "0,1", "--scenarios", "initial,perturbed", "--out", str(out),
     ]  # fmt: skip
 
