@@ -79,15 +79,35 @@ def _wsaqf(y, p0, p, mu, grad):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _value(pos, q0, q1, q2, q3, k, x_buf, y_buf, g_buf):  # pragma: no cover - compiled
-    p_att, sp, sq = k[0], k[4][12], k[4][13]
+def _value(
+    pos,
+    q0,
+    q1,
+    q2,
+    q3,
+    p_att,
+    q_att,
+    basis,
+    sp,
+    sq,
+    p0p,
+    pp,
+    mup,
+    p0q,
+    pq,
+    muq,
+    x_buf,
+    y_buf,
+    g_buf,
+):  # pragma: no cover - compiled
+    """``V`` at one pose; ``p0p, pp, mup`` and ``p0q, pq, muq``: the blocks' WSAQF."""
     for j in range(3):
         y_buf[j] = (pos[j] - p_att[j]) / sp
-    v = _wsaqf(y_buf, k[5], k[6], k[7], g_buf)
-    _chart(q0, q1, q2, q3, k[1], k[2], x_buf)
+    v = _wsaqf(y_buf, p0p, pp, mup, g_buf)
+    _chart(q0, q1, q2, q3, q_att, basis, x_buf)
     for j in range(3):
         y_buf[j] = x_buf[j] / sq
-    return v + _wsaqf(y_buf, k[8], k[9], k[10], g_buf)
+    return v + _wsaqf(y_buf, p0q, pq, muq, g_buf)
 
 
 @numba.njit(cache=True, inline="always")
@@ -193,20 +213,15 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
-    """Truncated Gaussian-kernel sums at ``zq`` (6,) over the samples ``z_i`` of ``tree``
-    (:func:`policies._kdtree.build` of the samples and their velocities ``zd_i``).
-
-    With ``d_i = |z_i - zq|^2`` and ``dmin = min_i d_i``, the samples with
-    ``d_i - dmin <= TRUNCATE h^2`` get ``w_i = exp(-(d_i - dmin) / (2 h^2))`` (the nearest one
-    1), the others none. Writes ``f = sum_i w_i zd_i`` and ``m = sum_i w_i z_i`` (6,) and
-    returns ``(sum_i w_i, dmin)``. ``work``: the search scratch of :func:`_scratch`.
-    """
-    z, zd, start, end = tree[0], tree[1], tree[5], tree[6]
-    stack, stack_d2, leaves, d2_rows = work
+def _regress_arrays(
+    zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, f, m
+):  # pragma: no cover - compiled
+    """:func:`_regress` with the tree's arrays and the scratch passed one by one."""
     cut = _TRUNCATE * h * h
     inv = 0.5 / (h * h)
-    dmin, n_leaves = _kdtree.search(tree, zq, cut, stack, stack_d2, leaves, d2_rows)
+    dmin, n_leaves = _kdtree.search_arrays(
+        lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
+    )
     for j in range(6):
         f[j] = 0.0
         m[j] = 0.0
@@ -225,8 +240,24 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
+    """Truncated Gaussian-kernel sums at ``zq`` (6,) over the samples ``z_i`` of ``tree``
+    (:func:`policies._kdtree.build` of the samples and their velocities ``zd_i``).
+
+    With ``d_i = |z_i - zq|^2`` and ``dmin = min_i d_i``, the samples with
+    ``d_i - dmin <= TRUNCATE h^2`` get ``w_i = exp(-(d_i - dmin) / (2 h^2))`` (the nearest one
+    1), the others none. Writes ``f = sum_i w_i zd_i`` and ``m = sum_i w_i z_i`` (6,) and
+    returns ``(sum_i w_i, dmin)``. ``work``: the search scratch of :func:`_scratch`.
+    """
+    return _regress_arrays(
+        zq, tree[0], tree[1], tree[3], tree[4], tree[5], tree[6], tree[7], h, work[0], work[1],
+        work[2], work[3], f, m,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
 def _scratch(k):  # pragma: no cover - compiled
-    """Scratch of :func:`_state`: 16 vectors and the search's stacks and leaf list."""
+    """Scratch of :func:`_run`: 16 vectors and the search's stacks and leaf list."""
     n_leaves = k[14].shape[0] // 2 + 1  # the tree's lo
     work = (
         np.empty(_kdtree.STACK_SIZE, np.int64),
@@ -237,130 +268,143 @@ def _scratch(k):  # pragma: no cover - compiled
     return np.empty((16, 6)), work
 
 
-@numba.njit(cache=True, inline="always")
-def _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang):  # pragma: no cover - compiled
-    p_att, q_att, basis, r_att, prm, tree = k[0], k[1], k[2], k[3], k[4], k[11:]
+@numba.njit(cache=True)
+def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+    """The twists of states ``i0:i1``. The kernel tuple's arrays and the scratch's rows are
+    unpacked once, before the loop over the states: indexing a tuple or slicing an array inside
+    it would take (atomic) references every state."""
+    p_att, q_att, basis, r_att, prm = k[0], k[1], k[2], k[3], k[4]
+    p0p, pp, mup, p0q, pq, muq = k[5], k[6], k[7], k[8], k[9], k[10]
+    z, zd, lo, hi, start, end, cols = k[11], k[12], k[14], k[15], k[16], k[17], k[18]
+    vec, work = _scratch(k)
+    stack, stack_d2, leaves, d2_rows = work
+    x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
+    up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
+    prior = vec[15]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
     n_halvings = int(prm[11])
     sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
     kappa_far, r_far = prm[17], prm[18]
-    vec, work = scratch
-    x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
-    up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
-    prior = vec[15]
-    q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-    _chart(q0, q1, q2, q3, q_att, basis, x)
-    for j in range(3):
-        zq[j] = pos[i, j] - p_att[j]
-        zq[3 + j] = w * x[j]
-    # kernel regression with a pull toward the local data
-    wsum, dmin = _regress(zq, tree, h, work, f, m)
-    r2 = 0.0
-    for j in range(6):
-        r2 += zq[j] * zq[j]
-    b = math.exp(-0.5 * r2 / (r0 * r0))
-    # the prior's flow (v, w sum_k gamma_k A_k x) plus the regressed residual, which fades
-    # away from the samples
-    for j in range(3):
-        prior[j] = plin[i, j]
-        acc = 0.0
-        for kk in range(pgam.shape[1]):
-            g_k = pgam[i, kk]
-            acc += g_k * (pa[kk, j, 0] * x[0] + pa[kk, j, 1] * x[1] + pa[kk, j, 2] * x[2])
-        prior[3 + j] = w * acc
-    a = 1.0
-    if fade_h > 0.0:
-        over = max(0.0, math.sqrt(dmin) - flat_h)
-        a = math.exp(-0.5 * over * over / (fade_h * fade_h))
-    # far from the samples, a pull back toward them
-    pf = 0.0
-    if r_far > 0.0:
-        u2 = dmin / (r_far * r_far)
-        pf = kappa_far * (1.0 - math.exp(-0.5 * u2 * u2))
-    for j in range(6):
-        res = f[j] / wsum + kappa * (m[j] / wsum - zq[j])
-        back = pf * (m[j] / wsum - zq[j])
-        fj = (1.0 - b) * (prior[j] + a * res + back) - b * kappa * zq[j]
-        if j < 3:
-            fp[j] = fj
+    for i in range(i0, i1):
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        _chart(q0, q1, q2, q3, q_att, basis, x)
+        for j in range(3):
+            zq[j] = pos[i, j] - p_att[j]
+            zq[3 + j] = w * x[j]
+        # kernel regression with a pull toward the local data
+        wsum, dmin = _regress_arrays(
+            zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, f, m
+        )
+        r2 = 0.0
+        for j in range(6):
+            r2 += zq[j] * zq[j]
+        b = math.exp(-0.5 * r2 / (r0 * r0))
+        # the prior's flow (v, w sum_k gamma_k A_k x) plus the regressed residual, which fades
+        # away from the samples
+        for j in range(3):
+            prior[j] = plin[i, j]
+            acc = 0.0
+            for kk in range(pgam.shape[1]):
+                g_k = pgam[i, kk]
+                acc += g_k * (pa[kk, j, 0] * x[0] + pa[kk, j, 1] * x[1] + pa[kk, j, 2] * x[2])
+            prior[3 + j] = w * acc
+        a = 1.0
+        if fade_h > 0.0:
+            over = max(0.0, math.sqrt(dmin) - flat_h)
+            a = math.exp(-0.5 * over * over / (fade_h * fade_h))
+        # far from the samples, a pull back toward them
+        pf = 0.0
+        if r_far > 0.0:
+            u2 = dmin / (r_far * r_far)
+            pf = kappa_far * (1.0 - math.exp(-0.5 * u2 * u2))
+        for j in range(6):
+            res = f[j] / wsum + kappa * (m[j] / wsum - zq[j])
+            back = pf * (m[j] / wsum - zq[j])
+            fj = (1.0 - b) * (prior[j] + a * res + back) - b * kappa * zq[j]
+            if j < 3:
+                fp[j] = fj
+            else:
+                fq[j - 3] = fj / w
+        _clip(fp, vmax_p)
+        _clip(fq, vmax_q)
+        near = math.exp(-0.5 * dmin / (far_h * far_h))
+        c = near * c_near + (1.0 - near) * c_far
+        # the Lyapunov correction, block by block
+        for j in range(3):
+            yb[j] = zq[j] / sp
+        vp = _wsaqf(yb, p0p, pp, mup, g)
+        for j in range(3):
+            g[j] /= sp
+        _project(fp, g, _required_rate(fp, g, vp, c, c_up) * vp, up)
+        for j in range(3):
+            yb[j] = x[j] / sq
+        vq = _wsaqf(yb, p0q, pq, muq, g)
+        for j in range(3):
+            g[j] /= sq
+        nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+        cq = _required_rate(fq, g, vq, c, c_up)
+        if nx > band:
+            _project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
         else:
-            fq[j - 3] = fj / w
-    _clip(fp, vmax_p)
-    _clip(fq, vmax_q)
-    near = math.exp(-0.5 * dmin / (far_h * far_h))
-    c = near * c_near + (1.0 - near) * c_far
-    # the Lyapunov correction, block by block
-    for j in range(3):
-        yb[j] = zq[j] / sp
-    vp = _wsaqf(yb, k[5], k[6], k[7], g)
-    for j in range(3):
-        g[j] /= sp
-    _project(fp, g, _required_rate(fp, g, vp, c, c_up) * vp, up)
-    for j in range(3):
-        yb[j] = x[j] / sq
-    vq = _wsaqf(yb, k[8], k[9], k[10], g)
-    for j in range(3):
-        g[j] /= sq
-    nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-    cq = _required_rate(fq, g, vq, c, c_up)
-    if nx > band:
-        _project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
-    else:
-        _project(fq, g, cq * vq, uq)
-    # one Euler step at dt must decrease V: halve the velocity until it does
-    v0 = vp + vq
-    scale = 1.0
-    for _ in range(n_halvings + 1):
+            _project(fq, g, cq * vq, uq)
+        # one Euler step at dt must decrease V: halve the velocity until it does
+        v0 = vp + vq
+        scale = 1.0
+        for _ in range(n_halvings + 1):
+            for j in range(3):
+                xs[j] = scale * uq[j]
+            _omega(x, xs, r_att, om)
+            if v0 <= 0.0:
+                break
+            for j in range(3):
+                ps[j] = pos[i, j] + dt * scale * up[j]
+            th = dt * math.sqrt(om[0] * om[0] + om[1] * om[1] + om[2] * om[2])
+            ch = math.cos(0.5 * th)
+            sh = 0.5 * dt * (math.sin(0.5 * th) / (0.5 * th) if th > 1e-12 else 1.0)
+            d0, d1, d2, d3 = ch, sh * om[0], sh * om[1], sh * om[2]
+            n0 = d0 * q0 - d1 * q1 - d2 * q2 - d3 * q3
+            n1 = d0 * q1 + d1 * q0 + d2 * q3 - d3 * q2
+            n2 = d0 * q2 - d1 * q3 + d2 * q0 + d3 * q1
+            n3 = d0 * q3 + d1 * q2 - d2 * q1 + d3 * q0
+            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+            v1 = _value(
+                ps, n0 / nn, n1 / nn, n2 / nn, n3 / nn, p_att, q_att, basis, sp, sq, p0p, pp, mup,
+                p0q, pq, muq, xb, yb, g,
+            )  # fmt: skip
+            if v1 <= v0 - 0.5 * scale * dt * c * v0:
+                break
+            scale *= 0.5
         for j in range(3):
-            xs[j] = scale * uq[j]
-        _omega(x, xs, r_att, om)
-        if v0 <= 0.0:
-            break
-        for j in range(3):
-            ps[j] = pos[i, j] + dt * scale * up[j]
-        th = dt * math.sqrt(om[0] * om[0] + om[1] * om[1] + om[2] * om[2])
-        ch = math.cos(0.5 * th)
-        sh = 0.5 * dt * (math.sin(0.5 * th) / (0.5 * th) if th > 1e-12 else 1.0)
-        d0, d1, d2, d3 = ch, sh * om[0], sh * om[1], sh * om[2]
-        n0 = d0 * q0 - d1 * q1 - d2 * q2 - d3 * q3
-        n1 = d0 * q1 + d1 * q0 + d2 * q3 - d3 * q2
-        n2 = d0 * q2 - d1 * q3 + d2 * q0 + d3 * q1
-        n3 = d0 * q3 + d1 * q2 - d2 * q1 + d3 * q0
-        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-        v1 = _value(ps, n0 / nn, n1 / nn, n2 / nn, n3 / nn, k, xb, yb, g)
-        if v1 <= v0 - 0.5 * scale * dt * c * v0:
-            break
-        scale *= 0.5
-    for j in range(3):
-        lin[i, j] = scale * up[j]
-        ang[i, j] = om[j]
+            lin[i, j] = scale * up[j]
+            ang[i, j] = om[j]
 
 
 @numba.njit(cache=True)
 def _serial(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
-    scratch = _scratch(k)
-    for i in range(pos.shape[0]):
-        _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang)
+    _run(0, pos.shape[0], pos, quat, k, plin, pgam, pa, lin, ang)
 
 
 @numba.njit(cache=True, parallel=True)
 def _parallel(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     n = pos.shape[0]
     for c in numba.prange((n + _CHUNK - 1) // _CHUNK):
-        scratch = _scratch(k)
-        for i in range(c * _CHUNK, min((c + 1) * _CHUNK, n)):
-            _state(i, pos, quat, k, plin, pgam, pa, scratch, lin, ang)
+        _run(c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, k, plin, pgam, pa, lin, ang)
 
 
 @numba.njit(cache=True)
 def _lyapunov(pos, quat, k, out):  # pragma: no cover - compiled
+    p_att, q_att, basis, prm = k[0], k[1], k[2], k[4]
+    p0p, pp, mup, p0q, pq, muq = k[5], k[6], k[7], k[8], k[9], k[10]
     x = np.empty(3)
     y = np.empty(3)
     g = np.empty(3)
     for i in range(pos.shape[0]):
-        out[i] = _value(pos[i], quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], k, x, y, g)
+        out[i] = _value(
+            pos[i], quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3], p_att, q_att, basis,
+            prm[12], prm[13], p0p, pp, mup, p0q, pq, muq, x, y, g,
+        )  # fmt: skip
 
 
 def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray, prior: tuple | None = None):

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["LEAF_SIZE", "STACK_SIZE", "build", "search"]
+__all__ = ["LEAF_SIZE", "STACK_SIZE", "build", "search", "search_arrays"]
 
 #: Largest number of points in a leaf.
 LEAF_SIZE = 16
@@ -119,6 +119,15 @@ def search(tree, zq, cut, stack, stack_d2, leaves, d2):  # pragma: no cover - co
         ``dmin`` and the number of kept leaves.
     """
     lo, hi, start, end, cols = tree[3], tree[4], tree[5], tree[6], tree[7]
+    return search_arrays(lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2)
+
+
+@numba.njit(cache=True, inline="always")
+def search_arrays(
+    lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2
+):  # pragma: no cover - compiled
+    """:func:`search` with the tree's arrays ``lo, hi, start, end, columns`` passed one by one
+    (a caller's loop then takes no references to the tuple's members)."""
     first_leaf = lo.shape[0] // 2
     best = np.inf
     n = 0
