@@ -222,20 +222,33 @@ def _regress_arrays(
     dmin, n_leaves = _kdtree.search_arrays(
         lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
     )
-    for j in range(6):
-        f[j] = 0.0
-        m[j] = 0.0
+    # the sums in registers (f and m could alias the samples' arrays, so accumulating in
+    # them would store and reload every term); the same additions in the same order
     wsum = 0.0
+    f0, f1, f2, f3, f4, f5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    m0, m1, m2, m3, m4, m5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for t in range(n_leaves):
-        for s in range(start[leaves[t]], end[leaves[t]]):
+        leaf = np.uint64(leaves[t])  # unsigned: no wrapping of negative indices
+        for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
             d2 = d2_rows[s]
             if d2 - dmin > cut:
                 continue
             ws = math.exp(-(d2 - dmin) * inv)
             wsum += ws
-            for j in range(6):
-                f[j] += ws * zd[s, j]
-                m[j] += ws * z[s, j]
+            f0 += ws * zd[s, 0]
+            f1 += ws * zd[s, 1]
+            f2 += ws * zd[s, 2]
+            f3 += ws * zd[s, 3]
+            f4 += ws * zd[s, 4]
+            f5 += ws * zd[s, 5]
+            m0 += ws * z[s, 0]
+            m1 += ws * z[s, 1]
+            m2 += ws * z[s, 2]
+            m3 += ws * z[s, 3]
+            m4 += ws * z[s, 4]
+            m5 += ws * z[s, 5]
+    f[0], f[1], f[2], f[3], f[4], f[5] = f0, f1, f2, f3, f4, f5
+    m[0], m[1], m[2], m[3], m[4], m[5] = m0, m1, m2, m3, m4, m5
     return wsum, dmin
 
 

@@ -1,5 +1,6 @@
-"""A KD-tree over a fixed point set (built with numpy, searched from numba): the exact nearest
-squared distance and the leaves that can hold a point within a margin of it, in one descent.
+"""A KD-tree over a fixed set of points in R^6 (built with numpy, searched from numba): the exact
+nearest squared distance and the leaves that can hold a point within a margin of it, in one
+descent.
 
 Layout: a complete binary tree of depth ``D`` stored implicitly (the children of node ``i``
 are ``2 i + 1`` and ``2 i + 2``, the leaves are the last ``2^D`` nodes). Each split halves its
@@ -9,7 +10,8 @@ contiguous rows ``start[i]:end[i]``, and each node keeps the tight bounding box 
 
 Exactness: the squared distance of a point (summed axis by axis in axis order) and the squared
 distance of a box (the same, over the per-axis gaps) are computed without contraction (these
-functions are compiled without fast-math flags). Rounding is monotone, so the box distance
+functions are compiled without fast-math flags; the six axes are unrolled, the sums kept in
+registers). Rounding is monotone, so the box distance
 never exceeds the distance of a point inside the box in floating point either, and the search
 prunes only boxes that cannot hold an answer: its results are those of a scan over every point.
 """
@@ -19,8 +21,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["LEAF_SIZE", "STACK_SIZE", "build", "search", "search_arrays"]
+__all__ = ["DIM", "LEAF_SIZE", "STACK_SIZE", "build", "search", "search_arrays"]
 
+#: Dimension of the points.
+DIM = 6
 #: Largest number of points in a leaf.
 LEAF_SIZE = 16
 #: Length of the search stack (the depth plus one suffices; a tree deeper than 62 would need
@@ -29,7 +33,8 @@ STACK_SIZE = 64
 
 
 def build(points: np.ndarray, values: np.ndarray, leaf_size: int = LEAF_SIZE) -> tuple:
-    """KD-tree over ``points`` (M, D), M >= 1, carrying one row of ``values`` (M, E) per point.
+    """KD-tree over ``points`` (M, D), M >= 1, D = :data:`DIM`, carrying one row of ``values``
+    (M, E) per point.
 
     Returns
     -------
@@ -41,6 +46,8 @@ def build(points: np.ndarray, values: np.ndarray, leaf_size: int = LEAF_SIZE) ->
         that the distances of a leaf's points vectorise). Contiguous float64 / int64 arrays.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != DIM:
+        raise ValueError(f"build: expected points of shape (M, {DIM}), got {points.shape}")
     m = points.shape[0]
     if m < 1 or leaf_size < 1:
         raise ValueError(f"build: expected at least one point and leaf_size >= 1, got {m}, "
@@ -79,13 +86,22 @@ def build(points: np.ndarray, values: np.ndarray, leaf_size: int = LEAF_SIZE) ->
 
 
 @numba.njit(cache=True, inline="always")
-def _box_sqdist(lo, hi, i, zq):  # pragma: no cover - compiled
+def _box_sqdist(lo, hi, i, z0, z1, z2, z3, z4, z5):  # pragma: no cover - compiled
     # the gap to the box per axis (at most one of the two differences is positive), without
     # branches: they would be mispredicted half of the time
     d2 = 0.0
-    for j in range(lo.shape[1]):
-        u = max(lo[i, j] - zq[j], zq[j] - hi[i, j], 0.0)
-        d2 += u * u
+    u = max(lo[i, 0] - z0, z0 - hi[i, 0], 0.0)
+    d2 += u * u
+    u = max(lo[i, 1] - z1, z1 - hi[i, 1], 0.0)
+    d2 += u * u
+    u = max(lo[i, 2] - z2, z2 - hi[i, 2], 0.0)
+    d2 += u * u
+    u = max(lo[i, 3] - z3, z3 - hi[i, 3], 0.0)
+    d2 += u * u
+    u = max(lo[i, 4] - z4, z4 - hi[i, 4], 0.0)
+    d2 += u * u
+    u = max(lo[i, 5] - z5, z5 - hi[i, 5], 0.0)
+    d2 += u * u
     return d2
 
 
@@ -129,34 +145,44 @@ def search_arrays(
     """:func:`search` with the tree's arrays ``lo, hi, start, end, columns`` passed one by one
     (a caller's loop then takes no references to the tuple's members)."""
     first_leaf = lo.shape[0] // 2
+    z0, z1, z2, z3, z4, z5 = zq[0], zq[1], zq[2], zq[3], zq[4], zq[5]
     best = np.inf
     n = 0
     top = 0
     stack[0] = 0
-    stack_d2[0] = _box_sqdist(lo, hi, 0, zq)
+    stack_d2[0] = _box_sqdist(lo, hi, 0, z0, z1, z2, z3, z4, z5)
     while top >= 0:
-        i = stack[top]
+        # unsigned node and row indices: signed ones would be wrapped (negative indices count
+        # from the end) at every access
+        i = np.uint64(stack[top])
         bd = stack_d2[top]
         top -= 1
         if bd - best > cut:
             continue
         if i >= first_leaf:
-            s, e = start[i], end[i]
-            for r in range(s, e):
-                d2[r] = 0.0
-            for j in range(cols.shape[0]):  # axis by axis: vectorised over the leaf's points
-                for r in range(s, e):
-                    u = cols[j, r] - zq[j]
-                    d2[r] += u * u
-            for r in range(s, e):
-                if d2[r] < best:
-                    best = d2[r]
+            for r in range(np.uint64(start[i]), np.uint64(end[i])):
+                d = 0.0
+                u = cols[0, r] - z0
+                d += u * u
+                u = cols[1, r] - z1
+                d += u * u
+                u = cols[2, r] - z2
+                d += u * u
+                u = cols[3, r] - z3
+                d += u * u
+                u = cols[4, r] - z4
+                d += u * u
+                u = cols[5, r] - z5
+                d += u * u
+                d2[r] = d
+                if d < best:
+                    best = d
             leaves[n] = i
             n += 1
             continue
         a, b = 2 * i + 1, 2 * i + 2
-        da = _box_sqdist(lo, hi, a, zq)
-        db = _box_sqdist(lo, hi, b, zq)
+        da = _box_sqdist(lo, hi, a, z0, z1, z2, z3, z4, z5)
+        db = _box_sqdist(lo, hi, b, z0, z1, z2, z3, z4, z5)
         if da > db:  # the nearer child is popped first
             a, b, da, db = b, a, db, da
         if db - best <= cut:

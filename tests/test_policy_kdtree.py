@@ -112,9 +112,12 @@ def test_duplicate_points_ties_and_a_single_point(rng):
         assert _check_against_scan(one, tree, zq, 1.0) == 1
 
 
-def test_build_refuses_an_empty_point_set():
+def test_build_refuses_an_empty_point_set_and_other_dimensions():
     with pytest.raises(ValueError, match="at least one point"):
         _kdtree.build(np.zeros((0, 6)), np.zeros((0, 6)))
+    for shape in ((10, 3), (10,), (10, 7)):
+        with pytest.raises(ValueError, match=r"expected points of shape \(M, 6\)"):
+            _kdtree.build(np.zeros(shape), np.zeros((10, 1)))
 
 
 @settings(max_examples=40, deadline=None)
