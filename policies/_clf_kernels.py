@@ -214,7 +214,7 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, inline="always")
 def _regress_arrays(
-    zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, f, m
+    zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg, f, m
 ):  # pragma: no cover - compiled
     """:func:`_regress` with the tree's arrays and the scratch passed one by one."""
     cut = _TRUNCATE * h * h
@@ -222,31 +222,38 @@ def _regress_arrays(
     dmin, n_leaves = _kdtree.search_arrays(
         lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
     )
-    # the sums in registers (f and m could alias the samples' arrays, so accumulating in
-    # them would store and reload every term); the same additions in the same order
+    # the kept samples first (compacted without a branch per sample), then their weights, then
+    # the sums (in registers: f and m could alias the samples' arrays, so accumulating in them
+    # would store and reload every term); the same additions in the same order as one pass
+    cnt = 0
+    for t in range(n_leaves):
+        leaf = np.uint64(leaves[t])
+        for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
+            e = d2_rows[s] - dmin
+            kidx[cnt] = s
+            karg[cnt] = e
+            cnt += not (e > cut)
+    for c in range(cnt):
+        karg[c] = math.exp(-karg[c] * inv)
     wsum = 0.0
     f0, f1, f2, f3, f4, f5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     m0, m1, m2, m3, m4, m5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    for t in range(n_leaves):
-        leaf = np.uint64(leaves[t])  # unsigned: no wrapping of negative indices
-        for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
-            d2 = d2_rows[s]
-            if d2 - dmin > cut:
-                continue
-            ws = math.exp(-(d2 - dmin) * inv)
-            wsum += ws
-            f0 += ws * zd[s, 0]
-            f1 += ws * zd[s, 1]
-            f2 += ws * zd[s, 2]
-            f3 += ws * zd[s, 3]
-            f4 += ws * zd[s, 4]
-            f5 += ws * zd[s, 5]
-            m0 += ws * z[s, 0]
-            m1 += ws * z[s, 1]
-            m2 += ws * z[s, 2]
-            m3 += ws * z[s, 3]
-            m4 += ws * z[s, 4]
-            m5 += ws * z[s, 5]
+    for c in range(cnt):
+        s = np.uint64(kidx[c])
+        ws = karg[c]
+        wsum += ws
+        f0 += ws * zd[s, 0]
+        f1 += ws * zd[s, 1]
+        f2 += ws * zd[s, 2]
+        f3 += ws * zd[s, 3]
+        f4 += ws * zd[s, 4]
+        f5 += ws * zd[s, 5]
+        m0 += ws * z[s, 0]
+        m1 += ws * z[s, 1]
+        m2 += ws * z[s, 2]
+        m3 += ws * z[s, 3]
+        m4 += ws * z[s, 4]
+        m5 += ws * z[s, 5]
     f[0], f[1], f[2], f[3], f[4], f[5] = f0, f1, f2, f3, f4, f5
     m[0], m[1], m[2], m[3], m[4], m[5] = m0, m1, m2, m3, m4, m5
     return wsum, dmin
@@ -264,7 +271,7 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
     """
     return _regress_arrays(
         zq, tree[0], tree[1], tree[3], tree[4], tree[5], tree[6], tree[7], h, work[0], work[1],
-        work[2], work[3], f, m,
+        work[2], work[3], np.empty(tree[0].shape[0], np.int64), np.empty(tree[0].shape[0]), f, m,
     )  # fmt: skip
 
 
@@ -291,6 +298,8 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     z, zd, lo, hi, start, end, cols = k[11], k[12], k[14], k[15], k[16], k[17], k[18]
     vec, work = _scratch(k)
     stack, stack_d2, leaves, d2_rows = work
+    kidx = np.empty(z.shape[0], np.int64)
+    karg = np.empty(z.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
     prior = vec[15]
@@ -300,7 +309,7 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     n_halvings = int(prm[11])
     sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
     kappa_far, r_far = prm[17], prm[18]
-    for i in range(i0, i1):
+    for i in range(np.uint64(i0), np.uint64(i1)):  # unsigned: no wrapping of negative indices
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         _chart(q0, q1, q2, q3, q_att, basis, x)
         for j in range(3):
@@ -308,7 +317,23 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
             zq[3 + j] = w * x[j]
         # kernel regression with a pull toward the local data
         wsum, dmin = _regress_arrays(
-            zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, f, m
+            zq,
+            z,
+            zd,
+            lo,
+            hi,
+            start,
+            end,
+            cols,
+            h,
+            stack,
+            stack_d2,
+            leaves,
+            d2_rows,
+            kidx,
+            karg,
+            f,
+            m,
         )
         r2 = 0.0
         for j in range(6):
@@ -330,8 +355,11 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
         # far from the samples, a pull back toward them
         pf = 0.0
         if r_far > 0.0:
-            u2 = dmin / (r_far * r_far)
-            pf = kappa_far * (1.0 - math.exp(-0.5 * u2 * u2))
+            # kappa_far (1 - e) with e in [0, 1] is kappa_far itself when that is (+-)0
+            pf = kappa_far
+            if kappa_far != 0.0:
+                u2 = dmin / (r_far * r_far)
+                pf = kappa_far * (1.0 - math.exp(-0.5 * u2 * u2))
         for j in range(6):
             res = f[j] / wsum + kappa * (m[j] / wsum - zq[j])
             back = pf * (m[j] / wsum - zq[j])

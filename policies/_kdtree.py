@@ -175,8 +175,9 @@ def search_arrays(
                 u = cols[5, r] - z5
                 d += u * u
                 d2[r] = d
-                if d < best:
-                    best = d
+            for r in range(np.uint64(start[i]), np.uint64(end[i])):
+                if d2[r] < best:
+                    best = d2[r]
             leaves[n] = i
             n += 1
             continue
