@@ -288,11 +288,13 @@ def _scratch(k):  # pragma: no cover - compiled
     return np.empty((16, 6)), work
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     """The twists of states ``i0:i1``. The kernel tuple's arrays and the scratch's rows are
     unpacked once, before the loop over the states: indexing a tuple or slicing an array inside
-    it would take (atomic) references every state."""
+    it would take (atomic) references every state. No division here has a zero divisor for a
+    valid model (each is guarded or by a positive quantity), so numpy's error model (no check
+    per division) changes nothing but the speed."""
     p_att, q_att, basis, r_att, prm = k[0], k[1], k[2], k[3], k[4]
     p0p, pp, mup, p0q, pq, muq = k[5], k[6], k[7], k[8], k[9], k[10]
     z, zd, lo, hi, start, end, cols = k[11], k[12], k[14], k[15], k[16], k[17], k[18]
