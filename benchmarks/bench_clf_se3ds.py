@@ -3,17 +3,24 @@ its certificate), the sampled certificate and the convergence from random starts
 
 Usage::
 
-    python -m benchmarks.bench_clf_se3ds [--data DIR] [--skip-convergence]   (from the root)
+    python -m benchmarks.bench_clf_se3ds [--data DIR] [--skip-convergence]
+        [--compare-with CHECKOUT [--rounds N]]                              (from the root)
 
 Every figure is measured in this one run and printed with its target ratio; the machine is
 shared, so the load average is printed too. Times are wall-clock (``time.perf_counter``; for
 the single-state latency the best of several repeats), after a warm-up that loads the compiled
-kernels.
+kernels. ``--compare-with`` times predict also with the package in another source tree (e.g.
+``git archive <rev> | tar -x -C <dir>``), on the same fitted model (through its model file) and
+the same states, alternating between the two ``--rounds`` times, then stops.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,6 +40,36 @@ def bench_predict(model, demos) -> None:
         batch_target=5e5,
         detail=f"{len(model.samples_)} samples",
     )
+
+
+_OTHER = """
+import sys
+from benchmarks import bench_clf_se3ds
+from policies import CLFSE3DS
+from se3ds_gym import load_robotasks9
+demos = next(iter(load_robotasks9(sys.argv[2]).values()))
+bench_clf_se3ds.bench_predict(CLFSE3DS.load(sys.argv[1]), demos)
+"""
+
+
+def compare_with(model, demos, data_dir: Path, checkout: Path, rounds: int) -> None:
+    """Predict's cost here and with the package in ``checkout``, alternately, on ``model``."""
+    checkout = checkout.resolve()
+    if not (checkout / "policies" / "clf_se3ds.py").is_file():
+        raise SystemExit(f"--compare-with: no policies/clf_se3ds.py in {checkout}")
+    env = dict(os.environ, PYTHONPATH=str(checkout))
+    with tempfile.TemporaryDirectory(prefix="bench-clf-") as tmp:
+        path = model.save(Path(tmp) / "model.npz")
+        for r in range(rounds):
+            print(f"round {r + 1}, this tree (load average {speed._load()}):", flush=True)
+            bench_predict(model, demos)
+            print(f"round {r + 1}, {checkout} (load average {speed._load()}):", flush=True)
+            subprocess.run(
+                [sys.executable, "-c", _OTHER, str(path), str(data_dir)],
+                check=True,
+                env=env,
+                cwd=checkout,
+            )
 
 
 def bench_fit(data) -> None:
@@ -68,6 +105,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
     ap.add_argument("--skip-convergence", action="store_true")
+    ap.add_argument("--compare-with", type=Path, metavar="CHECKOUT")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args(argv)
     data = load_robotasks9(args.data)
     first = next(iter(data.values()))
@@ -75,6 +114,9 @@ def main(argv=None) -> None:
     model = CLFSE3DS().fit(first)
     print(f"first fit in this process (loads the compiled kernels): "
           f"{time.perf_counter() - t0:.2f} s; load average {speed._load()}")  # fmt: skip
+    if args.compare_with is not None:
+        compare_with(model, first, args.data, args.compare_with, args.rounds)
+        return
     bench_predict(model, first)
     bench_fit(data)
     bench_stability(data, args.skip_convergence)
