@@ -42,8 +42,8 @@ def build(points: np.ndarray, values: np.ndarray, leaf_size: int = LEAF_SIZE) ->
         ``(points (M, D), values (M, E), order (M,) int64, lo (N, D), hi (N, D),
         start (N,) int64, end (N,) int64, columns (D, M))``: the points and values reordered
         by leaf (``points[r] == original[order[r]]``), the nodes' bounding boxes and row
-        ranges (``N = 2^(depth + 1) - 1`` nodes), and the reordered points axis by axis (so
-        that the distances of a leaf's points vectorise). Contiguous float64 / int64 arrays.
+        ranges (``N = 2^(depth + 1) - 1`` nodes), and the reordered points axis by axis (what
+        the search reads). Contiguous float64 / int64 arrays.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != DIM:
