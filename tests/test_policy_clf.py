@@ -320,6 +320,32 @@ def test_invalid_hyperparameters_are_named(demos, kwargs, message):
         CLFSE3DS(**kwargs).fit(demos)
 
 
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_a_state_twist_does_not_depend_on_its_batch(model, demos, seed):
+    """The kernel reuses its scratch from state to state and runs a large batch in parallel
+    chunks: every state's twist is still exactly the one it gets alone (any order, any batch)."""
+    from policies import _clf_kernels
+
+    rng = np.random.default_rng(seed)
+    pos = np.concatenate([d.pos for d in demos])
+    quat = np.concatenate([d.quat for d in demos])
+    n = _clf_kernels._PARALLEL_MIN_BATCH + 100
+    i = rng.integers(0, len(pos), n)
+    scale = rng.choice([0.01, 1.0, 50.0], size=(n, 1))  # on, near and far from the samples
+    p = pos[i] + scale * rng.normal(size=(n, 3))
+    q = quat_normalize(quat[i] + rng.choice([0.01, 1.0], size=(n, 1)) * rng.normal(size=(n, 4)))
+    lin, ang = model.predict(p, q)  # the parallel loop
+    perm = rng.permutation(n)
+    lin_p, ang_p = model.predict(p[perm], q[perm])
+    np.testing.assert_array_equal(lin_p, lin[perm])
+    np.testing.assert_array_equal(ang_p, ang[perm])
+    for k in rng.integers(0, n, 20):  # the serial loop, one state at a time
+        lk, ak = model.predict(p[k], q[k])
+        np.testing.assert_array_equal(lk, lin[k])
+        np.testing.assert_array_equal(ak, ang[k])
+
+
 def test_tree_search_gives_the_scan_result(model, demos, rng):
     from policies import _clf_kernels, _kdtree
 
