@@ -1,7 +1,8 @@
 """Compiled evaluation of :class:`policies.CLFSE3DS` (numba): the chart, the kernel regression,
 the Lyapunov correction, the one-step check and the twist, for one state or a batch.
 
-The math is that of :mod:`policies.clf_se3ds` (see its docstring);
+The math is that of :mod:`policies.clf_se3ds` (see its docstring; the velocity corrections
+are in :mod:`policies._clf_projection`);
 ``tests/test_policy_clf.py`` checks the kernel against independent numpy computations. The
 kernel regression (:func:`_regress`) finds the nearest sample and the samples that get a weight
 with a KD-tree over the samples (:mod:`policies._kdtree`), exactly as a scan over all of them
@@ -21,6 +22,7 @@ import numba
 import numpy as np
 
 from policies import _kdtree
+from policies._clf_projection import clip_speed, project, project2, required_rate
 
 __all__ = ["evaluate", "lyapunov"]
 
@@ -108,84 +110,6 @@ def _value(
     for j in range(3):
         y_buf[j] = x_buf[j] / sq
     return v + _wsaqf(y_buf, p0q, pq, muq, g_buf)
-
-
-@numba.njit(cache=True, inline="always")
-def _clip(vec, vmax):  # pragma: no cover - compiled
-    nv = math.sqrt(vec[0] * vec[0] + vec[1] * vec[1] + vec[2] * vec[2])
-    if nv > vmax:
-        for j in range(3):
-            vec[j] *= vmax / nv
-
-
-@numba.njit(cache=True, inline="always")
-def _project(f, g, rho, u):  # pragma: no cover - compiled
-    gf = g[0] * f[0] + g[1] * f[1] + g[2] * f[2]
-    gg = g[0] * g[0] + g[1] * g[1] + g[2] * g[2]
-    lam = (gf + rho) / gg if (gg > 0.0 and gf + rho > 0.0) else 0.0
-    for j in range(3):
-        u[j] = f[j] - lam * g[j]
-
-
-@numba.njit(cache=True, inline="always")
-def _required_rate(f, g, v, c, c_up):  # pragma: no cover - compiled
-    """``rho / W``: ``c`` where ``f`` already descends ``W`` at rate ``c``, rising continuously
-    to ``c_up`` (when larger) as ``f`` turns uphill."""
-    if c_up <= c or v <= 0.0:
-        return c
-    t = -(g[0] * f[0] + g[1] * f[1] + g[2] * f[2]) / (c * v)
-    return c + (c_up - c) * min(1.0, max(0.0, 1.0 - t))
-
-
-@numba.njit(cache=True, inline="always")
-def _feasible(u, a1, b1, a2, b2):  # pragma: no cover - compiled
-    t = 1e-12 * (abs(b1) + abs(b2) + 1e-300)
-    return (
-        a1[0] * u[0] + a1[1] * u[1] + a1[2] * u[2] <= b1 + t
-        and a2[0] * u[0] + a2[1] * u[1] + a2[2] * u[2] <= b2 + t
-    )
-
-
-@numba.njit(cache=True)
-def _project2(f, a1, b1, a2, b2, u, cand):  # pragma: no cover - compiled
-    """Closest point to ``f`` with ``a1 . u <= b1`` and ``a2 . u <= b2`` (3-D); ``cand`` is
-    scratch (3,)."""
-    best = np.inf
-    for case in range(4):
-        if case == 0:
-            for j in range(3):
-                cand[j] = f[j]
-        elif case < 3:
-            a, b = (a1, b1) if case == 1 else (a2, b2)
-            aa = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
-            r = a[0] * f[0] + a[1] * f[1] + a[2] * f[2] - b
-            lam = r / aa if (aa > 0.0 and r > 0.0) else 0.0
-            for j in range(3):
-                cand[j] = f[j] - lam * a[j]
-        else:
-            g11 = a1[0] * a1[0] + a1[1] * a1[1] + a1[2] * a1[2]
-            g22 = a2[0] * a2[0] + a2[1] * a2[1] + a2[2] * a2[2]
-            g12 = a1[0] * a2[0] + a1[1] * a2[1] + a1[2] * a2[2]
-            det = g11 * g22 - g12 * g12
-            if det <= 1e-14 * g11 * g22:
-                continue
-            r1 = a1[0] * f[0] + a1[1] * f[1] + a1[2] * f[2] - b1
-            r2 = a2[0] * f[0] + a2[1] * f[1] + a2[2] * f[2] - b2
-            l1 = (g22 * r1 - g12 * r2) / det
-            l2 = (g11 * r2 - g12 * r1) / det
-            if l1 < 0.0 or l2 < 0.0:
-                continue
-            for j in range(3):
-                cand[j] = f[j] - l1 * a1[j] - l2 * a2[j]
-        if _feasible(cand, a1, b1, a2, b2):
-            d = (cand[0] - f[0]) ** 2 + (cand[1] - f[1]) ** 2 + (cand[2] - f[2]) ** 2
-            if d < best:
-                best = d
-                for j in range(3):
-                    u[j] = cand[j]
-    if best == np.inf:  # not reached: -k a2 is feasible for k large (see clf_se3ds)
-        for j in range(3):
-            u[j] = -a2[j]
 
 
 @numba.njit(cache=True, inline="always")
@@ -319,24 +243,9 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
             zq[3 + j] = w * x[j]
         # kernel regression with a pull toward the local data
         wsum, dmin = _regress_arrays(
-            zq,
-            z,
-            zd,
-            lo,
-            hi,
-            start,
-            end,
-            cols,
-            h,
-            stack,
-            stack_d2,
-            leaves,
-            d2_rows,
-            kidx,
-            karg,
-            f,
-            m,
-        )
+            zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg,
+            f, m,
+        )  # fmt: skip
         r2 = 0.0
         for j in range(6):
             r2 += zq[j] * zq[j]
@@ -370,8 +279,8 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
                 fp[j] = fj
             else:
                 fq[j - 3] = fj / w
-        _clip(fp, vmax_p)
-        _clip(fq, vmax_q)
+        clip_speed(fp, vmax_p)
+        clip_speed(fq, vmax_q)
         near = math.exp(-0.5 * dmin / (far_h * far_h))
         c = near * c_near + (1.0 - near) * c_far
         # the Lyapunov correction, block by block
@@ -380,18 +289,18 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
         vp = _wsaqf(yb, p0p, pp, mup, g)
         for j in range(3):
             g[j] /= sp
-        _project(fp, g, _required_rate(fp, g, vp, c, c_up) * vp, up)
+        project(fp, g, required_rate(fp, g, vp, c, c_up) * vp, up)
         for j in range(3):
             yb[j] = x[j] / sq
         vq = _wsaqf(yb, p0q, pq, muq, g)
         for j in range(3):
             g[j] /= sq
         nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-        cq = _required_rate(fq, g, vq, c, c_up)
+        cq = required_rate(fq, g, vq, c, c_up)
         if nx > band:
-            _project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
+            project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
         else:
-            _project(fq, g, cq * vq, uq)
+            project(fq, g, cq * vq, uq)
         # one Euler step at dt must decrease V: halve the velocity until it does
         v0 = vp + vq
         scale = 1.0
