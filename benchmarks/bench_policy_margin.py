@@ -3,10 +3,11 @@ delivering it costs in accuracy: a larger margin, or the convergence-horizon flo
 
 The certificate gives ``V_b(t) <= V_b(0) exp(-2 r t)`` per block (``V_p = e^T P_p e``,
 ``V_q = x^T P_q x``, ``r = stability_margin / T``). A start in the demos' bounding box scaled by
-2 (the farthest is a corner, ``R0`` from ``p*``) is within the position tolerance
-(``0.005`` times the largest box side) once ``V_p <= lambda_min(P_p) tol^2``, and a start
-anywhere on S^3 (``|x| <= pi / 2``) within 0.01 rad once ``V_q <= lambda_min(P_q) 0.01^2``, so
-the guarantee alone bounds the time to converge by ``ln(cond(P_b) (R0 / tol)^2) / (2 r)``. The
+2 (the largest ``V_p`` is at a corner) is within the position tolerance (``0.005`` times the
+largest box side) once ``V_p <= lambda_min(P_p) tol^2``, and a start anywhere on S^3
+(``|x| <= pi / 2``) within 0.01 rad once ``V_q <= lambda_min(P_q) 0.01^2``, so the guarantee
+alone bounds the time to converge by ``ln(V_max / V_tol) / (2 r)`` (the starts and
+tolerances of :mod:`policies._horizon`). The
 script prints that bound for each task and the rate ``r T`` at which it equals the 10 T budget
 of ``check_convergence``, and the bound the default ``convergence_horizon`` guarantees
 (:mod:`policies._horizon`). Then, for the margin alone (``convergence_horizon=None``) at each
@@ -20,33 +21,27 @@ quaternion error in rad) and the slowest of 1000 random starts.
 from __future__ import annotations
 
 import argparse
-import itertools
 from pathlib import Path
 
 import numpy as np
 
 from policies import SE3LPVDS, check_convergence
-from policies._horizon import guaranteed_time
+from policies._horizon import _limits, guaranteed_time
 from se3ds_gym import load_robotasks9
 from se3ds_gym.evaluation import evaluate_heldout, evaluate_offline
 from se3ds_gym.evaluation.registry import resolve_policy
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robotasks9"
 HORIZON = 10.0  # check_convergence's budget, in mean demo durations
-POS_TOL_FRACTION, QUAT_TOL = 0.005, 0.01
 
 
 def guarantee(model) -> tuple[float, float]:
-    """(time bound in T at the model's margin, rate r T that makes it HORIZON), worst block."""
-    lo, hi = model.pos_bounds_
-    centre, side = 0.5 * (lo + hi), hi - lo
-    corners = np.array([centre + np.array(s) * side for s in itertools.product((-1, 1), repeat=3)])
-    r0 = float(np.linalg.norm(corners - model.attractor_pos_, axis=1).max())
-    tol = POS_TOL_FRACTION * float(side.max())
-    logs = [
-        np.log(np.linalg.cond(model.P_pos_) * (r0 / tol) ** 2),
-        np.log(np.linalg.cond(model.P_quat_) * (0.5 * np.pi / QUAT_TOL) ** 2),
-    ]
+    """(time bound in T at the model's margin, rate r T that makes it HORIZON), worst block:
+    ``ln(V_max / V_tol) / (2 r)`` with the starts and tolerances of :mod:`policies._horizon`."""
+    logs = []
+    for p, block in ((model.P_pos_, "position"), (model.P_quat_, "orientation")):
+        v_max, v_tol = _limits(p, model.pos_bounds_, model.attractor_pos_, block)
+        logs.append(np.log(v_max / v_tol))
     worst = max(logs)
     return worst / (2.0 * model.stability_margin), worst / (2.0 * HORIZON)
 
