@@ -1,15 +1,18 @@
-"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 2).
+"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 3).
 
 Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``velocities``
-(M, 6), ``params`` (19,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
-``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3), and, for a model with a prior flow, the
-prior's :class:`policies.SE3LPVDS` arrays prefixed ``prior_`` (its own file layout). Header
-meta: the hyperparameters, the time scale and step, the unit and frame, ``n_params``, the WSAQF
-objectives and the prior's header (or null). The samples' KD-tree is derived from the samples
+(M, 6), ``params`` (23,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
+``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3), for a model with a prior flow the prior's
+:class:`policies.SE3LPVDS` arrays prefixed ``prior_`` (its own file layout), and for the wide
+prior (``prior="se3lpvds-wide"``) ``wide_samples`` (Mw, 6), ``wide_values`` (Mw, 8) and
+``spacing`` (M,) (:mod:`policies._clf_wide`; -1 stands for no sample of another demo, +inf).
+Header meta: the hyperparameters, the time scale and step, the unit and frame, ``n_params``,
+the WSAQF objectives and the prior's header (or null). The KD-trees are derived from the samples
 on load; the certificate is checked again on load.
 
-Version 1 (no prior, ``params`` (14,): without the fade, uphill-rate and far-pull entries)
-still loads: it is the model with ``prior="none"``, ``uphill_rate=0`` and ``far_pull=0``.
+Version 2 (``params`` (19,): without the wide prior's entries) and version 1 (no prior,
+``params`` (14,): also without the fade, uphill-rate and far-pull entries) still load: version 1
+is the model with ``prior="none"``, ``uphill_rate=0`` and ``far_pull=0``.
 """
 
 from __future__ import annotations
@@ -25,15 +28,21 @@ from se3ds_gym.s3 import s3_tangent_basis
 
 __all__ = ["FILE_VERSION", "from_state", "load_clf", "save_clf"]
 
-FILE_VERSION = 2
-#: Versions this module reads (1: before the prior flow).
-READ_VERSIONS = (1, 2)
+FILE_VERSION = 3
+#: Versions this module reads (1: before the prior flow, 2: before the wide prior).
+READ_VERSIONS = (1, 2, 3)
+#: Length of ``params`` by file version.
+_N_PARAMS = {1: 14, 2: 19, 3: 23}
 
 
 def save_clf(model, path):
     """Write the fitted model to a versioned, code-free ``.npz`` model file
-    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 2)."""
+    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 3)."""
     arrays = {n: getattr(model, n + "_") for n in _ARRAYS}
+    if model.wide_samples_ is not None:
+        arrays["wide_samples"] = model.wide_samples_
+        arrays["wide_values"] = model.wide_values_
+        arrays["spacing"] = np.where(np.isinf(model.spacing_), -1.0, model.spacing_)
     prior_meta = None
     if model.prior_ is not None:
         extra, prior_meta = prior_arrays(model.prior_)
@@ -69,8 +78,9 @@ def load_clf(cls, path):
     arrays, meta, version = load_model_file(path, kind=cls.__name__, versions=READ_VERSIONS)
     try:
         n_terms = int(meta["params"]["n_terms"])
-        n_params = 14 if version == 1 else 19
+        n_params = _N_PARAMS[version]
         m = arrays["samples"].shape[0] if "samples" in arrays else 0
+        wide = dict(meta["params"]).get("prior") == "se3lpvds-wide"
         expected = {
             "attractor_pos": (3,),
             "attractor_quat": (4,),
@@ -81,12 +91,29 @@ def load_clf(cls, path):
         }
         for b in ("pos", "quat"):
             expected.update({f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)})
+        if wide:
+            mw = arrays["wide_samples"].shape[0] if "wide_samples" in arrays else 0
+            expected.update(wide_samples=(mw, 6), wide_values=(mw, 8), spacing=(m,))
         prior_meta = meta.get("prior") if version > 1 else None
         own = {k: v for k, v in arrays.items() if not k.startswith("prior_")}
         check_model_arrays(path, own, expected)
         state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
         if version == 1:  # no prior: the regression is not faded
             state["params_"] = np.append(state["params_"], [0.0, 0.0, 0.0, 0.0, 0.0])
+        if version <= 2:  # no wide prior
+            state["params_"] = np.append(state["params_"], [0.0, 0.0, 0.0, 0.0])
+        state.update(wide_samples_=None, wide_values_=None, spacing_=None)
+        if wide:
+            spacing = arrays["spacing"].astype(np.float64)
+            if np.any((spacing < 0) & (spacing != -1.0)):
+                raise ValueError("spacing: expected distances >= 0 or -1 (no other demo)")
+            state.update(
+                wide_samples_=arrays["wide_samples"].astype(np.float64),
+                wide_values_=arrays["wide_values"].astype(np.float64),
+                spacing_=np.where(spacing == -1.0, np.inf, spacing),
+            )
+        if (state["params_"][19] > 0) != wide:
+            raise ValueError("the wide prior's bandwidth does not match the prior")
         state["prior_"] = None
         if prior_meta is not None:
             state["prior_"] = prior_from_arrays(arrays, prior_meta, path)
@@ -143,6 +170,13 @@ def from_state(model, state: dict):
         ):
             raise ValueError("WSAQF matrices: P0 must be positive definite and every P_l PSD")
     q_att = state["attractor_quat_"]
+    tree = _kdtree.build(state["samples_"], state["velocities_"])
+    if state.get("wide_samples_") is None:  # no wide prior: a zero sample, never searched
+        wide = _kdtree.build(np.zeros((1, 6)), np.zeros((1, 8)))
+        spacing = np.zeros(len(state["samples_"]))
+    else:
+        wide = _kdtree.build(state["wide_samples_"], state["wide_values_"])
+        spacing = state["spacing_"]
     kernel = (
         np.ascontiguousarray(state["attractor_pos_"]),
         np.ascontiguousarray(q_att),
@@ -155,7 +189,9 @@ def from_state(model, state: dict):
         np.ascontiguousarray(lq["P0"]),
         np.ascontiguousarray(lq["P"]),
         np.ascontiguousarray(lq["mu"]),
-        *_kdtree.build(state["samples_"], state["velocities_"]),
+        *tree,
+        *wide,
+        np.ascontiguousarray(spacing[tree[2]]),
     )
     for k, val in state.items():
         setattr(model, k, val)

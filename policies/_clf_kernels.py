@@ -10,8 +10,10 @@ would. A batch runs in parallel in chunks of states, each allocating its scratch
 
 The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
 loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
-``params`` (19,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
-the seven arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11).
+``params`` (23,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, the
+eight arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11), the eight
+of the wide prior's tree (from index 19; one zero sample without a wide prior) and the
+samples' spacings in the first tree's order (index 27; :mod:`policies._clf_wide`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 
 from policies import _kdtree
 from policies._clf_projection import clip_speed, project, project2, required_rate
+from policies._clf_wide import MIN_FADE, TRUNCATE, wide_arrays
 
 __all__ = ["evaluate", "lyapunov"]
 
@@ -30,7 +33,7 @@ _PARALLEL_MIN_BATCH = 1024
 #: States per task of the parallel loop (each task allocates its scratch once).
 _CHUNK = 256
 #: Kernel weights below exp(-TRUNCATE / 2) of the nearest sample's are dropped.
-_TRUNCATE = 36.0
+_TRUNCATE = TRUNCATE
 
 
 @numba.njit(cache=True, inline="always")
@@ -140,7 +143,9 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
 def _regress_arrays(
     zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg, f, m
 ):  # pragma: no cover - compiled
-    """:func:`_regress` with the tree's arrays and the scratch passed one by one."""
+    """:func:`_regress` with the tree's arrays and the scratch passed one by one; also returns
+    the number ``n`` of samples with a weight (``kidx[:n]`` their rows, ``karg[:n]`` their
+    weights)."""
     cut = _TRUNCATE * h * h
     inv = 0.5 / (h * h)
     dmin, n_leaves = _kdtree.search_arrays(
@@ -180,7 +185,7 @@ def _regress_arrays(
         m5 += ws * z[s, 5]
     f[0], f[1], f[2], f[3], f[4], f[5] = f0, f1, f2, f3, f4, f5
     m[0], m[1], m[2], m[3], m[4], m[5] = m0, m1, m2, m3, m4, m5
-    return wsum, dmin
+    return wsum, dmin, cnt
 
 
 @numba.njit(cache=True)
@@ -193,15 +198,16 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
     1), the others none. Writes ``f = sum_i w_i zd_i`` and ``m = sum_i w_i z_i`` (6,) and
     returns ``(sum_i w_i, dmin)``. ``work``: the search scratch of :func:`_scratch`.
     """
-    return _regress_arrays(
+    wsum, dmin, _ = _regress_arrays(
         zq, tree[0], tree[1], tree[3], tree[4], tree[5], tree[6], tree[7], h, work[0], work[1],
         work[2], work[3], np.empty(tree[0].shape[0], np.int64), np.empty(tree[0].shape[0]), f, m,
     )  # fmt: skip
+    return wsum, dmin
 
 
 @numba.njit(cache=True)
 def _scratch(k):  # pragma: no cover - compiled
-    """Scratch of :func:`_run`: 16 vectors and the search's stacks and leaf list."""
+    """Scratch of :func:`_run`: 17 vectors and the search's stacks and leaf list."""
     n_leaves = k[14].shape[0] // 2 + 1  # the tree's lo
     work = (
         np.empty(_kdtree.STACK_SIZE, np.int64),
@@ -209,7 +215,7 @@ def _scratch(k):  # pragma: no cover - compiled
         np.empty(n_leaves, np.int64),
         np.empty(k[11].shape[0]),  # the tree's points
     )
-    return np.empty((16, 6)), work
+    return np.empty((17, 6)), work
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -222,19 +228,24 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     p_att, q_att, basis, r_att, prm = k[0], k[1], k[2], k[3], k[4]
     p0p, pp, mup, p0q, pq, muq = k[5], k[6], k[7], k[8], k[9], k[10]
     z, zd, lo, hi, start, end, cols = k[11], k[12], k[14], k[15], k[16], k[17], k[18]
+    wz, wv, wlo, whi, wstart, wend, wcols = k[19], k[20], k[22], k[23], k[24], k[25], k[26]
+    spacing = k[27]
     vec, work = _scratch(k)
     stack, stack_d2, leaves, d2_rows = work
     kidx = np.empty(z.shape[0], np.int64)
     karg = np.empty(z.shape[0])
+    wleaves = np.empty(wlo.shape[0] // 2 + 1, np.int64)
+    wd2_rows = np.empty(wz.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
-    prior = vec[15]
+    prior, wide = vec[15], vec[16]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
     n_halvings = int(prm[11])
     sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
     kappa_far, r_far = prm[17], prm[18]
+    h_wide, power, radius_s, width_s = prm[19], prm[20], prm[21], prm[22]
     for i in range(np.uint64(i0), np.uint64(i1)):  # unsigned: no wrapping of negative indices
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         _chart(q0, q1, q2, q3, q_att, basis, x)
@@ -242,10 +253,22 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
             zq[j] = pos[i, j] - p_att[j]
             zq[3 + j] = w * x[j]
         # kernel regression with a pull toward the local data
-        wsum, dmin = _regress_arrays(
+        wsum, dmin, cnt = _regress_arrays(
             zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg,
             f, m,
         )  # fmt: skip
+        flat, fade = flat_h, fade_h
+        if h_wide > 0.0:
+            # the residual's reach shrinks with the local spacing between demos (its kernel
+            # average; +inf with one demo), the fade width never to zero
+            ssum = 0.0
+            for c in range(cnt):
+                ssum += karg[c] * spacing[np.uint64(kidx[c])]
+            s_avg = ssum / wsum
+            if s_avg < np.inf:
+                flat = min(flat, radius_s * s_avg)
+                fade = min(fade, width_s * s_avg)
+            fade = max(fade, MIN_FADE * h)
         r2 = 0.0
         for j in range(6):
             r2 += zq[j] * zq[j]
@@ -259,10 +282,17 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
                 g_k = pgam[i, kk]
                 acc += g_k * (pa[kk, j, 0] * x[0] + pa[kk, j, 1] * x[1] + pa[kk, j, 2] * x[2])
             prior[3 + j] = w * acc
+        if h_wide > 0.0:  # the wide regression of the prior's residual (into the prior)
+            wide_arrays(
+                zq, wz, wv, wlo, whi, wstart, wend, wcols, h_wide, power, stack, stack_d2,
+                wleaves, wd2_rows, wide,
+            )  # fmt: skip
+            for j in range(6):
+                prior[j] += wide[j]
         a = 1.0
-        if fade_h > 0.0:
-            over = max(0.0, math.sqrt(dmin) - flat_h)
-            a = math.exp(-0.5 * over * over / (fade_h * fade_h))
+        if fade > 0.0:
+            over = max(0.0, math.sqrt(dmin) - flat)
+            a = math.exp(-0.5 * over * over / (fade * fade))
         # far from the samples, a pull back toward them
         pf = 0.0
         if r_far > 0.0:

@@ -43,6 +43,11 @@ def check_hyperparameters(est) -> dict:
     h["far_pull_radius"] = _positive("far_pull_radius", est.far_pull_radius)
     h["residual_width"] = _positive("residual_width", est.residual_width)
     h["residual_radius"] = _positive("residual_radius", est.residual_radius, allow_zero=True)
+    h["prior_bandwidth"] = _positive("prior_bandwidth", est.prior_bandwidth)
+    h["prior_samples"] = _positive("prior_samples", est.prior_samples, integer=True)
+    h["agreement_power"] = _positive("agreement_power", est.agreement_power, allow_zero=True)
+    h["radius_spacing"] = _positive("radius_spacing", est.radius_spacing, allow_zero=True)
+    h["width_spacing"] = _positive("width_spacing", est.width_spacing)
     if est.prior not in PRIOR_OPTIONS:
         raise ValueError(f'Invalid prior "{est.prior}". Must be one of {list(PRIOR_OPTIONS)}')
     for n in ("n_terms", "n_halvings"):

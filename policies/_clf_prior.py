@@ -25,7 +25,7 @@ __all__ = [
     "prior_velocity",
 ]
 
-PRIOR_OPTIONS = ("se3lpvds", "none")
+PRIOR_OPTIONS = ("se3lpvds", "se3lpvds-wide", "none")
 #: Prefix of the prior's arrays in the CLFSE3DS model file.
 PREFIX = "prior_"
 

@@ -25,10 +25,15 @@ from every sample back toward them::
 demonstrations ``f`` reproduces them; a few bandwidths away it is the prior's flow, which
 carries a start's offset along instead of pulling it onto the nearest demonstration; far away
 (``d`` of the order of ``c_f h``) it heads back to the data (``prior="none"``: ``f0 = 0``,
-``a = 1``). Finally ``f`` is blended to ``-kappa z`` within ``r0`` of the attractor (so
-``f(0) = 0``, whatever the prior) and each block's speed is clipped to ``speed_limit`` times
-the largest demonstrated speed. The regressor needs no stability of its own: the correction
-below applies to any continuous, bounded ``f`` with ``f(0) = 0``.
+``a = 1``). With ``prior="se3lpvds-wide"`` (:mod:`policies._clf_wide`) the prior is
+``f0 = f_s + f_w``: ``f_s`` the SE3LPVDS flow and ``f_w`` a wide kernel regression (no pull)
+of its residual, damped block by block where neighbouring demonstrations' residuals disagree; the
+narrow regression models ``zd_i - f0(z_i)``, and its radius and fade width are also capped by
+multiples of the local spacing between demonstrations (where they run close together, the
+residual of one must not reach the other). Finally ``f`` is blended to ``-kappa z`` within
+``r0`` of the attractor (so ``f(0) = 0``, whatever the prior) and each block's speed is clipped
+to ``speed_limit`` times the largest demonstrated speed. The regressor needs no stability of
+its own: the correction below applies to any continuous, bounded ``f`` with ``f(0) = 0``.
 
 Lyapunov function and correction
 --------------------------------
@@ -65,7 +70,10 @@ Stability argument
    ``grad V`` is continuous): ``V`` decays exponentially, and so do ``|e|`` and ``|x|`` (the
    condition numbers of ``P0`` are bounded). Nothing here depends on the regressor beyond
    ``f(0) = 0`` and boundedness: the prior, the residual's fade and the far pull change only
-   ``f``.
+   ``f``. So does the wide prior: ``f_w`` is bounded by the largest residual (an average of
+   them times a factor in [0, 1]) and, like the narrow regression, continuous but for the
+   kernel's truncation; the spacing-capped reach lies between a positive floor and the caps;
+   and ``f_w(0)``, like the rest of ``f``, is blended away at the attractor, so ``f(0) = 0``.
 3. Rotations by pi. ``W_q`` is not even, so ``V`` is not continuous on SO(3) across the set
    ``|x| = pi/2``, where the representative switches from ``x`` to ``-x``. In the band,
    ``d|x|/dt = x . u_q / |x| <= -(c s / 2) |x| < 0``: a solution starting in the open ball
@@ -94,6 +102,7 @@ from policies._clf_file import from_state as _from_state
 from policies._clf_file import load_clf, save_clf
 from policies._clf_params import check_hyperparameters
 from policies._clf_prior import fit_prior, prior_flow, prior_velocity
+from policies._clf_wide import fit_wide
 from policies._wsaqf import fit_wsaqf
 from se3ds_gym.errors import NotFittedError, SE3DSError
 from se3ds_gym.preparation import prepare_demos
@@ -116,6 +125,14 @@ class CLFSE3DS(BaseEstimator):
     function fall too slowly (see the module docstring for the model and the proof).
     BENCHMARKS.md compares the two regressors and gives the settings measured with the prior.
 
+    ``prior="se3lpvds-wide"`` adds to the SE3LPVDS flow a wide kernel regression of what it
+    misses (bandwidth ``prior_bandwidth``), kept where neighbouring demonstrations agree on it
+    and damped where they cancel (``agreement_power``): a start between or beside the
+    demonstrations then follows their common correction of the prior. The narrow residual on
+    top reaches no farther than ``radius_spacing`` (and fades within ``width_spacing``) local
+    spacings between demonstrations, so that near one demonstration it does not pull toward
+    another that runs close by.
+
     Parameters
     ----------
     bandwidth : float
@@ -124,8 +141,19 @@ class CLFSE3DS(BaseEstimator):
         ``w``: demo extents per rad of the chart coordinates in the kernel's distance.
     pull : float
         ``kappa`` in 1 / (mean demo duration): rate of the pull toward the local data.
-    prior : {"se3lpvds", "none"}
+    prior : {"se3lpvds", "se3lpvds-wide", "none"}
         The prior flow ``f0`` whose residual the kernel regression models.
+    prior_bandwidth : float
+        Bandwidth of the wide prior's regression as a fraction of the extent
+        (``prior="se3lpvds-wide"`` only, as are the next four).
+    prior_samples : int
+        Largest number of samples of the wide prior's regression (evenly strided).
+    agreement_power : float
+        Exponent of the wide regression's agreement factor (0: no damping).
+    radius_spacing : float
+        The residual is kept whole up to at most this many local spacings between demos.
+    width_spacing : float
+        The residual fades over at most this many local spacings between demos.
     residual_width : float
         ``c_r``: beyond ``residual_radius``, the residual fades over this many bandwidths
         (ignored without a prior).
@@ -177,15 +205,22 @@ class CLFSE3DS(BaseEstimator):
         Regression samples ``z_i = [p - p*, w chart(q)]``.
     velocities_ : ndarray, shape (M, 6)
         Their regression targets (demo units / s): the demonstrated velocities ``zd_i``, minus
-        the prior's ``g(z_i)`` when there is one.
+        the prior's ``f0(z_i)`` when there is one.
     prior_ : SE3LPVDS or None
         The prior flow.
+    wide_samples_ : ndarray, shape (Mw, 6) or None
+        The wide prior's samples (``prior="se3lpvds-wide"``; None otherwise, as the next two).
+    wide_values_ : ndarray, shape (Mw, 8) or None
+        The SE3LPVDS residual at them and its blocks' squared norms.
+    spacing_ : ndarray, shape (M,) or None
+        Distance from each sample to the nearest sample of another demo (+inf with one demo).
     lyapunov_pos_, lyapunov_quat_ : dict of str to ndarray
         ``P0`` (3, 3), ``P`` (L, 3, 3), ``mu`` (L, 3) of each block's WSAQF.
-    params_ : ndarray, shape (19,)
+    params_ : ndarray, shape (23,)
         The kernel's scalars (w, h, kappa, r0, speed limits, rates, far width, band, dt,
         halvings, block spreads, the residual's fade width ``c_r h`` (0: no fade) and radius
-        ``c_0 h``, the uphill rate, ``kappa_far`` and ``c_f h``).
+        ``c_0 h``, the uphill rate, ``kappa_far``, ``c_f h``, and the wide prior's bandwidth
+        (0: none), agreement power, radius and width spacings).
     lyapunov_objective_ : dict of str to float
     time_scale_, dt_ : float
         Mean demo duration and median step, s.
@@ -205,6 +240,11 @@ class CLFSE3DS(BaseEstimator):
         orientation_scale=2.0,
         pull=20.0,
         prior="none",
+        prior_bandwidth=0.05,
+        prior_samples=600,
+        agreement_power=0.5,
+        radius_spacing=0.15,
+        width_spacing=0.25,
         residual_width=1.0,
         residual_radius=0.5,
         n_terms=3,
@@ -229,6 +269,11 @@ class CLFSE3DS(BaseEstimator):
         self.orientation_scale = orientation_scale
         self.pull = pull
         self.prior = prior
+        self.prior_bandwidth = prior_bandwidth
+        self.prior_samples = prior_samples
+        self.agreement_power = agreement_power
+        self.radius_spacing = radius_spacing
+        self.width_spacing = width_spacing
         self.residual_width = residual_width
         self.residual_radius = residual_radius
         self.n_terms = n_terms
@@ -309,10 +354,12 @@ class CLFSE3DS(BaseEstimator):
         keep = np.unique(
             np.linspace(0, len(e) - 1, min(len(e), h["max_samples"])).round().astype(int)
         )
-        z = np.concatenate([e, w * x], axis=1)[keep]
-        zd = np.concatenate([v, w * xd], axis=1)[keep]
+        z_all = np.concatenate([e, w * x], axis=1)
+        zd_all = np.concatenate([v, w * xd], axis=1)
+        z, zd = z_all[keep], zd_all[keep]
         prior, fade, flat = None, 0.0, 0.0
-        if self.prior == "se3lpvds":
+        wide_z, wide_v, spacing, wide_prm = None, None, None, [0.0, 0.0, 0.0, 0.0]
+        if self.prior != "none":
             prior = fit_prior(
                 demos,
                 smoothing_window=self.smoothing_window,
@@ -324,6 +371,14 @@ class CLFSE3DS(BaseEstimator):
             zd = zd - prior_velocity(prior, q_att, w, pk, qk)
             fade = h["residual_width"] * bw
             flat = h["residual_radius"] * bw
+        if self.prior == "se3lpvds-wide":
+            wide_prm = [h["prior_bandwidth"] * extent, h["agreement_power"]]
+            wide_prm += [h["radius_spacing"], h["width_spacing"]]
+            wide_z, wide_v, spacing, at_keep = fit_wide(
+                prior, prep, z_all, zd_all, keep, q_att=q_att, w=w, bandwidth=wide_prm[0],
+                power=wide_prm[1], n_samples=h["prior_samples"],
+            )  # fmt: skip
+            zd = zd - at_keep
         params = np.array(
             [
                 w,
@@ -345,6 +400,7 @@ class CLFSE3DS(BaseEstimator):
                 h["uphill_rate"] / t_scale,
                 h["far_pull"] / t_scale,
                 h["far_pull_radius"] * bw,
+                *wide_prm,
             ]
         )
         state = {
@@ -353,6 +409,9 @@ class CLFSE3DS(BaseEstimator):
             "samples_": np.ascontiguousarray(z),
             "velocities_": np.ascontiguousarray(zd),
             "prior_": prior,
+            "wide_samples_": wide_z,
+            "wide_values_": wide_v,
+            "spacing_": spacing,
             "lyapunov_pos_": fits["pos"][0],
             "lyapunov_quat_": fits["quat"][0],
             "lyapunov_objective_": {"pos": fits["pos"][1], "quat": fits["quat"][1]},
@@ -367,6 +426,7 @@ class CLFSE3DS(BaseEstimator):
             state["samples_"].size + state["velocities_"].size
             + sum(a.size for b in ("lyapunov_pos_", "lyapunov_quat_") for a in state[b].values())
             + (0 if prior is None else prior.n_params_)
+            + (0 if wide_z is None else wide_z.size + wide_v.size + spacing.size)
         )  # fmt: skip
         candidate = _from_state(type(self)(**self.get_params()), state)
         report = None

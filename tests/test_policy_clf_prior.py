@@ -1,4 +1,4 @@
-"""CLFSE3DS with and without its prior flow: the residual regression, the model file (version 2
+"""CLFSE3DS with and without its prior flow: the residual regression, the model file (version 3
 and the version 1 files of the first release)."""
 
 from __future__ import annotations
@@ -86,10 +86,11 @@ def test_near_the_data_the_twist_is_the_regression_where_no_correction_acts(fitt
     assert close[unclipped].mean() >= 0.5
 
 
-def test_the_prior_model_round_trips_through_a_version_2_file(fitted, tmp_path, rng):
+def test_the_prior_model_round_trips_through_a_version_3_file(fitted, tmp_path, rng):
     path = fitted.save(tmp_path / "clf")
-    arrays, _, version = load_model_file(path, kind="CLFSE3DS", versions=(2,))
-    assert version == 2
+    arrays, _, version = load_model_file(path, kind="CLFSE3DS", versions=(3,))
+    assert version == 3
+    assert not {"wide_samples", "wide_values", "spacing"} & set(arrays)
     assert any(k.startswith("prior_") for k in arrays) == (fitted.prior_ is not None)
     loaded = CLFSE3DS.load(path)
     assert loaded.get_params() == fitted.get_params()
