@@ -3,7 +3,7 @@ its certificate), the sampled certificate and the convergence from random starts
 
 Usage::
 
-    python -m benchmarks.bench_clf_se3ds [--data DIR] [--skip-convergence]
+    python -m benchmarks.bench_clf_se3ds [--data DIR] [--skip-convergence] [--set NAME=VALUE ...]
         [--compare-with CHECKOUT [--rounds N]]                              (from the root)
 
 Every figure is measured in this one run and printed with its target ratio; the machine is
@@ -11,12 +11,17 @@ shared, so the load average is printed too. Times are wall-clock (``time.perf_co
 the single-state latency the best of several repeats), after a warm-up that loads the compiled
 kernels. ``--compare-with`` times predict also with the package in another source tree (e.g.
 ``git archive <rev> | tar -x -C <dir>``), on the same fitted model (through its model file) and
-the same states, alternating between the two ``--rounds`` times, then stops.
+the same states, alternating between the two ``--rounds`` times, then stops (a tree that
+cannot read this tree's model file fits the same hyperparameters on the same demos instead).
+``--set`` gives a hyperparameter of every model fitted (a Python literal, e.g.
+``--set prior='"se3lpvds-wide"'``; repeatable).
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import json
 import os
 import subprocess
 import sys
@@ -43,16 +48,23 @@ def bench_predict(model, demos) -> None:
 
 
 _OTHER = """
-import sys
+import json, sys
 from benchmarks import bench_clf_se3ds
 from policies import CLFSE3DS
-from se3ds_gym import load_robotasks9
+from se3ds_gym import ModelFileError, load_robotasks9
 demos = next(iter(load_robotasks9(sys.argv[2]).values()))
-bench_clf_se3ds.bench_predict(CLFSE3DS.load(sys.argv[1]), demos)
+try:
+    model = CLFSE3DS.load(sys.argv[1])
+except ModelFileError as exc:
+    print(f"  (cannot read the model file: {exc}; fitting the same hyperparameters)")
+    model = CLFSE3DS(**json.loads(sys.argv[3])).fit(demos)
+bench_clf_se3ds.bench_predict(model, demos)
 """
 
 
-def compare_with(model, demos, data_dir: Path, checkout: Path, rounds: int) -> None:
+def compare_with(
+    model, demos, data_dir: Path, checkout: Path, rounds: int, overrides: dict
+) -> None:
     """Predict's cost here and with the package in ``checkout``, alternately, on ``model``."""
     checkout = checkout.resolve()
     if not (checkout / "policies" / "clf_se3ds.py").is_file():
@@ -65,32 +77,32 @@ def compare_with(model, demos, data_dir: Path, checkout: Path, rounds: int) -> N
             bench_predict(model, demos)
             print(f"round {r + 1}, {checkout} (load average {speed._load()}):", flush=True)
             subprocess.run(
-                [sys.executable, "-c", _OTHER, str(path), str(data_dir)],
+                [sys.executable, "-c", _OTHER, str(path), str(data_dir), json.dumps(overrides)],
                 check=True,
                 env=env,
                 cwd=checkout,
             )
 
 
-def bench_fit(data) -> None:
-    print("fit time per task (defaults, all 9 demos):")
+def bench_fit(data, overrides: dict) -> None:
+    print(f"fit time per task ({overrides or 'defaults'}, all 9 demos):")
     for task, demos in data.items():
         t0 = time.perf_counter()
-        CLFSE3DS(certify=False).fit(demos)
+        CLFSE3DS(**{**overrides, "certify": False}).fit(demos)
         t_fit = time.perf_counter() - t0
         t0 = time.perf_counter()
-        m = CLFSE3DS().fit(demos)
+        m = CLFSE3DS(**overrides).fit(demos)
         t_all = time.perf_counter() - t0
         print(f"  {task:22s} {t_fit:6.3f} s without the certificate, {t_all:6.3f} s with it "
               f"(target <= 1 s, ratio {t_all:.2f}); n_params {m.n_params_}")  # fmt: skip
     print(f"  load average {speed._load()}")
 
 
-def bench_stability(data, skip_convergence: bool) -> None:
+def bench_stability(data, skip_convergence: bool, overrides: dict) -> None:
     print("certificate (20 000 sampled poses and their -q) and 1000 random starts (box x2, "
           "uniform S^3, Euler at the demo step, 10x the mean demo duration):")  # fmt: skip
     for task, demos in data.items():
-        m = CLFSE3DS().fit(demos)
+        m = CLFSE3DS(**overrides).fit(demos)
         r = check_clf_certificate(m, random_state=1)
         line = (f"  {task:22s} passed {r.passed}, worst Vdot/V {r.worst_rate:.3g} 1/s "
                 f"(bound {-0.5 * r.min_rate:.3g}), Euler-step increases {r.n_step_increases}, "
@@ -107,19 +119,29 @@ def main(argv=None) -> None:
     ap.add_argument("--skip-convergence", action="store_true")
     ap.add_argument("--compare-with", type=Path, metavar="CHECKOUT")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set: expected NAME=VALUE, got {item!r}")
+        try:
+            overrides[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise SystemExit(f"--set {name}: {value!r} is not a Python literal") from None
     data = load_robotasks9(args.data)
     first = next(iter(data.values()))
     t0 = time.perf_counter()
-    model = CLFSE3DS().fit(first)
+    model = CLFSE3DS(**overrides).fit(first)
     print(f"first fit in this process (loads the compiled kernels): "
           f"{time.perf_counter() - t0:.2f} s; load average {speed._load()}")  # fmt: skip
     if args.compare_with is not None:
-        compare_with(model, first, args.data, args.compare_with, args.rounds)
+        compare_with(model, first, args.data, args.compare_with, args.rounds, overrides)
         return
     bench_predict(model, first)
-    bench_fit(data)
-    bench_stability(data, args.skip_convergence)
+    bench_fit(data, overrides)
+    bench_stability(data, args.skip_convergence, overrides)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import numpy as np
 
 from policies import _kdtree
 from policies._clf_prior import check_prior_attractor, prior_arrays, prior_from_arrays
+from policies._clf_wide import PARAMS_INDEX
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
 from se3ds_gym.quaternion import matrix_from_quat
@@ -112,7 +113,7 @@ def load_clf(cls, path):
                 wide_values_=arrays["wide_values"].astype(np.float64),
                 spacing_=np.where(spacing == -1.0, np.inf, spacing),
             )
-        if (state["params_"][19] > 0) != wide:
+        if (state["params_"][PARAMS_INDEX] > 0) != wide:
             raise ValueError("the wide prior's bandwidth does not match the prior")
         state["prior_"] = None
         if prior_meta is not None:

@@ -25,7 +25,7 @@ import numpy as np
 
 from policies import _kdtree
 from policies._clf_projection import clip_speed, project, project2, required_rate
-from policies._clf_wide import MIN_FADE, TRUNCATE, wide_arrays
+from policies._clf_wide import MIN_FADE, PARAMS_INDEX, TRUNCATE, wide_arrays
 
 __all__ = ["evaluate", "lyapunov"]
 
@@ -245,7 +245,8 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     n_halvings = int(prm[11])
     sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
     kappa_far, r_far = prm[17], prm[18]
-    h_wide, power, radius_s, width_s = prm[19], prm[20], prm[21], prm[22]
+    iw = PARAMS_INDEX
+    h_wide, power, radius_s, width_s = prm[iw], prm[iw + 1], prm[iw + 2], prm[iw + 3]
     for i in range(np.uint64(i0), np.uint64(i1)):  # unsigned: no wrapping of negative indices
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         _chart(q0, q1, q2, q3, q_att, basis, x)

@@ -31,12 +31,23 @@ import numpy as np
 from policies import _kdtree
 from policies._clf_prior import prior_velocity
 
-__all__ = ["MIN_FADE", "TRUNCATE", "demo_spacing", "fit_wide", "wide_flow", "wide_values"]
+__all__ = [
+    "MIN_FADE",
+    "PARAMS_INDEX",
+    "TRUNCATE",
+    "demo_spacing",
+    "fit_wide",
+    "wide_flow",
+    "wide_values",
+]
 
 #: Kernel weights below exp(-TRUNCATE / 2) of the nearest sample's are dropped.
 TRUNCATE = 36.0
 #: Smallest fade width of the narrow residual, in bandwidths (where two demos touch, s = 0).
 MIN_FADE = 1e-3
+#: Index in CLFSE3DS's ``params_`` of the first of the wide prior's four scalars: the wide
+#: bandwidth (0: no wide prior), ``agreement_power``, ``radius_spacing``, ``width_spacing``.
+PARAMS_INDEX = 19
 
 
 def wide_values(residual: np.ndarray) -> np.ndarray:

@@ -16,7 +16,14 @@ from test_policy_clf import independent_regression
 
 from policies import CLFSE3DS, check_clf_certificate
 from policies._chart import chart, chart_velocity, chart_velocity_from_angular_velocity
-from policies._clf_wide import MIN_FADE, TRUNCATE, demo_spacing, wide_flow, wide_values
+from policies._clf_wide import (
+    MIN_FADE,
+    PARAMS_INDEX,
+    TRUNCATE,
+    demo_spacing,
+    wide_flow,
+    wide_values,
+)
 from se3ds_gym import ModelFileError, load_robotasks9, prepare_demos
 from se3ds_gym.model_file import load_model_file
 
@@ -78,7 +85,7 @@ def independent_wide_regression(model, pos, quat, *, with_wide=True):
     prm = model.params_
     w, h, kappa, fade, flat = prm[0], prm[1], prm[2], prm[14], prm[15]
     kappa_far, r_far = prm[17], prm[18]
-    bw_wide, power, radius_s, width_s = prm[19:23]
+    bw_wide, power, radius_s, width_s = prm[PARAMS_INDEX : PARAMS_INDEX + 4]
     x = chart(model.attractor_quat_, quat)
     zq = np.concatenate([pos - model.attractor_pos_, w * x], axis=1)
     wide = independent_wide_term(model.wide_samples_, model.wide_values_[:, :6], bw_wide, power, zq)
@@ -169,7 +176,10 @@ def test_the_targets_are_the_demo_velocities_minus_the_two_prior_terms(model, de
         model.wide_values_[:, :6], (zd - f_s)[idx], rtol=1e-9, atol=1e-9 * np.abs(zd).max()
     )
     wide = independent_wide_term(
-        model.wide_samples_, model.wide_values_[:, :6], *model.params_[19:21], model.samples_
+        model.wide_samples_,
+        model.wide_values_[:, :6],
+        *model.params_[PARAMS_INDEX : PARAMS_INDEX + 2],
+        model.samples_,
     )
     np.testing.assert_allclose(
         model.velocities_ + f_s + wide, zd, rtol=1e-9, atol=1e-9 * np.abs(zd).max()
@@ -201,7 +211,7 @@ def test_the_spacing_caps_the_residual_reach(model, single, rng):
     zq = np.concatenate([pos - model.attractor_pos_, model.params_[0] * x], axis=1)
     wt, _ = _nw_weights(model.samples_, zq, h)
     s = wt @ model.spacing_ / wt.sum(axis=1)
-    assert np.mean(model.params_[21] * s < model.params_[15]) > 0.1
+    assert np.mean(model.params_[PARAMS_INDEX + 2] * s < model.params_[15]) > 0.1
     assert np.all(np.isinf(single.spacing_))
     pos1, quat1 = _poses_around_the_data(single, rng, 0.0, 8.0)
     lin, _ = single.predict(pos1, quat1)
@@ -246,7 +256,7 @@ def _prior(model, pos, quat):
 
 def test_fit_contract_and_parameter_count(model, demos):
     assert model.certificate_.passed
-    assert model.params_.shape == (23,)
+    assert model.params_.shape == (PARAMS_INDEX + 4,)
     assert model.wide_samples_.shape == (len(model.wide_values_), 6)
     n = (
         model.samples_.size + model.velocities_.size + model.prior_.n_params_
@@ -261,7 +271,7 @@ def test_fit_contract_and_parameter_count(model, demos):
     assert not np.array_equal(other.velocities_, model.velocities_)
     for plain in (CLFSE3DS().fit(demos), CLFSE3DS(prior="se3lpvds").fit(demos)):
         assert plain.wide_samples_ is None and plain.spacing_ is None
-        np.testing.assert_array_equal(plain.params_[19:], 0.0)
+        np.testing.assert_array_equal(plain.params_[PARAMS_INDEX:], 0.0)
 
 
 def test_certificate_passes_on_a_robotasks9_task(robotasks9_dir):
@@ -315,7 +325,7 @@ def test_a_file_with_bad_wide_arrays_is_refused(model, tmp_path):
         ),
         "non-finite": dict(replace={"wide_samples.npy": model.wide_samples_ * np.nan}),
         "bandwidth does not match": dict(
-            replace={"params.npy": np.concatenate([model.params_[:19], np.zeros(4)])}
+            replace={"params.npy": np.concatenate([model.params_[:PARAMS_INDEX], np.zeros(4)])}
         ),
     }
     for i, (message, change) in enumerate(cases.items()):
@@ -330,7 +340,7 @@ def test_version_2_files_of_the_previous_release_load_and_predict_the_same():
     ref = np.load(DATA / "model_v2_CLFSE3DS_predictions.npz")
     model = CLFSE3DS.load(DATA / "model_v2_CLFSE3DS.npz")
     assert model.prior == "se3lpvds" and model.prior_ is not None
-    assert model.wide_samples_ is None and model.params_.shape == (23,)
+    assert model.wide_samples_ is None and model.params_.shape == (PARAMS_INDEX + 4,)
     assert model.certificate_.passed
     lin, ang = model.predict(ref["pos"], ref["quat"])
     np.testing.assert_array_equal(lin, ref["lin_vel"])
