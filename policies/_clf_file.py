@@ -172,12 +172,12 @@ def from_state(model, state: dict):
             raise ValueError("WSAQF matrices: P0 must be positive definite and every P_l PSD")
     q_att = state["attractor_quat_"]
     tree = _kdtree.build(state["samples_"], state["velocities_"])
-    if state.get("wide_samples_") is None:  # no wide prior: a zero sample, never searched
-        wide = _kdtree.build(np.zeros((1, 6)), np.zeros((1, 8)))
-        spacing = np.zeros(len(state["samples_"]))
-    else:
-        wide = _kdtree.build(state["wide_samples_"], state["wide_values_"])
-        spacing = state["spacing_"]
+    wide = None
+    if state.get("wide_samples_") is not None:
+        wide = (
+            *_kdtree.build(state["wide_samples_"], state["wide_values_"]),
+            np.ascontiguousarray(state["spacing_"][tree[2]]),
+        )
     kernel = (
         np.ascontiguousarray(state["attractor_pos_"]),
         np.ascontiguousarray(q_att),
@@ -191,10 +191,9 @@ def from_state(model, state: dict):
         np.ascontiguousarray(lq["P"]),
         np.ascontiguousarray(lq["mu"]),
         *tree,
-        *wide,
-        np.ascontiguousarray(spacing[tree[2]]),
     )
     for k, val in state.items():
         setattr(model, k, val)
     model._kernel = kernel
+    model._wide_kernel = wide
     return model

@@ -10,10 +10,11 @@ would. A batch runs in parallel in chunks of states, each allocating its scratch
 
 The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
 loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
-``params`` (23,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, the
-eight arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11), the eight
-of the wide prior's tree (from index 19; one zero sample without a wide prior) and the
-samples' spacings in the first tree's order (index 27; :mod:`policies._clf_wide`).
+``params`` (23,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
+the eight arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11). The
+wide prior's tuple (:mod:`policies._clf_wide`, passed on its own so that a model without it
+runs the kernel compiled without it): the eight arrays of its KD-tree and the samples'
+spacings in the order of the samples' tree.
 """
 
 from __future__ import annotations
@@ -219,23 +220,30 @@ def _scratch(k):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     """The twists of states ``i0:i1``. The kernel tuple's arrays and the scratch's rows are
     unpacked once, before the loop over the states: indexing a tuple or slicing an array inside
     it would take (atomic) references every state. No division here has a zero divisor for a
     valid model (each is guarded or by a positive quantity), so numpy's error model (no check
-    per division) changes nothing but the speed."""
+    per division) changes nothing but the speed. ``wide``: the wide prior's tuple, or None
+    (then compiled without it: the branch on ``wide is None`` is resolved at compile time)."""
     p_att, q_att, basis, r_att, prm = k[0], k[1], k[2], k[3], k[4]
     p0p, pp, mup, p0q, pq, muq = k[5], k[6], k[7], k[8], k[9], k[10]
     z, zd, lo, hi, start, end, cols = k[11], k[12], k[14], k[15], k[16], k[17], k[18]
-    wz, wv, wlo, whi, wstart, wend, wcols = k[19], k[20], k[22], k[23], k[24], k[25], k[26]
-    spacing = k[27]
     vec, work = _scratch(k)
     stack, stack_d2, leaves, d2_rows = work
     kidx = np.empty(z.shape[0], np.int64)
     karg = np.empty(z.shape[0])
-    wleaves = np.empty(wlo.shape[0] // 2 + 1, np.int64)
-    wd2_rows = np.empty(wz.shape[0])
+    if wide is None:  # never read (h_wide = 0): the narrow tree's arrays stand in
+        wz, wv, wlo, whi, wstart, wend, wcols = z, zd, lo, hi, start, end, cols
+        spacing, wleaves, wd2_rows = karg, leaves, d2_rows
+    else:
+        wz, wv, wlo, whi, wstart, wend, wcols = (
+            wide[0], wide[1], wide[3], wide[4], wide[5], wide[6], wide[7]
+        )  # fmt: skip
+        spacing = wide[8]
+        wleaves = np.empty(wlo.shape[0] // 2 + 1, np.int64)
+        wd2_rows = np.empty(wz.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
     prior, wide = vec[15], vec[16]
@@ -365,15 +373,15 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
 
 
 @numba.njit(cache=True)
-def _serial(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
-    _run(0, pos.shape[0], pos, quat, k, plin, pgam, pa, lin, ang)
+def _serial(pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+    _run(0, pos.shape[0], pos, quat, k, wide, plin, pgam, pa, lin, ang)
 
 
 @numba.njit(cache=True, parallel=True)
-def _parallel(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+def _parallel(pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     n = pos.shape[0]
     for c in numba.prange((n + _CHUNK - 1) // _CHUNK):
-        _run(c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, k, plin, pgam, pa, lin, ang)
+        _run(c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, k, wide, plin, pgam, pa, lin, ang)
 
 
 @numba.njit(cache=True)
@@ -390,11 +398,19 @@ def _lyapunov(pos, quat, k, out):  # pragma: no cover - compiled
         )  # fmt: skip
 
 
-def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray, prior: tuple | None = None):
+def evaluate(
+    k: tuple,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    prior: tuple | None = None,
+    wide: tuple | None = None,
+):
     """Linear velocity (B, 3) and world angular velocity (B, 3) at contiguous float64 poses.
 
     ``prior``: the prior flow there, ``(v (B, 3), gamma (B, K), A_quat (K, 3, 3))`` (its linear
     velocity, its gates and its orientation systems in chart coordinates), or None (no prior).
+    ``wide``: the wide prior's tuple (the eight arrays of its KD-tree and the samples' spacings
+    in the order of the first tree), or None (no wide prior).
     """
     b = pos.shape[0]
     lin = np.empty((b, 3))
@@ -402,7 +418,7 @@ def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray, prior: tuple | None = 
     if prior is None:
         prior = (np.zeros((b, 3)), np.zeros((b, 1)), np.zeros((1, 3, 3)))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
-    fn(pos, quat, k, *prior, lin, ang)
+    fn(pos, quat, k, wide, *prior, lin, ang)
     return lin, ang
 
 

@@ -467,7 +467,7 @@ class CLFSE3DS(BaseEstimator):
         self._check_fitted()
         p, q, single = _kernels.checked_poses(pos, quat)
         f0 = None if self.prior_ is None else prior_flow(self.prior_, p, q)
-        lin, ang = _clf_kernels.evaluate(self._kernel, p, q, f0)
+        lin, ang = _clf_kernels.evaluate(self._kernel, p, q, f0, self._wide_kernel)
         return (lin[0], ang[0]) if single else (lin, ang)
 
     def lyapunov(self, pos, quat):

@@ -359,7 +359,7 @@ def test_tree_search_gives_the_scan_result(model, demos, rng):
     # one leaf holding every sample: the search scans them all
     scan = _kdtree.build(model.samples_, model.velocities_, leaf_size=len(model.samples_))
     assert scan[3].shape[0] == 1
-    full = (*model._kernel[:11], *scan, *model._kernel[19:27], model._kernel[27][scan[2]])
+    full = (*model._kernel[:11], *scan)
     for b in (len(p), 7):  # the parallel and the serial loop
         for a, c in zip(
             _clf_kernels.evaluate(model._kernel, p[:b], q[:b]),

@@ -236,13 +236,13 @@ def test_tree_search_gives_the_scan_result_for_both_trees(model, rng):
         model.wide_samples_, model.wide_values_, leaf_size=len(model.wide_samples_)
     )
     assert scan[3].shape[0] == 1 and wide[3].shape[0] == 1
-    full = (*model._kernel[:11], *scan, *wide, np.ascontiguousarray(model.spacing_[scan[2]]))
+    full = (*model._kernel[:11], *scan)
+    full_wide = (*wide, np.ascontiguousarray(model.spacing_[scan[2]]))
     for b in (len(pos), 7):  # the parallel and the serial loop
+        f0 = _prior(model, pos[:b], quat[:b])
         for a, c in zip(
-            _clf_kernels.evaluate(
-                model._kernel, pos[:b], quat[:b], _prior(model, pos[:b], quat[:b])
-            ),
-            _clf_kernels.evaluate(full, pos[:b], quat[:b], _prior(model, pos[:b], quat[:b])),
+            _clf_kernels.evaluate(model._kernel, pos[:b], quat[:b], f0, model._wide_kernel),
+            _clf_kernels.evaluate(full, pos[:b], quat[:b], f0, full_wide),
             strict=True,
         ):
             np.testing.assert_allclose(a, c, rtol=1e-9, atol=1e-12)
