@@ -108,6 +108,8 @@ def load_clf(cls, path):
             spacing = arrays["spacing"].astype(np.float64)
             if np.any((spacing < 0) & (spacing != -1.0)):
                 raise ValueError("spacing: expected distances >= 0 or -1 (no other demo)")
+            if np.any(arrays["wide_values"][:, 6:] < 0):
+                raise ValueError("wide_values: expected squared norms >= 0 in columns 6, 7")
             state.update(
                 wide_samples_=arrays["wide_samples"].astype(np.float64),
                 wide_values_=arrays["wide_values"].astype(np.float64),

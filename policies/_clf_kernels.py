@@ -33,8 +33,6 @@ __all__ = ["evaluate", "lyapunov"]
 _PARALLEL_MIN_BATCH = 1024
 #: States per task of the parallel loop (each task allocates its scratch once).
 _CHUNK = 256
-#: Kernel weights below exp(-TRUNCATE / 2) of the nearest sample's are dropped.
-_TRUNCATE = TRUNCATE
 
 
 @numba.njit(cache=True, inline="always")
@@ -147,7 +145,7 @@ def _regress_arrays(
     """:func:`_regress` with the tree's arrays and the scratch passed one by one; also returns
     the number ``n`` of samples with a weight (``kidx[:n]`` their rows, ``karg[:n]`` their
     weights)."""
-    cut = _TRUNCATE * h * h
+    cut = TRUNCATE * h * h
     inv = 0.5 / (h * h)
     dmin, n_leaves = _kdtree.search_arrays(
         lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
@@ -246,7 +244,7 @@ def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no co
         wd2_rows = np.empty(wz.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
-    prior, wide = vec[15], vec[16]
+    prior, f_wide = vec[15], vec[16]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
@@ -294,10 +292,10 @@ def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no co
         if h_wide > 0.0:  # the wide regression of the prior's residual (into the prior)
             wide_arrays(
                 zq, wz, wv, wlo, whi, wstart, wend, wcols, h_wide, power, stack, stack_d2,
-                wleaves, wd2_rows, wide,
+                wleaves, wd2_rows, f_wide,
             )  # fmt: skip
             for j in range(6):
-                prior[j] += wide[j]
+                prior[j] += f_wide[j]
         a = 1.0
         if fade > 0.0:
             over = max(0.0, math.sqrt(dmin) - flat)

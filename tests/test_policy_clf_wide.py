@@ -323,6 +323,9 @@ def test_a_file_with_bad_wide_arrays_is_refused(model, tmp_path):
         "spacing: expected distances": dict(
             replace={"spacing.npy": np.full_like(model.spacing_, -2.0)}
         ),
+        "expected squared norms": dict(
+            replace={"wide_values.npy": model.wide_values_ * [1, 1, 1, 1, 1, 1, -1, 1]}
+        ),
         "non-finite": dict(replace={"wide_samples.npy": model.wide_samples_ * np.nan}),
         "bandwidth does not match": dict(
             replace={"params.npy": np.concatenate([model.params_[:PARAMS_INDEX], np.zeros(4)])}
