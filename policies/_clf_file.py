@@ -1,7 +1,7 @@
-"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 2).
+"""The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 3).
 
 Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``velocities``
-(M, 6), ``params`` (19,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
+(M, 6), ``params`` (20,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
 ``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3), and, for a model with a prior flow, the
 prior's :class:`policies.SE3LPVDS` arrays prefixed ``prior_`` (its own file layout). Header
 meta: the hyperparameters, the time scale and step, the unit and frame, ``n_params``, the WSAQF
@@ -10,6 +10,8 @@ on load; the certificate is checked again on load.
 
 Version 1 (no prior, ``params`` (14,): without the fade, uphill-rate and far-pull entries)
 still loads: it is the model with ``prior="none"``, ``uphill_rate=0`` and ``far_pull=0``.
+Versions 1 and 2 (``params`` without the correction entry) load with
+``correction="blockwise"``, the only correction they had.
 """
 
 from __future__ import annotations
@@ -25,14 +27,14 @@ from se3ds_gym.s3 import s3_tangent_basis
 
 __all__ = ["FILE_VERSION", "from_state", "load_clf", "save_clf"]
 
-FILE_VERSION = 2
-#: Versions this module reads (1: before the prior flow).
-READ_VERSIONS = (1, 2)
+FILE_VERSION = 3
+#: Versions this module reads (1: before the prior flow; 2: before the joint correction).
+READ_VERSIONS = (1, 2, 3)
 
 
 def save_clf(model, path):
     """Write the fitted model to a versioned, code-free ``.npz`` model file
-    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 2)."""
+    (:mod:`se3ds_gym.model_file`, kind ``CLFSE3DS``, version 3)."""
     arrays = {n: getattr(model, n + "_") for n in _ARRAYS}
     prior_meta = None
     if model.prior_ is not None:
@@ -69,7 +71,7 @@ def load_clf(cls, path):
     arrays, meta, version = load_model_file(path, kind=cls.__name__, versions=READ_VERSIONS)
     try:
         n_terms = int(meta["params"]["n_terms"])
-        n_params = 14 if version == 1 else 19
+        n_params = {1: 14, 2: 19}.get(version, 20)
         m = arrays["samples"].shape[0] if "samples" in arrays else 0
         expected = {
             "attractor_pos": (3,),
@@ -87,6 +89,8 @@ def load_clf(cls, path):
         state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
         if version == 1:  # no prior: the regression is not faded
             state["params_"] = np.append(state["params_"], [0.0, 0.0, 0.0, 0.0, 0.0])
+        if version < 3:  # the blockwise correction
+            state["params_"] = np.append(state["params_"], 0.0)
         state["prior_"] = None
         if prior_meta is not None:
             state["prior_"] = prior_from_arrays(arrays, prior_meta, path)
@@ -112,6 +116,10 @@ def load_clf(cls, path):
         if version == 1:  # the hyperparameters added since, at the values version 1 used
             for name, value in _VERSION_1_PARAMS.items():
                 params.setdefault(name, value)
+        if version < 3:
+            params.setdefault("correction", "blockwise")
+        if (params.get("correction", "blockwise") == "joint") != (state["params_"][19] > 0):
+            raise ValueError(f"correction {params.get('correction')!r} does not match the params")
         if (params.get("prior", "none") == "none") != (state["prior_"] is None):
             raise ValueError(f"prior {params.get('prior')!r} does not match the arrays")
         model = from_state(cls(**params), state)

@@ -10,7 +10,7 @@ would. A batch runs in parallel in chunks of states, each allocating its scratch
 
 The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
 loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
-``params`` (19,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
+``params`` (20,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
 the seven arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11).
 """
 
@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from policies import _kdtree
-from policies._clf_projection import clip_speed, project, project2, required_rate
+from policies._clf_projection import clip_speed, project, project2, project_joint, required_rate
 
 __all__ = ["evaluate", "lyapunov"]
 
@@ -201,7 +201,7 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
 
 @numba.njit(cache=True)
 def _scratch(k):  # pragma: no cover - compiled
-    """Scratch of :func:`_run`: 16 vectors and the search's stacks and leaf list."""
+    """Scratch of :func:`_run`: 17 vectors and the search's stacks and leaf list."""
     n_leaves = k[14].shape[0] // 2 + 1  # the tree's lo
     work = (
         np.empty(_kdtree.STACK_SIZE, np.int64),
@@ -209,7 +209,7 @@ def _scratch(k):  # pragma: no cover - compiled
         np.empty(n_leaves, np.int64),
         np.empty(k[11].shape[0]),  # the tree's points
     )
-    return np.empty((16, 6)), work
+    return np.empty((17, 6)), work
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -228,13 +228,14 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     karg = np.empty(z.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
-    prior = vec[15]
+    prior, gp = vec[15], vec[16]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
     n_halvings = int(prm[11])
     sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
     kappa_far, r_far = prm[17], prm[18]
+    joint = prm[19] > 0.0
     for i in range(np.uint64(i0), np.uint64(i1)):  # unsigned: no wrapping of negative indices
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         _chart(q0, q1, q2, q3, q_att, basis, x)
@@ -283,24 +284,28 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
         clip_speed(fq, vmax_q)
         near = math.exp(-0.5 * dmin / (far_h * far_h))
         c = near * c_near + (1.0 - near) * c_far
-        # the Lyapunov correction, block by block
+        # the Lyapunov correction: jointly on the total V inside the orientation band, block by
+        # block in it (and everywhere for the blockwise correction)
         for j in range(3):
             yb[j] = zq[j] / sp
-        vp = _wsaqf(yb, p0p, pp, mup, g)
+        vp = _wsaqf(yb, p0p, pp, mup, gp)
         for j in range(3):
-            g[j] /= sp
-        project(fp, g, required_rate(fp, g, vp, c, c_up) * vp, up)
+            gp[j] /= sp
         for j in range(3):
             yb[j] = x[j] / sq
         vq = _wsaqf(yb, p0q, pq, muq, g)
         for j in range(3):
             g[j] /= sq
         nx = math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-        cq = required_rate(fq, g, vq, c, c_up)
-        if nx > band:
-            project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
+        if joint and nx <= band:
+            project_joint(fp, fq, gp, g, sp, sq, vp + vq, c, c_up, up, uq)
         else:
-            project(fq, g, cq * vq, uq)
+            project(fp, gp, required_rate(fp, gp, vp, c, c_up) * vp, up)
+            cq = required_rate(fq, g, vq, c, c_up)
+            if nx > band:
+                project2(fq, g, -cq * vq, x, -0.5 * c * nx * nx, uq, cand)
+            else:
+                project(fq, g, cq * vq, uq)
         # one Euler step at dt must decrease V: halve the velocity until it does
         v0 = vp + vq
         scale = 1.0

@@ -8,7 +8,10 @@ import numpy as np
 
 from policies._clf_prior import PRIOR_OPTIONS
 
-__all__ = ["check_hyperparameters"]
+__all__ = ["CORRECTIONS", "check_hyperparameters"]
+
+#: The Lyapunov corrections of :class:`policies.CLFSE3DS` (see its module docstring).
+CORRECTIONS = ("joint", "blockwise")
 
 
 def _positive(name, value, *, integer=False, allow_zero=False):
@@ -43,6 +46,10 @@ def check_hyperparameters(est) -> dict:
     h["far_pull_radius"] = _positive("far_pull_radius", est.far_pull_radius)
     h["residual_width"] = _positive("residual_width", est.residual_width)
     h["residual_radius"] = _positive("residual_radius", est.residual_radius, allow_zero=True)
+    if est.correction not in CORRECTIONS:
+        raise ValueError(
+            f'Invalid correction "{est.correction}". Must be one of {list(CORRECTIONS)}'
+        )
     if est.prior not in PRIOR_OPTIONS:
         raise ValueError(f'Invalid prior "{est.prior}". Must be one of {list(PRIOR_OPTIONS)}')
     for n in ("n_terms", "n_halvings"):

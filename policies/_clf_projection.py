@@ -1,5 +1,6 @@
 """The velocity corrections of :mod:`policies._clf_kernels` (numba, inlined there): the speed
-clip, the projection onto one half-space ``g . u <= -rho`` and onto two, and the required rate.
+clip, the projection onto one half-space ``g . u <= -rho`` and onto two, the joint projection of
+both blocks onto the total decrease of ``V``, and the required rate.
 
 The math is that of :mod:`policies.clf_se3ds` (see its docstring).
 """
@@ -11,7 +12,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["clip_speed", "project", "project2", "required_rate"]
+__all__ = ["clip_speed", "project", "project2", "project_joint", "required_rate"]
 
 
 @numba.njit(cache=True, inline="always")
@@ -39,6 +40,30 @@ def required_rate(f, g, v, c, c_up):  # pragma: no cover - compiled
         return c
     t = -(g[0] * f[0] + g[1] * f[1] + g[2] * f[2]) / (c * v)
     return c + (c_up - c) * min(1.0, max(0.0, 1.0 - t))
+
+
+@numba.njit(cache=True, inline="always")
+def project_joint(fp, fq, gp, gq, sp, sq, v, c, c_up, up, uq):  # pragma: no cover - compiled
+    """Closest ``(up, uq)`` to ``(fp, fq)`` in the spread-scaled coordinates ``(e / sp, x / sq)``
+    with ``gp . up + gq . uq <= -c_V v``: the total ``V = v`` falls at the required rate
+    ``c_V`` (:func:`required_rate` of the whole velocity, ``c <= c_V <= max(c, c_up)``).
+
+    ``gp``, ``gq``: the gradients of ``V`` in ``e`` and ``x``. The correction is
+    ``-lam (sp^2 gp, sq^2 gq)`` (the gradient of ``V`` in the scaled coordinates, mapped back),
+    ``lam >= 0`` the smallest that meets the bound."""
+    gf = 0.0
+    gmg = 0.0
+    for j in range(3):
+        gf += gp[j] * fp[j] + gq[j] * fq[j]
+        gmg += sp * sp * gp[j] * gp[j] + sq * sq * gq[j] * gq[j]
+    cv = c
+    if c_up > c and v > 0.0:
+        cv = c + (c_up - c) * min(1.0, max(0.0, 1.0 + gf / (c * v)))
+    r = gf + cv * v
+    lam = r / gmg if (gmg > 0.0 and r > 0.0) else 0.0
+    for j in range(3):
+        up[j] = fp[j] - lam * sp * sp * gp[j]
+        uq[j] = fq[j] - lam * sq * sq * gq[j]
 
 
 @numba.njit(cache=True, inline="always")

@@ -33,39 +33,50 @@ below applies to any continuous, bounded ``f`` with ``f(0) = 0``.
 Lyapunov function and correction
 --------------------------------
 ``V(p, q) = W_p(e / s_p) + W_q(x / s_q)``, one WSAQF per block (:mod:`policies._wsaqf`, fitted
-to the demonstrations so that they descend it), ``s`` the blocks' RMS spreads. Each block's
-velocity is corrected minimally: with ``g = grad W_b`` and ``rho = c_b(z) W_b``::
+to the demonstrations so that they descend it), ``s`` the blocks' RMS spreads. The velocity is
+corrected minimally, with ``g_b = grad W_b`` and ``rho = c_V V``::
 
-    u_b = f_b - max(0, g . f_b + rho) / |g|^2 g          so that   g . u_b <= -rho.
+    (u_p, u_q) = (f_p, f_q) - lam (s_p^2 g_p, s_q^2 g_q),
+    lam = max(0, g_p . f_p + g_q . f_q + rho) / (s_p^2 |g_p|^2 + s_q^2 |g_q|^2),
+
+so that ``g_p . u_p + g_q . u_q <= -rho``: the closest velocity in the spread-scaled coordinates
+``(e / s_p, x / s_q)`` along which the total ``V`` falls at rate ``c_V``. One block may climb
+its own ``W_b`` while the other descends faster, as a demonstration that moves away from the goal
+position while it turns toward the goal orientation does (``correction="joint"``, the default).
+With ``correction="blockwise"`` each block is corrected on its own, ``u_b = f_b - max(0,
+g_b . f_b + rho_b) / |g_b|^2 g_b`` with ``rho_b = c_b W_b``, so that ``g_b . u_b <= -rho_b``.
 
 The guaranteed rate ``c(z)`` blends from ``rate / T`` near the data to ``far_rate / T`` beyond
-``far_scale h`` (``T`` the mean demo duration). The required rate ``c_b`` is ``c`` where
-``f_b`` already descends ``W_b`` at rate ``c`` (``f_b`` is then left alone) and rises
-continuously to ``uphill_rate / T`` (when larger) as ``f_b`` turns uphill,
-``c_b = c + (c_up - c) clip(1 + g . f_b / (c W_b), 0, 1)``: a regressor that only descends
-slowly is corrected gently, one that climbs is turned firmly (it would otherwise creep along a
-level set at the guaranteed rate). In the band ``|x| > band_fraction * pi / 2`` the orientation
-velocity is instead the closest one to ``f_q`` with both ``g . u <= -rho`` and
-``x . u <= -(c / 2) |x|^2``. Finally the velocity ``(u_p, u_q)`` is halved (at most
-``n_halvings`` times) until one explicit Euler step of the rollout (:func:`se3ds_gym.integrate_pose`
-at the demos' step ``dt_``) decreases ``V`` by at least ``(s / 2) dt c V`` (``s`` the scale
-kept). The twist is ``v = s u_p``, ``omega = R(q*) J_l(2x) (2 s u_q)`` (the chart velocity
-``s u_q``, :func:`policies._chart.angular_velocity_from_chart_velocity`).
+``far_scale h`` (``T`` the mean demo duration). The required rate (``c_V`` of the whole velocity,
+``c_b`` of a block's) is ``c`` where ``f`` already descends ``V`` (``W_b``) at rate ``c`` (``f``
+is then left alone) and rises continuously to ``uphill_rate / T`` (when larger) as ``f`` turns
+uphill, ``c_V = c + (c_up - c) clip(1 + grad V . f / (c V), 0, 1)``: a regressor that only
+descends slowly is corrected gently, one that climbs is turned firmly (it would otherwise creep
+along a level set at the guaranteed rate). In the band ``|x| > band_fraction * pi / 2`` both
+corrections are blockwise, and the orientation velocity is instead the closest one to ``f_q``
+with both ``g_q . u <= -rho_q`` and ``x . u <= -(c / 2) |x|^2``. Finally the velocity
+``(u_p, u_q)`` is halved (at most ``n_halvings`` times) until one explicit Euler step of the
+rollout (:func:`se3ds_gym.integrate_pose` at the demos' step ``dt_``) decreases ``V`` by at
+least ``(s / 2) dt c V`` (``s`` the scale kept). The twist is ``v = s u_p``,
+``omega = R(q*) J_l(2x) (2 s u_q)`` (the chart velocity ``s u_q``,
+:func:`policies._chart.angular_velocity_from_chart_velocity`).
 
 Stability argument
 ------------------
 1. ``W_p``, ``W_q`` are positive definite, radially unbounded, C^1 and strictly increasing
    along rays (``y . grad W >= 2 y^T P0 y``, :mod:`policies._wsaqf`), so ``grad W != 0`` away
    from the origin: the correction is defined everywhere but at the attractor, where ``u = 0``.
-2. The correction gives ``g . u_b <= -rho <= -c W_b`` (if ``g . f_b <= -rho`` then
-   ``u_b = f_b``, otherwise ``g . u_b = -rho``; ``c_b >= c``), and the halving multiplies the
-   velocity by ``s >= 2^-n``, so ``Vdot <= -c_min V`` with
-   ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the Filippov solutions where ``s``
-   or the band switch, since every velocity in their convex hulls satisfies the bound and
-   ``grad V`` is continuous): ``V`` decays exponentially, and so do ``|e|`` and ``|x|`` (the
-   condition numbers of ``P0`` are bounded). Nothing here depends on the regressor beyond
-   ``f(0) = 0`` and boundedness: the prior, the residual's fade and the far pull change only
-   ``f``.
+2. The joint correction gives ``Vdot = g_p . u_p + g_q . u_q <= -rho <= -c V`` (if the sum
+   at ``f`` is at most ``-rho`` then ``u = f``, otherwise it equals ``-rho``; ``c_V >= c``; the
+   denominator is positive away from the attractor by 1). The blockwise one gives
+   ``g_b . u_b <= -rho_b <= -c W_b`` in each block (in the same way), whose sum is again
+   ``Vdot <= -c V``. The halving multiplies the velocity by ``s >= 2^-n``, so
+   ``Vdot <= -c_min V`` with ``c_min = 2^-n min(rate, far_rate) / T > 0`` (also for the
+   Filippov solutions where ``s``, the band or the correction switch, since every velocity in
+   their convex hulls satisfies the bound and ``grad V`` is continuous): ``V`` decays
+   exponentially, and so do ``|e|`` and ``|x|`` (the condition numbers of ``P0`` are bounded).
+   Nothing here depends on the regressor beyond ``f(0) = 0`` and boundedness: the prior, the
+   residual's fade and the far pull change only ``f``.
 3. Rotations by pi. ``W_q`` is not even, so ``V`` is not continuous on SO(3) across the set
    ``|x| = pi/2``, where the representative switches from ``x`` to ``-x``. In the band,
    ``d|x|/dt = x . u_q / |x| <= -(c s / 2) |x| < 0``: a solution starting in the open ball
@@ -126,6 +137,9 @@ class CLFSE3DS(BaseEstimator):
         ``kappa`` in 1 / (mean demo duration): rate of the pull toward the local data.
     prior : {"se3lpvds", "none"}
         The prior flow ``f0`` whose residual the kernel regression models.
+    correction : {"joint", "blockwise"}
+        Correct both blocks together so that the total ``V`` falls at the required rate, or
+        each block so that its own ``W_b`` does (see the module docstring).
     residual_width : float
         ``c_r``: beyond ``residual_radius``, the residual fades over this many bandwidths
         (ignored without a prior).
@@ -182,10 +196,11 @@ class CLFSE3DS(BaseEstimator):
         The prior flow.
     lyapunov_pos_, lyapunov_quat_ : dict of str to ndarray
         ``P0`` (3, 3), ``P`` (L, 3, 3), ``mu`` (L, 3) of each block's WSAQF.
-    params_ : ndarray, shape (19,)
+    params_ : ndarray, shape (20,)
         The kernel's scalars (w, h, kappa, r0, speed limits, rates, far width, band, dt,
         halvings, block spreads, the residual's fade width ``c_r h`` (0: no fade) and radius
-        ``c_0 h``, the uphill rate, ``kappa_far`` and ``c_f h``).
+        ``c_0 h``, the uphill rate, ``kappa_far``, ``c_f h`` and 1 for the joint correction,
+        0 for the blockwise one).
     lyapunov_objective_ : dict of str to float
     time_scale_, dt_ : float
         Mean demo duration and median step, s.
@@ -205,6 +220,7 @@ class CLFSE3DS(BaseEstimator):
         orientation_scale=2.0,
         pull=20.0,
         prior="none",
+        correction="joint",
         residual_width=1.0,
         residual_radius=0.5,
         n_terms=3,
@@ -229,6 +245,7 @@ class CLFSE3DS(BaseEstimator):
         self.orientation_scale = orientation_scale
         self.pull = pull
         self.prior = prior
+        self.correction = correction
         self.residual_width = residual_width
         self.residual_radius = residual_radius
         self.n_terms = n_terms
@@ -345,6 +362,7 @@ class CLFSE3DS(BaseEstimator):
                 h["uphill_rate"] / t_scale,
                 h["far_pull"] / t_scale,
                 h["far_pull_radius"] * bw,
+                float(self.correction == "joint"),
             ]
         )
         state = {

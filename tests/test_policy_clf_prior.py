@@ -1,5 +1,5 @@
-"""CLFSE3DS with and without its prior flow: the residual regression, the model file (version 2
-and the version 1 files of the first release)."""
+"""CLFSE3DS with and without its prior flow: the residual regression, the model file (version 3,
+and the version 1 and 2 files of earlier releases)."""
 
 from __future__ import annotations
 
@@ -86,10 +86,10 @@ def test_near_the_data_the_twist_is_the_regression_where_no_correction_acts(fitt
     assert close[unclipped].mean() >= 0.5
 
 
-def test_the_prior_model_round_trips_through_a_version_2_file(fitted, tmp_path, rng):
+def test_the_prior_model_round_trips_through_a_version_3_file(fitted, tmp_path, rng):
     path = fitted.save(tmp_path / "clf")
-    arrays, _, version = load_model_file(path, kind="CLFSE3DS", versions=(2,))
-    assert version == 2
+    arrays, _, version = load_model_file(path, kind="CLFSE3DS", versions=(3,))
+    assert version == 3
     assert any(k.startswith("prior_") for k in arrays) == (fitted.prior_ is not None)
     loaded = CLFSE3DS.load(path)
     assert loaded.get_params() == fitted.get_params()
@@ -136,3 +136,30 @@ def test_version_1_files_of_the_first_release_load_and_predict_the_same():
     lin, ang = model.predict(ref["pos"], ref["quat"])
     np.testing.assert_allclose(lin, ref["lin_vel"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(ang, ref["ang_vel"], rtol=0, atol=1e-12)
+
+
+def test_version_2_files_load_with_the_blockwise_correction_and_predict_the_same():
+    # written by the release before the joint correction: CLFSE3DS(prior="se3lpvds", rate=0.1,
+    # far_rate=0.1, uphill_rate=0.25, far_pull=20.0, max_samples=120) fitted on
+    # synthetic_demos(n_demos=3, n_samples=120, seed=11), with its twists at 70 poses
+    ref = np.load(DATA / "model_v2_CLFSE3DS_predictions.npz")
+    model = CLFSE3DS.load(DATA / "model_v2_CLFSE3DS.npz")
+    assert model.correction == "blockwise" and model.prior == "se3lpvds"
+    assert model.certificate_.passed
+    lin, ang = model.predict(ref["pos"], ref["quat"])
+    np.testing.assert_allclose(lin, ref["lin_vel"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ang, ref["ang_vel"], rtol=0, atol=1e-12)
+
+
+def test_a_file_whose_correction_does_not_match_its_params_is_refused(tmp_path):
+    import json
+
+    path = DATA / "model_v2_CLFSE3DS.npz"
+    arrays = dict(np.load(path, allow_pickle=False))
+    header = json.loads(arrays.pop("__header__").tobytes())
+    header["meta"]["params"]["correction"] = "joint"
+    buf = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    out = tmp_path / "mismatch.npz"
+    np.savez(out, __header__=buf, **arrays)
+    with pytest.raises(ModelFileError, match="correction"):
+        CLFSE3DS.load(out)
