@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import time
+from pathlib import Path
 from typing import ClassVar
 
 import gymnasium as gym
@@ -215,10 +217,23 @@ class RecordingDS(LinearPoseDS):
 
 class SlowFitDS(LinearPoseDS):
     """Takes a quarter of a second to fit, so that a run of several units lasts long enough to be
-    interrupted half-way, however fast the machine."""
+    interrupted half-way, however fast the machine.
+
+    With the environment variables ``SE3DS_TEST_GATE`` (a file) and ``SE3DS_TEST_UNITS`` (a run's
+    unit folder) set, a fit also waits while the gate file exists once a unit has been stored
+    there (at most 120 s): a test can then interrupt the run half-way however slow the machine."""
 
     def fit(self, demos):
         time.sleep(0.25)
+        gate, units = os.environ.get("SE3DS_TEST_GATE"), os.environ.get("SE3DS_TEST_UNITS")
+        if gate and units:
+            deadline = time.monotonic() + 120
+            while (
+                Path(gate).exists()
+                and any(Path(units).glob("*__seed*.json"))
+                and time.monotonic() < deadline
+            ):
+                time.sleep(0.01)
         return super().fit(demos)
 
 

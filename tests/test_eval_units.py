@@ -205,18 +205,26 @@ def _cli_args(data: Path, out: Path) -> list[str]:
 def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, workers, tmp_path):
     data = write_robotasks9(tmp_path / "data")
     out = tmp_path / "killed"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
+    units = out / "units"
+    gate = tmp_path / "gate"
+    gate.touch()  # SlowFitDS waits once a unit is stored, until the run is killed
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")]),
+        "SE3DS_TEST_GATE": str(gate),
+        "SE3DS_TEST_UNITS": str(units),
+    }
     cmd = [sys.executable, "-m", "se3ds_gym.evaluation.cli", *_cli_args(data, out)]
     cmd += ["--workers", str(workers)]
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
-    units = out / "units"
     deadline = time.monotonic() + 300
     while not any(units.glob("*__seed*.json")) and proc.poll() is None:
         assert time.monotonic() < deadline, "no unit finished in 300 s"
         time.sleep(0.02)
     os.killpg(proc.pid, sig)  # Ctrl-C reaches the whole process group
+    gate.unlink()  # a worker that finishes its unit after Ctrl-C need not wait
     _, err = proc.communicate(timeout=120)
     stored = {p.name: p.stat().st_mtime_ns for p in units.glob("*__seed*.json")}
     assert 0 < len(stored) < 12, "the run was not interrupted half-way"
