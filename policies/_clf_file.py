@@ -1,7 +1,7 @@
 """The model file of :class:`policies.CLFSE3DS` (:mod:`se3ds_gym.model_file`, version 3).
 
 Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``velocities``
-(M, 6), ``params`` (23,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
+(M, 6), ``params`` (24,), ``pos_bounds`` (2, 3), per block ``b`` in {pos, quat} the WSAQF
 ``P0_b`` (3, 3), ``P_b`` (L, 3, 3), ``mu_b`` (L, 3), for a model with a prior flow the prior's
 :class:`policies.SE3LPVDS` arrays prefixed ``prior_`` (its own file layout), and for the wide
 prior (``prior="se3lpvds-wide"``) ``wide_samples`` (Mw, 6), ``wide_values`` (Mw, 8) and
@@ -10,9 +10,10 @@ Header meta: the hyperparameters, the time scale and step, the unit and frame, `
 the WSAQF objectives and the prior's header (or null). The KD-trees are derived from the samples
 on load; the certificate is checked again on load.
 
-Version 2 (``params`` (19,): without the wide prior's entries) and version 1 (no prior,
-``params`` (14,): also without the fade, uphill-rate and far-pull entries) still load: version 1
-is the model with ``prior="none"``, ``uphill_rate=0`` and ``far_pull=0``.
+Version 1 (no prior, ``params`` (14,): without the fade, uphill-rate and far-pull entries)
+still loads: it is the model with ``prior="none"``, ``uphill_rate=0`` and ``far_pull=0``.
+Versions 1 and 2 (``params`` without the correction entry and the wide prior's) load with
+``correction="blockwise"``, the only correction they had, and no wide prior.
 """
 
 from __future__ import annotations
@@ -30,10 +31,11 @@ from se3ds_gym.s3 import s3_tangent_basis
 __all__ = ["FILE_VERSION", "from_state", "load_clf", "save_clf"]
 
 FILE_VERSION = 3
-#: Versions this module reads (1: before the prior flow, 2: before the wide prior).
+#: Versions this module reads (1: before the prior flow; 2: before the joint correction and
+#: the wide prior).
 READ_VERSIONS = (1, 2, 3)
 #: Length of ``params`` by file version.
-_N_PARAMS = {1: 14, 2: 19, 3: 23}
+_N_PARAMS = {1: 14, 2: 19, 3: 24}
 
 
 def save_clf(model, path):
@@ -101,6 +103,8 @@ def load_clf(cls, path):
         state = {n + "_": arrays[n].astype(np.float64) for n in _ARRAYS}
         if version == 1:  # no prior: the regression is not faded
             state["params_"] = np.append(state["params_"], [0.0, 0.0, 0.0, 0.0, 0.0])
+        if version < 3:  # the blockwise correction
+            state["params_"] = np.append(state["params_"], 0.0)
         if version <= 2:  # no wide prior
             state["params_"] = np.append(state["params_"], [0.0, 0.0, 0.0, 0.0])
         state.update(wide_samples_=None, wide_values_=None, spacing_=None)
@@ -142,6 +146,10 @@ def load_clf(cls, path):
         if version == 1:  # the hyperparameters added since, at the values version 1 used
             for name, value in _VERSION_1_PARAMS.items():
                 params.setdefault(name, value)
+        if version < 3:
+            params.setdefault("correction", "blockwise")
+        if (params.get("correction", "blockwise") == "joint") != (state["params_"][19] > 0):
+            raise ValueError(f"correction {params.get('correction')!r} does not match the params")
         if (params.get("prior", "none") == "none") != (state["prior_"] is None):
             raise ValueError(f"prior {params.get('prior')!r} does not match the arrays")
         model = from_state(cls(**params), state)

@@ -47,7 +47,7 @@ TRUNCATE = 36.0
 MIN_FADE = 1e-3
 #: Index in CLFSE3DS's ``params_`` of the first of the wide prior's four scalars: the wide
 #: bandwidth (0: no wide prior), ``agreement_power``, ``radius_spacing``, ``width_spacing``.
-PARAMS_INDEX = 19
+PARAMS_INDEX = 20
 
 
 def wide_values(residual: np.ndarray) -> np.ndarray:
