@@ -10,8 +10,11 @@ would. A batch runs in parallel in chunks of states, each allocating its scratch
 
 The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
 loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
-``params`` (20,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
-the seven arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11).
+``params`` (24,), ``P0, P, mu`` of the position WSAQF, the same of the orientation WSAQF, then
+the eight arrays of the samples' KD-tree (:func:`policies._kdtree.build`, from index 11). The
+wide prior's tuple (:mod:`policies._clf_wide`, passed on its own so that a model without it
+runs the kernel compiled without it): the eight arrays of its KD-tree and the samples'
+spacings in the order of the samples' tree.
 """
 
 from __future__ import annotations
@@ -23,14 +26,13 @@ import numpy as np
 
 from policies import _kdtree
 from policies._clf_projection import clip_speed, project, project2, project_joint, required_rate
+from policies._clf_wide import MIN_FADE, PARAMS_INDEX, TRUNCATE, wide_arrays
 
 __all__ = ["evaluate", "lyapunov"]
 
 _PARALLEL_MIN_BATCH = 1024
 #: States per task of the parallel loop (each task allocates its scratch once).
 _CHUNK = 256
-#: Kernel weights below exp(-TRUNCATE / 2) of the nearest sample's are dropped.
-_TRUNCATE = 36.0
 
 
 @numba.njit(cache=True, inline="always")
@@ -140,8 +142,10 @@ def _omega(x, xd, r_att, out):  # pragma: no cover - compiled
 def _regress_arrays(
     zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg, f, m
 ):  # pragma: no cover - compiled
-    """:func:`_regress` with the tree's arrays and the scratch passed one by one."""
-    cut = _TRUNCATE * h * h
+    """:func:`_regress` with the tree's arrays and the scratch passed one by one; also returns
+    the number ``n`` of samples with a weight (``kidx[:n]`` their rows, ``karg[:n]`` their
+    weights)."""
+    cut = TRUNCATE * h * h
     inv = 0.5 / (h * h)
     dmin, n_leaves = _kdtree.search_arrays(
         lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
@@ -180,7 +184,7 @@ def _regress_arrays(
         m5 += ws * z[s, 5]
     f[0], f[1], f[2], f[3], f[4], f[5] = f0, f1, f2, f3, f4, f5
     m[0], m[1], m[2], m[3], m[4], m[5] = m0, m1, m2, m3, m4, m5
-    return wsum, dmin
+    return wsum, dmin, cnt
 
 
 @numba.njit(cache=True)
@@ -193,15 +197,16 @@ def _regress(zq, tree, h, work, f, m):  # pragma: no cover - compiled
     1), the others none. Writes ``f = sum_i w_i zd_i`` and ``m = sum_i w_i z_i`` (6,) and
     returns ``(sum_i w_i, dmin)``. ``work``: the search scratch of :func:`_scratch`.
     """
-    return _regress_arrays(
+    wsum, dmin, _ = _regress_arrays(
         zq, tree[0], tree[1], tree[3], tree[4], tree[5], tree[6], tree[7], h, work[0], work[1],
         work[2], work[3], np.empty(tree[0].shape[0], np.int64), np.empty(tree[0].shape[0]), f, m,
     )  # fmt: skip
+    return wsum, dmin
 
 
 @numba.njit(cache=True)
 def _scratch(k):  # pragma: no cover - compiled
-    """Scratch of :func:`_run`: 17 vectors and the search's stacks and leaf list."""
+    """Scratch of :func:`_run`: 18 vectors and the search's stacks and leaf list."""
     n_leaves = k[14].shape[0] // 2 + 1  # the tree's lo
     work = (
         np.empty(_kdtree.STACK_SIZE, np.int64),
@@ -209,16 +214,17 @@ def _scratch(k):  # pragma: no cover - compiled
         np.empty(n_leaves, np.int64),
         np.empty(k[11].shape[0]),  # the tree's points
     )
-    return np.empty((17, 6)), work
+    return np.empty((18, 6)), work
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     """The twists of states ``i0:i1``. The kernel tuple's arrays and the scratch's rows are
     unpacked once, before the loop over the states: indexing a tuple or slicing an array inside
     it would take (atomic) references every state. No division here has a zero divisor for a
     valid model (each is guarded or by a positive quantity), so numpy's error model (no check
-    per division) changes nothing but the speed."""
+    per division) changes nothing but the speed. ``wide``: the wide prior's tuple, or None
+    (then compiled without it: the branch on ``wide is None`` is resolved at compile time)."""
     p_att, q_att, basis, r_att, prm = k[0], k[1], k[2], k[3], k[4]
     p0p, pp, mup, p0q, pq, muq = k[5], k[6], k[7], k[8], k[9], k[10]
     z, zd, lo, hi, start, end, cols = k[11], k[12], k[14], k[15], k[16], k[17], k[18]
@@ -226,9 +232,19 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     stack, stack_d2, leaves, d2_rows = work
     kidx = np.empty(z.shape[0], np.int64)
     karg = np.empty(z.shape[0])
+    if wide is None:  # never read (h_wide = 0): the narrow tree's arrays stand in
+        wz, wv, wlo, whi, wstart, wend, wcols = z, zd, lo, hi, start, end, cols
+        spacing, wleaves, wd2_rows = karg, leaves, d2_rows
+    else:
+        wz, wv, wlo, whi, wstart, wend, wcols = (
+            wide[0], wide[1], wide[3], wide[4], wide[5], wide[6], wide[7]
+        )  # fmt: skip
+        spacing = wide[8]
+        wleaves = np.empty(wlo.shape[0] // 2 + 1, np.int64)
+        wd2_rows = np.empty(wz.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
-    prior, gp = vec[15], vec[16]
+    prior, gp, f_wide = vec[15], vec[16], vec[17]
     w, h, kappa, r0, vmax_p, vmax_q, c_near, c_far, far_h, band, dt = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9], prm[10]
     )  # fmt: skip
@@ -236,6 +252,8 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
     sp, sq, fade_h, flat_h, c_up = prm[12], prm[13], prm[14], prm[15], prm[16]
     kappa_far, r_far = prm[17], prm[18]
     joint = prm[19] > 0.0
+    iw = PARAMS_INDEX
+    h_wide, power, radius_s, width_s = prm[iw], prm[iw + 1], prm[iw + 2], prm[iw + 3]
     for i in range(np.uint64(i0), np.uint64(i1)):  # unsigned: no wrapping of negative indices
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
         _chart(q0, q1, q2, q3, q_att, basis, x)
@@ -243,10 +261,22 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
             zq[j] = pos[i, j] - p_att[j]
             zq[3 + j] = w * x[j]
         # kernel regression with a pull toward the local data
-        wsum, dmin = _regress_arrays(
+        wsum, dmin, cnt = _regress_arrays(
             zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg,
             f, m,
         )  # fmt: skip
+        flat, fade = flat_h, fade_h
+        if h_wide > 0.0:
+            # the residual's reach shrinks with the local spacing between demos (its kernel
+            # average; +inf with one demo), the fade width never to zero
+            ssum = 0.0
+            for c in range(cnt):
+                ssum += karg[c] * spacing[np.uint64(kidx[c])]
+            s_avg = ssum / wsum
+            if s_avg < np.inf:
+                flat = min(flat, radius_s * s_avg)
+                fade = min(fade, width_s * s_avg)
+            fade = max(fade, MIN_FADE * h)
         r2 = 0.0
         for j in range(6):
             r2 += zq[j] * zq[j]
@@ -260,10 +290,17 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
                 g_k = pgam[i, kk]
                 acc += g_k * (pa[kk, j, 0] * x[0] + pa[kk, j, 1] * x[1] + pa[kk, j, 2] * x[2])
             prior[3 + j] = w * acc
+        if h_wide > 0.0:  # the wide regression of the prior's residual (into the prior)
+            wide_arrays(
+                zq, wz, wv, wlo, whi, wstart, wend, wcols, h_wide, power, stack, stack_d2,
+                wleaves, wd2_rows, f_wide,
+            )  # fmt: skip
+            for j in range(6):
+                prior[j] += f_wide[j]
         a = 1.0
-        if fade_h > 0.0:
-            over = max(0.0, math.sqrt(dmin) - flat_h)
-            a = math.exp(-0.5 * over * over / (fade_h * fade_h))
+        if fade > 0.0:
+            over = max(0.0, math.sqrt(dmin) - flat)
+            a = math.exp(-0.5 * over * over / (fade * fade))
         # far from the samples, a pull back toward them
         pf = 0.0
         if r_far > 0.0:
@@ -339,15 +376,15 @@ def _run(i0, i1, pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - 
 
 
 @numba.njit(cache=True)
-def _serial(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
-    _run(0, pos.shape[0], pos, quat, k, plin, pgam, pa, lin, ang)
+def _serial(pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+    _run(0, pos.shape[0], pos, quat, k, wide, plin, pgam, pa, lin, ang)
 
 
 @numba.njit(cache=True, parallel=True)
-def _parallel(pos, quat, k, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
+def _parallel(pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no cover - compiled
     n = pos.shape[0]
     for c in numba.prange((n + _CHUNK - 1) // _CHUNK):
-        _run(c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, k, plin, pgam, pa, lin, ang)
+        _run(c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, k, wide, plin, pgam, pa, lin, ang)
 
 
 @numba.njit(cache=True)
@@ -364,11 +401,19 @@ def _lyapunov(pos, quat, k, out):  # pragma: no cover - compiled
         )  # fmt: skip
 
 
-def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray, prior: tuple | None = None):
+def evaluate(
+    k: tuple,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    prior: tuple | None = None,
+    wide: tuple | None = None,
+):
     """Linear velocity (B, 3) and world angular velocity (B, 3) at contiguous float64 poses.
 
     ``prior``: the prior flow there, ``(v (B, 3), gamma (B, K), A_quat (K, 3, 3))`` (its linear
     velocity, its gates and its orientation systems in chart coordinates), or None (no prior).
+    ``wide``: the wide prior's tuple (the eight arrays of its KD-tree and the samples' spacings
+    in the order of the first tree), or None (no wide prior).
     """
     b = pos.shape[0]
     lin = np.empty((b, 3))
@@ -376,7 +421,7 @@ def evaluate(k: tuple, pos: np.ndarray, quat: np.ndarray, prior: tuple | None = 
     if prior is None:
         prior = (np.zeros((b, 3)), np.zeros((b, 1)), np.zeros((1, 3, 3)))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
-    fn(pos, quat, k, *prior, lin, ang)
+    fn(pos, quat, k, wide, *prior, lin, ang)
     return lin, ang
 
 

@@ -90,6 +90,7 @@ def test_the_prior_model_round_trips_through_a_version_3_file(fitted, tmp_path, 
     path = fitted.save(tmp_path / "clf")
     arrays, _, version = load_model_file(path, kind="CLFSE3DS", versions=(3,))
     assert version == 3
+    assert not {"wide_samples", "wide_values", "spacing"} & set(arrays)
     assert any(k.startswith("prior_") for k in arrays) == (fitted.prior_ is not None)
     loaded = CLFSE3DS.load(path)
     assert loaded.get_params() == fitted.get_params()
