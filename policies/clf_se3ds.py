@@ -132,14 +132,14 @@ class CertificateError(SE3DSError, RuntimeError):
 class CLFSE3DS(BaseEstimator):
     """Globally asymptotically stable pose policy that follows non-monotone demonstrations.
 
-    A kernel regression of the demonstrated velocities (optionally of what an SE3LPVDS flow
-    misses near them), corrected wherever it would make a learned non-quadratic Lyapunov
-    function fall too slowly (see the module docstring for the model and the proof).
-    BENCHMARKS.md compares the two regressors and gives the settings measured with the prior.
+    A kernel regression of what an SE3LPVDS flow misses near the demonstrated velocities (or,
+    with ``prior="none"``, of the velocities themselves), corrected wherever it would make a
+    learned non-quadratic Lyapunov function fall too slowly (see the module docstring for the
+    model and the proof). BENCHMARKS.md compares the regressors and how the defaults were chosen.
 
-    ``prior="se3lpvds-wide"`` adds to the SE3LPVDS flow a wide kernel regression of what it
-    misses (bandwidth ``prior_bandwidth``), kept where neighbouring demonstrations agree on it
-    and damped where they cancel (``agreement_power``): a start between or beside the
+    The default ``prior="se3lpvds-wide"`` adds to the SE3LPVDS flow a wide kernel regression of
+    what it misses (bandwidth ``prior_bandwidth``), kept where neighbouring demonstrations agree
+    on it and damped where they cancel (``agreement_power``): a start between or beside the
     demonstrations then follows their common correction of the prior. The narrow residual on
     top reaches no farther than ``radius_spacing`` (and fades within ``width_spacing``) local
     spacings between demonstrations, so that near one demonstration it does not pull toward
@@ -253,9 +253,9 @@ class CLFSE3DS(BaseEstimator):
         self,
         bandwidth=0.008,
         *,
-        orientation_scale=2.0,
+        orientation_scale=3.0,
         pull=20.0,
-        prior="none",
+        prior="se3lpvds-wide",
         correction="joint",
         prior_bandwidth=0.05,
         prior_samples=600,
@@ -263,12 +263,12 @@ class CLFSE3DS(BaseEstimator):
         radius_spacing=0.1,
         width_spacing=0.5,
         residual_width=1.0,
-        residual_radius=0.5,
+        residual_radius=1.5,
         n_terms=3,
-        rate=0.25,
-        far_rate=2.0,
-        uphill_rate=0.0,
-        far_pull=0.0,
+        rate=0.1,
+        far_rate=0.1,
+        uphill_rate=0.5,
+        far_pull=20.0,
         far_pull_radius=20.0,
         far_scale=3.0,
         band_fraction=0.85,

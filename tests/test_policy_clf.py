@@ -198,6 +198,10 @@ def test_reproduces_a_demo_that_moves_away_from_the_goal(model, demos):
 def independent_regression(model, pos, quat):
     """The regressor ``f`` (B, 6) of the module docstring, in numpy (the prior through its own
     ``predict`` and the inverse chart Jacobian), away from the attractor's blend."""
+    if model.prior == "se3lpvds-wide":
+        from test_policy_clf_wide import independent_wide_regression
+
+        return independent_wide_regression(model, pos, quat)
     w, h, kappa = model.params_[0], model.params_[1], model.params_[2]
     fade, flat, kappa_far, r_far = model.params_[[14, 15, 17, 18]]
     x = chart(model.attractor_quat_, quat)
@@ -346,7 +350,9 @@ def test_a_state_twist_does_not_depend_on_its_batch(model, demos, seed):
         np.testing.assert_array_equal(ak, ang[k])
 
 
-def test_tree_search_gives_the_scan_result(model, demos, rng):
+def test_tree_search_gives_the_scan_result(demos, rng):
+    # the kernel without a prior (the wide prior's trees: tests/test_policy_clf_wide.py)
+    model = CLFSE3DS(prior="none").fit(demos)
     from policies import _clf_kernels, _kdtree
 
     pos = np.concatenate([d.pos for d in demos])

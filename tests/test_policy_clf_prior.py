@@ -39,7 +39,7 @@ WITH_PRIOR = dict(prior="se3lpvds", rate=0.1, far_rate=0.1, uphill_rate=0.25, fa
 @pytest.fixture(scope="module", params=["se3lpvds", "none"])
 def fitted(request, demos):
     if request.param == "none":
-        return CLFSE3DS().fit(demos)
+        return CLFSE3DS(prior="none").fit(demos)
     return CLFSE3DS(**WITH_PRIOR).fit(demos)
 
 

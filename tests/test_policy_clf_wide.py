@@ -269,7 +269,7 @@ def test_fit_contract_and_parameter_count(model, demos):
     assert not hasattr(twin, "params_")
     other = CLFSE3DS(**WIDE, agreement_power=0.0).fit(demos)
     assert not np.array_equal(other.velocities_, model.velocities_)
-    for plain in (CLFSE3DS().fit(demos), CLFSE3DS(prior="se3lpvds").fit(demos)):
+    for plain in (CLFSE3DS(prior="none").fit(demos), CLFSE3DS(prior="se3lpvds").fit(demos)):
         assert plain.wide_samples_ is None and plain.spacing_ is None
         np.testing.assert_array_equal(plain.params_[PARAMS_INDEX:], 0.0)
 
@@ -369,7 +369,7 @@ def test_invalid_wide_hyperparameters_are_named(demos, kwargs, message):
 
 def test_prior_and_no_prior_models_keep_their_regression(demos, rng):
     # the existing independent reference still describes the two other options
-    for m in (CLFSE3DS().fit(demos), CLFSE3DS(prior="se3lpvds").fit(demos)):
+    for m in (CLFSE3DS(prior="none").fit(demos), CLFSE3DS(prior="se3lpvds").fit(demos)):
         pos, quat = _poses_around_the_data(m, rng, 0.0, 3.0, n=100)
         lin, _ = m.predict(pos, quat)
         f = independent_regression(m, pos, quat)[:, :3]
