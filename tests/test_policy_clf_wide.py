@@ -338,16 +338,16 @@ def test_a_file_with_bad_wide_arrays_is_refused(model, tmp_path):
 
 
 def test_version_2_files_of_the_previous_release_load_and_predict_the_same():
-    # written by the release before the wide prior (prior="se3lpvds", max_samples=100): the
-    # prior and no-prior kernels are unchanged, bit for bit
+    # written by the release before the wide prior (prior="se3lpvds"): the prior and no-prior
+    # kernels are unchanged, up to rounding (the compiled code may order a sum differently)
     ref = np.load(DATA / "model_v2_CLFSE3DS_predictions.npz")
     model = CLFSE3DS.load(DATA / "model_v2_CLFSE3DS.npz")
     assert model.prior == "se3lpvds" and model.prior_ is not None
     assert model.wide_samples_ is None and model.params_.shape == (PARAMS_INDEX + 4,)
     assert model.certificate_.passed
     lin, ang = model.predict(ref["pos"], ref["quat"])
-    np.testing.assert_array_equal(lin, ref["lin_vel"])
-    np.testing.assert_array_equal(ang, ref["ang_vel"])
+    np.testing.assert_allclose(lin, ref["lin_vel"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ang, ref["ang_vel"], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(
