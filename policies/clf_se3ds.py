@@ -164,10 +164,10 @@ class CLFSE3DS(BaseEstimator):
         The residual fades over at most this many local spacings between demos.
     residual_width : float
         ``c_r``: beyond ``residual_radius``, the residual fades over this many bandwidths
-        (ignored without a prior).
+        (ignored without a prior; with ``prior="se3lpvds-wide"``, at most this many).
     residual_radius : float
         ``c_0``: the residual is kept whole up to this many bandwidths from the nearest sample
-        (ignored without a prior).
+        (ignored without a prior; with ``prior="se3lpvds-wide"``, at most this many).
     far_pull : float
         ``kappa_far`` in 1 / (mean demo duration): the pull back toward the data far from it
         (0: none).
