@@ -221,18 +221,16 @@ class SlowFitDS(LinearPoseDS):
 
     With the environment variables ``SE3DS_TEST_GATE`` (a file) and ``SE3DS_TEST_UNITS`` (a run's
     unit folder) set, a fit also waits while the gate file exists once a unit has been stored
-    there (at most 120 s): a test can then interrupt the run half-way however slow the machine."""
+    there (at most 120 s), and says so by creating ``<gate>.waiting``: a test can then interrupt
+    the run half-way, in this wait, however slow the machine."""
 
     def fit(self, demos):
         time.sleep(0.25)
         gate, units = os.environ.get("SE3DS_TEST_GATE"), os.environ.get("SE3DS_TEST_UNITS")
-        if gate and units:
+        if gate and units and any(Path(units).glob("*__seed*.json")):
+            Path(gate + ".waiting").touch()
             deadline = time.monotonic() + 120
-            while (
-                Path(gate).exists()
-                and any(Path(units).glob("*__seed*.json"))
-                and time.monotonic() < deadline
-            ):
+            while Path(gate).exists() and time.monotonic() < deadline:
                 time.sleep(0.01)
         return super().fit(demos)
 

@@ -220,9 +220,11 @@ def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, workers,
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
     deadline = time.monotonic() + 300
-    while not any(units.glob("*__seed*.json")) and proc.poll() is None:
+    waiting = Path(str(gate) + ".waiting")
+    while not waiting.exists() and proc.poll() is None:
         assert time.monotonic() < deadline, "no unit finished in 300 s"
         time.sleep(0.02)
+    # a SlowFitDS fit is waiting on the gate (not in a solver): interrupt the run there
     os.killpg(proc.pid, sig)  # Ctrl-C reaches the whole process group
     gate.unlink()  # a worker that finishes its unit after Ctrl-C need not wait
     _, err = proc.communicate(timeout=120)
