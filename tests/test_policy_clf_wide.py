@@ -4,8 +4,6 @@ model file (version 3, and version 2 files of the previous release), the hyperpa
 
 from __future__ import annotations
 
-import io
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +11,7 @@ import pytest
 from policy_synthetic import synthetic_demos
 from sklearn.base import clone
 from test_policy_clf import independent_regression
+from test_policy_clf_prior import _rewrite
 
 from policies import CLFSE3DS, check_clf_certificate
 from policies._chart import chart, chart_velocity, chart_velocity_from_angular_velocity
@@ -297,19 +296,6 @@ def test_a_version_3_file_round_trips(which, model, single, tmp_path, rng):
     pos, quat = _poses_around_the_data(m, rng, 0.0, 30.0, n=50)
     for a, b in zip(m.predict(pos, quat), loaded.predict(pos, quat), strict=True):
         np.testing.assert_array_equal(a, b)
-
-
-def _rewrite(path, out, drop=(), replace=None):
-    with zipfile.ZipFile(path) as z:
-        files = {n: z.read(n) for n in z.namelist() if n not in drop}
-    for name, arr in (replace or {}).items():
-        buf = io.BytesIO()
-        np.save(buf, arr)
-        files[name] = buf.getvalue()
-    with zipfile.ZipFile(out, "w") as z:
-        for n, b in files.items():
-            z.writestr(n, b)
-    return out
 
 
 def test_a_file_with_bad_wide_arrays_is_refused(model, tmp_path):
