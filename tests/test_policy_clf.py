@@ -18,7 +18,7 @@ from policies._wsaqf import (
     fit_wsaqf,
     wsaqf_value_grad,
 )
-from se3ds_gym import Demonstration, ModelFileError, NotFittedError, integrate_pose
+from se3ds_gym import Demonstration, ModelFileError, NotFittedError, integrate_pose, prepare_demos
 from se3ds_gym.quaternion import quat_normalize
 
 
@@ -106,7 +106,12 @@ def test_wsaqf_fit_keeps_the_asymmetric_terms_bounded_on_a_stiff_dataset():
     lyap = m.lyapunov_quat_
     bound = 6 * FACTOR_BOUND**2  # |L|_F^2 <= 6 entries of at most FACTOR_BOUND
     assert all(np.linalg.eigvalsh(pl).max() <= bound + 1e-9 for pl in lyap["P"])
-    x = np.concatenate([chart(m.attractor_quat_, d.quat) for d in demos]) / m.params_[13]
+    # the centres lie in the box of the samples the fit sees: the prepared (smoothed, aligned)
+    # demos, whose range differs slightly from the raw demos'
+    prep = prepare_demos(
+        demos, smoothing_window=m.smoothing_window, align_attractor=m.align_attractor
+    )
+    x = chart(m.attractor_quat_, prep.quat) / m.params_[13]
     assert np.all(lyap["mu"] >= x.min(axis=0) - 1e-9) and np.all(lyap["mu"] <= x.max(axis=0) + 1e-9)
     pos = np.concatenate([d.pos for d in demos])
     quat = np.concatenate([d.quat for d in demos])
