@@ -6,7 +6,9 @@ are in :mod:`policies._clf_projection`);
 ``tests/test_policy_clf.py`` checks the kernel against independent numpy computations. The
 kernel regression (:func:`_regress`) finds the nearest sample and the samples that get a weight
 with a KD-tree over the samples (:mod:`policies._kdtree`), exactly as a scan over all of them
-would. A batch runs in parallel in chunks of states, each allocating its scratch once.
+would; the weights' ``exp`` is :func:`policies._exp.exp_neg_inplace`, over the samples that get
+one, in a loop the compiler vectorises. A batch runs in parallel in chunks of states, each
+allocating its scratch once.
 
 The kernel tuple (built by :func:`policies._clf_file.from_state`; flat, as numba's parallel
 loops need): ``p* (3,), q* (4,)``, the tangent basis at ``q*`` (4, 3), ``R(q*)`` (3, 3),
@@ -27,6 +29,7 @@ import numpy as np
 from policies import _kdtree
 from policies._clf_projection import clip_speed, project, project2, project_joint, required_rate
 from policies._clf_wide import MIN_FADE, PARAMS_INDEX, TRUNCATE, wide_arrays
+from policies._exp import exp_neg_inplace
 
 __all__ = ["evaluate", "lyapunov"]
 
@@ -161,8 +164,7 @@ def _regress_arrays(
             kidx[cnt] = s
             karg[cnt] = e
             cnt += not (e > cut)
-    for c in range(cnt):
-        karg[c] = math.exp(-karg[c] * inv)
+    exp_neg_inplace(karg, cnt, inv)
     wsum = 0.0
     f0, f1, f2, f3, f4, f5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     m0, m1, m2, m3, m4, m5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -234,7 +236,7 @@ def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no co
     karg = np.empty(z.shape[0])
     if wide is None:  # never read (h_wide = 0): the narrow tree's arrays stand in
         wz, wv, wlo, whi, wstart, wend, wcols = z, zd, lo, hi, start, end, cols
-        spacing, wleaves, wd2_rows = karg, leaves, d2_rows
+        spacing, wleaves, wd2_rows, wkidx, wkarg = karg, leaves, d2_rows, kidx, karg
     else:
         wz, wv, wlo, whi, wstart, wend, wcols = (
             wide[0], wide[1], wide[3], wide[4], wide[5], wide[6], wide[7]
@@ -242,6 +244,8 @@ def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no co
         spacing = wide[8]
         wleaves = np.empty(wlo.shape[0] // 2 + 1, np.int64)
         wd2_rows = np.empty(wz.shape[0])
+        wkidx = np.empty(wz.shape[0], np.int64)
+        wkarg = np.empty(wz.shape[0])
     x, zq, f, m, fp, fq, yb, g = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cand = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
     prior, gp, f_wide = vec[15], vec[16], vec[17]
@@ -293,7 +297,7 @@ def _run(i0, i1, pos, quat, k, wide, plin, pgam, pa, lin, ang):  # pragma: no co
         if h_wide > 0.0:  # the wide regression of the prior's residual (into the prior)
             wide_arrays(
                 zq, wz, wv, wlo, whi, wstart, wend, wcols, h_wide, power, stack, stack_d2,
-                wleaves, wd2_rows, f_wide,
+                wleaves, wd2_rows, wkidx, wkarg, f_wide,
             )  # fmt: skip
             for j in range(6):
                 prior[j] += f_wide[j]

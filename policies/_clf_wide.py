@@ -23,13 +23,12 @@ spacings.
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
 from policies import _kdtree
 from policies._clf_prior import prior_velocity
+from policies._exp import exp_neg_inplace
 
 __all__ = [
     "MIN_FADE",
@@ -72,33 +71,57 @@ def demo_spacing(z: np.ndarray, demo_id: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True, inline="always")
 def wide_arrays(
-    zq, z, val, lo, hi, start, end, cols, h, power, stack, stack_d2, leaves, d2_rows, out
+    zq,
+    z,
+    val,
+    lo,
+    hi,
+    start,
+    end,
+    cols,
+    h,
+    power,
+    stack,
+    stack_d2,
+    leaves,
+    d2_rows,
+    kidx,
+    karg,
+    out,
 ):  # pragma: no cover - compiled
     """The wide term at ``zq`` (6,) over the tree ``(z, val, _, lo, hi, start, end, cols)``
-    (:func:`policies._kdtree.build`, values (Mw, 8)) at bandwidth ``h``; writes ``out`` (6,)."""
+    (:func:`policies._kdtree.build`, values (Mw, 8)) at bandwidth ``h``; writes ``out`` (6,).
+    ``kidx``, ``karg``: int64 / float64 scratch (Mw,)."""
     cut = TRUNCATE * h * h
     inv = 0.5 / (h * h)
     dmin, n_leaves = _kdtree.search_arrays(
         lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
     )
-    wsum = 0.0
-    f0, f1, f2, f3, f4, f5, sp, sq = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    # as in the narrow regression: the samples with a weight first, then their weights (in a
+    # vectorised loop), then the sums
+    cnt = 0
     for t in range(n_leaves):
         leaf = np.uint64(leaves[t])
         for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
             e = d2_rows[s] - dmin
-            if e > cut:
-                continue
-            ws = math.exp(-e * inv)
-            wsum += ws
-            f0 += ws * val[s, 0]
-            f1 += ws * val[s, 1]
-            f2 += ws * val[s, 2]
-            f3 += ws * val[s, 3]
-            f4 += ws * val[s, 4]
-            f5 += ws * val[s, 5]
-            sp += ws * val[s, 6]
-            sq += ws * val[s, 7]
+            kidx[cnt] = s
+            karg[cnt] = e
+            cnt += not (e > cut)
+    exp_neg_inplace(karg, cnt, inv)
+    wsum = 0.0
+    f0, f1, f2, f3, f4, f5, sp, sq = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for c in range(cnt):
+        s = np.uint64(kidx[c])
+        ws = karg[c]
+        wsum += ws
+        f0 += ws * val[s, 0]
+        f1 += ws * val[s, 1]
+        f2 += ws * val[s, 2]
+        f3 += ws * val[s, 3]
+        f4 += ws * val[s, 4]
+        f5 += ws * val[s, 5]
+        sp += ws * val[s, 6]
+        sq += ws * val[s, 7]
     den_p = wsum * sp
     den_q = wsum * sq
     ap = (f0 * f0 + f1 * f1 + f2 * f2) / den_p if den_p > 0.0 else 0.0
@@ -115,10 +138,12 @@ def _wide_batch(z, val, lo, hi, start, end, cols, h, power, zq, out):  # pragma:
     stack_d2 = np.empty(_kdtree.STACK_SIZE)
     leaves = np.empty(lo.shape[0] // 2 + 1, np.int64)
     d2_rows = np.empty(z.shape[0])
+    kidx = np.empty(z.shape[0], np.int64)
+    karg = np.empty(z.shape[0])
     for i in range(zq.shape[0]):
         wide_arrays(
             zq[i], z, val, lo, hi, start, end, cols, h, power, stack, stack_d2, leaves, d2_rows,
-            out[i],
+            kidx, karg, out[i],
         )  # fmt: skip
 
 
