@@ -26,7 +26,7 @@ __all__ = ["DIM", "LEAF_SIZE", "STACK_SIZE", "build", "search", "search_arrays"]
 #: Dimension of the points.
 DIM = 6
 #: Largest number of points in a leaf.
-LEAF_SIZE = 16
+LEAF_SIZE = 64
 #: Length of the search stack (the depth plus one suffices; a tree deeper than 62 would need
 #: more than 2^62 points).
 STACK_SIZE = 64
