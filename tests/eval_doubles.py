@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
 from typing import ClassVar
@@ -256,3 +257,39 @@ class RaisingDS(LinearPoseDS):
         if demos[0].name.startswith(self.task):
             raise ValueError(f"cannot fit the {self.task or 'any'} demos (test double)")
         return super().fit(demos)
+
+
+class InterruptedFitDS(LinearPoseDS):
+    """A fit during which Ctrl-C arrives and does not come out as a ``KeyboardInterrupt``.
+
+    The fit sends SIGINT to its own process; the ``KeyboardInterrupt`` it raises then comes out
+    as a ``SystemError`` caused by it (``how="chained"``: what a numba-compiled function that
+    returns an array does when the interrupt lands in its call back into Python), or is dropped
+    (``how="dropped"``: what happens to an exception in a ``__del__``), and the fit goes on.
+
+    With the environment variable ``SE3DS_TEST_INTERRUPT`` set (a file), only a fit that finds
+    the file interrupts, and deletes it: one fit of a run is interrupted, a resumed run
+    completes."""
+
+    def __init__(self, *, how: str = "chained", min_gain: float = 1e-3):
+        super().__init__(min_gain=min_gain)
+        self.how = how
+
+    def fit(self, demos):
+        flag = os.environ.get("SE3DS_TEST_INTERRUPT")
+        if flag is None or _take(flag):
+            try:
+                signal.raise_signal(signal.SIGINT)  # the handler raises KeyboardInterrupt here
+            except KeyboardInterrupt as exc:
+                if self.how == "chained":
+                    raise SystemError("fit returned a result with an exception set") from exc
+        return super().fit(demos)
+
+
+def _take(path: str) -> bool:
+    """Delete ``path``; True if this call deleted it (one caller wins, across processes)."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        return False
+    return True

@@ -24,18 +24,23 @@ from se3ds_gym.evaluation import (
     PolicySpec,
     PoolExecutor,
     RayExecutor,
+    ScenarioConfig,
     SerialExecutor,
     TaskSource,
+    Tolerances,
+    UnitFailure,
     UnitKey,
     UnitStore,
     check_policies,
     load_comparison,
+    plan_units,
     run_comparison,
+    run_unit,
     write_report,
 )
 from se3ds_gym.evaluation.cli import main
 from se3ds_gym.evaluation.progress import UnitProgress
-from se3ds_gym.evaluation.units import unit_seed
+from se3ds_gym.evaluation.units import EvalSettings, unit_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NODE = {"hidden_sizes": [16], "n_iter": 12, "window": 5, "batch_size": 8, "eval_every": 6}
@@ -242,6 +247,36 @@ def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, workers,
     assert len(list(units.glob("*__seed*.json"))) == 12
     assert main([*_cli_args(data, tmp_path / "whole"), "--no-progress"]) == 0
     _assert_same_outputs(out, tmp_path / "whole", same_command=False)
+
+
+# ------------------------------------------------------------------ Ctrl-C turned into an error
+def _unit_of(policy: str, params: dict):
+    demos = synthetic_demos(n_demos=2, n_samples=30)
+    (spec,) = check_policies([f"eval_doubles:{policy}"], {policy: params})
+    settings = EvalSettings(
+        scenarios=("initial",), modes=("offline",), config=ScenarioConfig(), tolerances=Tolerances()
+    )
+    source = TaskSource("synth", demos, None, "synthetic")
+    (unit,) = plan_units([source], [spec], seeds=[0], settings=settings)
+    return unit, demos
+
+
+@pytest.mark.parametrize("how", ["chained", "dropped"])
+def test_a_ctrl_c_that_does_not_come_out_of_the_fit_as_one_still_stops_the_unit(how):
+    # "chained": the fit raises a SystemError caused by the KeyboardInterrupt (a numba kernel
+    # returning an array does that); "dropped": the fit goes on as if nothing happened.
+    unit, demos = _unit_of("InterruptedFitDS", {"how": how})
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        run_unit(unit, demos)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_genuine_fit_error_is_still_a_failed_unit():
+    unit, demos = _unit_of("RaisingDS", {})
+    out = run_unit(unit, demos)
+    assert isinstance(out, UnitFailure)
+    assert out.error == "ValueError: cannot fit the any demos (test double)"
 
 
 # ------------------------------------------------------------------ failures, report-only

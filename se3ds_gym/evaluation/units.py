@@ -15,6 +15,9 @@ machine; :func:`run_unit` makes a unit's result depend on its inputs only:
   fits exactly what a plain ``Class()`` fits. Before the fit the global generators
   (``random``, numpy's legacy one, torch's) are seeded from (seed, task, policy), so nothing
   depends on which units ran before in the same process.
+- Interrupts: a Ctrl-C during the unit raises ``KeyboardInterrupt`` out of it, also when the code
+  it landed in turned it into another exception or dropped it; a unit is recorded as failed for
+  its own errors only.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.evaluation._heldout import evaluate_heldout
+from se3ds_gym.evaluation._interrupts import caused_by_interrupt, watch_interrupts
 from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
 from se3ds_gym.evaluation._pushes import SimPush
 from se3ds_gym.evaluation._scoring import Tolerances
@@ -370,14 +374,25 @@ def run_unit(unit: Unit, demos: Sequence[Demonstration]) -> UnitResult | UnitFai
 
     Returns
     -------
-    UnitResult, or UnitFailure when the unit raised an ``Exception`` (a ``KeyboardInterrupt``
-    propagates).
+    UnitResult, or UnitFailure when the unit raised an ``Exception``.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        A Ctrl-C (SIGINT) arrived during the unit: also when the code it landed in turned it
+        into another exception or dropped it (:mod:`se3ds_gym.evaluation._interrupts`), so that
+        an interrupt is never recorded as a failed unit and never lets the run go on.
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        unit.spec.load_class()  # import first, so that its thread pools exist to be limited
-        with _thread_limits(unit.settings.threads):
-            fit, episodes = _run(unit, demos)
-    except Exception as exc:
-        return UnitFailure(unit.key, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    with watch_interrupts() as interrupted:
+        try:
+            unit.spec.load_class()  # import first, so that its thread pools exist to be limited
+            with _thread_limits(unit.settings.threads):
+                fit, episodes = _run(unit, demos)
+        except Exception as exc:
+            if interrupted() or caused_by_interrupt(exc):
+                raise KeyboardInterrupt(f"{unit.key}: {type(exc).__name__}: {exc}") from exc
+            return UnitFailure(unit.key, f"{type(exc).__name__}: {exc}", traceback.format_exc())
+        if interrupted():
+            raise KeyboardInterrupt(f"{unit.key}: interrupted (the interrupt was dropped)")
     return UnitResult(unit.key, fit, episodes, time.perf_counter() - t0, time.process_time() - c0)
