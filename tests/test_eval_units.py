@@ -279,6 +279,31 @@ def test_a_genuine_fit_error_is_still_a_failed_unit():
     assert out.error == "ValueError: cannot fit the any demos (test double)"
 
 
+class _DroppingExecutor(SerialExecutor):
+    """Serial; after the first unit this process gets a Ctrl-C that the code it lands in drops,
+    and the next unit comes back failed (as one whose worker died of the same Ctrl-C)."""
+
+    def run(self, fn, jobs, *, on_change=None):
+        for k, (i, out) in enumerate(super().run(fn, jobs, on_change=on_change)):
+            if k == 1:
+                try:
+                    signal.raise_signal(signal.SIGINT)
+                except KeyboardInterrupt:
+                    pass
+                out = RuntimeError("worker died")
+            yield i, out
+
+
+def test_a_ctrl_c_dropped_in_the_main_process_stores_nothing_more(tmp_path):
+    sources = [TaskSource("synth", synthetic_demos(n_demos=2, n_samples=30), None, "synthetic")]
+    specs = check_policies(["eval_doubles:LinearPoseDS"])
+    with pytest.raises(KeyboardInterrupt):
+        run_comparison(sources, specs, scenarios=["initial"], seeds=[0, 1, 2],
+                       executor=_DroppingExecutor(), out_dir=tmp_path)  # fmt: skip
+    stored = sorted(p.name for p in (tmp_path / "units").glob("*__seed*.json"))
+    assert stored == ["synth__LinearPoseDS__seed0.json"]
+
+
 # ------------------------------------------------------------------ failures, report-only
 @pytest.mark.slow
 def test_a_failing_unit_is_reported_and_the_others_complete(tmp_path, capsys):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.evaluation._interrupts import watch_interrupts
 from se3ds_gym.evaluation._pushes import SimPush, WrenchPush, check_push
 from se3ds_gym.evaluation._scoring import Tolerances
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
@@ -384,18 +385,24 @@ def run_comparison(
         else iter(())  # everything stored: no worker, no cluster to start
     )
     try:
-        for i, out in finished:
-            unit = todo[i]
-            failure = _failure_of(unit, out)
-            if failure is not None:
-                failures[unit.key] = failure
-                if store is not None:
-                    store.save_failure(failure)
-            else:
-                results[unit.key] = out
-                if store is not None:
-                    store.save(out)
-            bar.finished(str(unit.key), failed=failure is not None)
+        with watch_interrupts() as interrupted:
+            for i, out in finished:
+                if interrupted():
+                    # A Ctrl-C this process received did not stop the executor (the code it landed
+                    # in dropped it): store nothing more, a unit that ended with it may have failed
+                    # because of it.
+                    raise KeyboardInterrupt("interrupted")
+                unit = todo[i]
+                failure = _failure_of(unit, out)
+                if failure is not None:
+                    failures[unit.key] = failure
+                    if store is not None:
+                        store.save_failure(failure)
+                else:
+                    results[unit.key] = out
+                    if store is not None:
+                        store.save(out)
+                bar.finished(str(unit.key), failed=failure is not None)
     finally:
         bar.close()
     if store is not None:
