@@ -304,6 +304,34 @@ def test_a_ctrl_c_dropped_in_the_main_process_stores_nothing_more(tmp_path):
     assert stored == ["synth__LinearPoseDS__seed0.json"]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_ctrl_c_turned_into_an_error_stops_the_run_and_resume_completes(
+    workers, tmp_path, monkeypatch, capsys
+):
+    data = write_robotasks9(tmp_path / "data", tasks=("alpha", "beta"))
+    out = tmp_path / "o"
+    argv = [
+        "--robotasks9", str(data),
+        "--policies", "eval_doubles:LinearPoseDS,eval_doubles:InterruptedFitDS",
+        "--scenarios", "initial", "--out", str(out), "--no-progress",
+    ]  # fmt: skip
+    flag = tmp_path / "interrupt"
+    flag.touch()  # the first InterruptedFitDS fit is interrupted (in a worker with --workers 2)
+    monkeypatch.setenv("SE3DS_TEST_INTERRUPT", str(flag))
+    assert main([*argv, "--workers", str(workers)]) == 130
+    assert not flag.exists(), "no fit was interrupted"
+    assert "--resume" in capsys.readouterr().err
+    units = out / "units"
+    assert not list(units.glob("*.error.json")), "the interrupt was recorded as a failed unit"
+    assert len(list(units.glob("*__seed*.json"))) < 4
+    assert not (out / "results.json").exists()
+
+    assert main([*argv, "--resume"]) == 0
+    assert not list(units.glob("*.error.json"))
+    assert len(list(units.glob("*__seed*.json"))) == 4
+
+
 # ------------------------------------------------------------------ failures, report-only
 @pytest.mark.slow
 def test_a_failing_unit_is_reported_and_the_others_complete(tmp_path, capsys):
