@@ -332,6 +332,40 @@ def test_a_ctrl_c_turned_into_an_error_stops_the_run_and_resume_completes(
     assert len(list(units.glob("*__seed*.json"))) == 4
 
 
+@pytest.mark.parametrize("dropped", [False, True], ids=["raised", "dropped"])
+def test_a_ctrl_c_while_the_report_is_written_stops_with_130(
+    dropped, tmp_path, monkeypatch, capsys
+):
+    import se3ds_gym.evaluation.cli as cli
+
+    data = write_robotasks9(tmp_path / "data", tasks=("alpha",))
+    out = tmp_path / "o"
+    argv = [
+        "--robotasks9", str(data), "--policies", "eval_doubles:LinearPoseDS",
+        "--scenarios", "initial", "--out", str(out), "--no-progress",
+    ]  # fmt: skip
+    write_report = cli.write_report
+
+    def interrupted(*args, **kwargs):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            if not dropped:
+                raise
+        return write_report(*args, **kwargs)
+
+    monkeypatch.setattr(cli, "write_report", interrupted)
+    try:
+        status = main(argv)
+    except KeyboardInterrupt:  # not let through: it would stop the test session
+        pytest.fail("the KeyboardInterrupt came out of se3ds-eval")
+    assert status == 130
+    assert "--resume" in capsys.readouterr().err
+    monkeypatch.setattr(cli, "write_report", write_report)
+    assert main([*argv, "--resume"]) == 0
+    assert (out / "report.md").is_file()
+
+
 # ------------------------------------------------------------------ failures, report-only
 @pytest.mark.slow
 def test_a_failing_unit_is_reported_and_the_others_complete(tmp_path, capsys):

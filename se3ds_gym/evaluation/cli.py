@@ -27,6 +27,7 @@ import sys
 import time
 from pathlib import Path
 
+from se3ds_gym.evaluation._interrupts import watch_interrupts
 from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances
 from se3ds_gym.evaluation.compare import (
@@ -352,27 +353,35 @@ def main(argv=None) -> int:
     command = "se3ds-eval " + shlex.join(sys.argv[1:] if argv is None else list(argv))
     t0 = time.perf_counter()
     try:
-        comparison = run_comparison(
-            sources,
-            specs,
-            scenarios=scenarios,
-            seeds=args.seeds,
-            modes=modes,
-            config=config,
-            tolerances=Tolerances(),
-            sim_demos=args.sim_demos,
-            push=push,
-            cost_sizes=args.cost_sizes,
-            progress=not args.no_progress,
-            executor=executor,
-            threads=args.threads,
-            out_dir=out,
-            resume=args.resume,
-            command=command,
-        )
-    except EvaluationError as exc:
-        print(f"se3ds-eval: error: {exc}", file=sys.stderr)
-        return 2
+        # Ctrl-C while the report is written stops it too, and one that the code it landed in
+        # dropped (a weakref callback does) is still an interrupt.
+        with watch_interrupts() as interrupted:
+            try:
+                comparison = run_comparison(
+                    sources,
+                    specs,
+                    scenarios=scenarios,
+                    seeds=args.seeds,
+                    modes=modes,
+                    config=config,
+                    tolerances=Tolerances(),
+                    sim_demos=args.sim_demos,
+                    push=push,
+                    cost_sizes=args.cost_sizes,
+                    progress=not args.no_progress,
+                    executor=executor,
+                    threads=args.threads,
+                    out_dir=out,
+                    resume=args.resume,
+                    command=command,
+                )
+            except EvaluationError as exc:
+                print(f"se3ds-eval: error: {exc}", file=sys.stderr)
+                return 2
+            elapsed = time.perf_counter() - t0
+            status = _report(comparison, out, command=stored_command(out), elapsed_s=elapsed, t0=t0)
+            if interrupted():
+                raise KeyboardInterrupt
     except KeyboardInterrupt:
         print(
             f"\nse3ds-eval: interrupted; the finished units are stored in {out / 'units'}; "
@@ -380,8 +389,7 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 130
-    elapsed = time.perf_counter() - t0
-    return _report(comparison, out, command=stored_command(out), elapsed_s=elapsed, t0=t0)
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover
