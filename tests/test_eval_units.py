@@ -24,18 +24,23 @@ from se3ds_gym.evaluation import (
     PolicySpec,
     PoolExecutor,
     RayExecutor,
+    ScenarioConfig,
     SerialExecutor,
     TaskSource,
+    Tolerances,
+    UnitFailure,
     UnitKey,
     UnitStore,
     check_policies,
     load_comparison,
+    plan_units,
     run_comparison,
+    run_unit,
     write_report,
 )
 from se3ds_gym.evaluation.cli import main
 from se3ds_gym.evaluation.progress import UnitProgress
-from se3ds_gym.evaluation.units import unit_seed
+from se3ds_gym.evaluation.units import EvalSettings, unit_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NODE = {"hidden_sizes": [16], "n_iter": 12, "window": 5, "batch_size": 8, "eval_every": 6}
@@ -242,6 +247,123 @@ def test_resume_after_a_killed_run_gives_the_uninterrupted_results(sig, workers,
     assert len(list(units.glob("*__seed*.json"))) == 12
     assert main([*_cli_args(data, tmp_path / "whole"), "--no-progress"]) == 0
     _assert_same_outputs(out, tmp_path / "whole", same_command=False)
+
+
+# ------------------------------------------------------------------ Ctrl-C turned into an error
+def _unit_of(policy: str, params: dict):
+    demos = synthetic_demos(n_demos=2, n_samples=30)
+    (spec,) = check_policies([f"eval_doubles:{policy}"], {policy: params})
+    settings = EvalSettings(
+        scenarios=("initial",), modes=("offline",), config=ScenarioConfig(), tolerances=Tolerances()
+    )
+    source = TaskSource("synth", demos, None, "synthetic")
+    (unit,) = plan_units([source], [spec], seeds=[0], settings=settings)
+    return unit, demos
+
+
+@pytest.mark.parametrize("how", ["chained", "dropped"])
+def test_a_ctrl_c_that_does_not_come_out_of_the_fit_as_one_still_stops_the_unit(how):
+    # "chained": the fit raises a SystemError caused by the KeyboardInterrupt (a numba kernel
+    # returning an array does that); "dropped": the fit goes on as if nothing happened.
+    unit, demos = _unit_of("InterruptedFitDS", {"how": how})
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        run_unit(unit, demos)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_genuine_fit_error_is_still_a_failed_unit():
+    unit, demos = _unit_of("RaisingDS", {})
+    out = run_unit(unit, demos)
+    assert isinstance(out, UnitFailure)
+    assert out.error == "ValueError: cannot fit the any demos (test double)"
+
+
+class _DroppingExecutor(SerialExecutor):
+    """Serial; after the first unit this process gets a Ctrl-C that the code it lands in drops,
+    and the next unit comes back failed (as one whose worker died of the same Ctrl-C)."""
+
+    def run(self, fn, jobs, *, on_change=None):
+        for k, (i, out) in enumerate(super().run(fn, jobs, on_change=on_change)):
+            if k == 1:
+                try:
+                    signal.raise_signal(signal.SIGINT)
+                except KeyboardInterrupt:
+                    pass
+                out = RuntimeError("worker died")
+            yield i, out
+
+
+def test_a_ctrl_c_dropped_in_the_main_process_stores_nothing_more(tmp_path):
+    sources = [TaskSource("synth", synthetic_demos(n_demos=2, n_samples=30), None, "synthetic")]
+    specs = check_policies(["eval_doubles:LinearPoseDS"])
+    with pytest.raises(KeyboardInterrupt):
+        run_comparison(sources, specs, scenarios=["initial"], seeds=[0, 1, 2],
+                       executor=_DroppingExecutor(), out_dir=tmp_path)  # fmt: skip
+    stored = sorted(p.name for p in (tmp_path / "units").glob("*__seed*.json"))
+    assert stored == ["synth__LinearPoseDS__seed0.json"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_ctrl_c_turned_into_an_error_stops_the_run_and_resume_completes(
+    workers, tmp_path, monkeypatch, capsys
+):
+    data = write_robotasks9(tmp_path / "data", tasks=("alpha", "beta"))
+    out = tmp_path / "o"
+    argv = [
+        "--robotasks9", str(data),
+        "--policies", "eval_doubles:LinearPoseDS,eval_doubles:InterruptedFitDS",
+        "--scenarios", "initial", "--out", str(out), "--no-progress",
+    ]  # fmt: skip
+    flag = tmp_path / "interrupt"
+    flag.touch()  # the first InterruptedFitDS fit is interrupted (in a worker with --workers 2)
+    monkeypatch.setenv("SE3DS_TEST_INTERRUPT", str(flag))
+    assert main([*argv, "--workers", str(workers)]) == 130
+    assert not flag.exists(), "no fit was interrupted"
+    assert "--resume" in capsys.readouterr().err
+    units = out / "units"
+    assert not list(units.glob("*.error.json")), "the interrupt was recorded as a failed unit"
+    assert len(list(units.glob("*__seed*.json"))) < 4
+    assert not (out / "results.json").exists()
+
+    assert main([*argv, "--resume"]) == 0
+    assert not list(units.glob("*.error.json"))
+    assert len(list(units.glob("*__seed*.json"))) == 4
+
+
+@pytest.mark.parametrize("dropped", [False, True], ids=["raised", "dropped"])
+def test_a_ctrl_c_while_the_report_is_written_stops_with_130(
+    dropped, tmp_path, monkeypatch, capsys
+):
+    import se3ds_gym.evaluation.cli as cli
+
+    data = write_robotasks9(tmp_path / "data", tasks=("alpha",))
+    out = tmp_path / "o"
+    argv = [
+        "--robotasks9", str(data), "--policies", "eval_doubles:LinearPoseDS",
+        "--scenarios", "initial", "--out", str(out), "--no-progress",
+    ]  # fmt: skip
+    write_report = cli.write_report
+
+    def interrupted(*args, **kwargs):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            if not dropped:
+                raise
+        return write_report(*args, **kwargs)
+
+    monkeypatch.setattr(cli, "write_report", interrupted)
+    try:
+        status = main(argv)
+    except KeyboardInterrupt:  # not let through: it would stop the test session
+        pytest.fail("the KeyboardInterrupt came out of se3ds-eval")
+    assert status == 130
+    assert "--resume" in capsys.readouterr().err
+    monkeypatch.setattr(cli, "write_report", write_report)
+    assert main([*argv, "--resume"]) == 0
+    assert (out / "report.md").is_file()
 
 
 # ------------------------------------------------------------------ failures, report-only
