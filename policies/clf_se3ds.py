@@ -261,7 +261,7 @@ class CLFSE3DS(BaseEstimator):
         rate=0.1,
         far_rate=0.1,
         uphill_rate=0.5,
-        far_pull=20.0,
+        far_pull=50.0,
         far_pull_radius=20.0,
         far_scale=3.0,
         band_fraction=0.85,
