@@ -29,7 +29,6 @@ import numpy as np
 from policies import _kdtree
 from policies._clf_projection import clip_speed, project, project2, project_joint, required_rate
 from policies._clf_wide import MIN_FADE, PARAMS_INDEX, TRUNCATE, wide_arrays
-from policies._exp import exp_neg_inplace
 
 __all__ = ["evaluate", "lyapunov"]
 
@@ -148,23 +147,13 @@ def _regress_arrays(
     """:func:`_regress` with the tree's arrays and the scratch passed one by one; also returns
     the number ``n`` of samples with a weight (``kidx[:n]`` their rows, ``karg[:n]`` their
     weights)."""
-    cut = TRUNCATE * h * h
-    inv = 0.5 / (h * h)
-    dmin, n_leaves = _kdtree.search_arrays(
-        lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
-    )
-    # the kept samples first (compacted without a branch per sample), then their weights, then
-    # the sums (in registers: f and m could alias the samples' arrays, so accumulating in them
-    # would store and reload every term); the same additions in the same order as one pass
-    cnt = 0
-    for t in range(n_leaves):
-        leaf = np.uint64(leaves[t])
-        for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
-            e = d2_rows[s] - dmin
-            kidx[cnt] = s
-            karg[cnt] = e
-            cnt += not (e > cut)
-    exp_neg_inplace(karg, cnt, inv)
+    # the kept samples and their weights first (policies._kdtree.weighted_rows), then the sums
+    # (in registers: f and m could alias the samples' arrays, so accumulating in them would
+    # store and reload every term); the same additions in the same order as one pass
+    dmin, cnt = _kdtree.weighted_rows(
+        lo, hi, start, end, cols, zq, TRUNCATE * h * h, 0.5 / (h * h), stack, stack_d2, leaves,
+        d2_rows, kidx, karg,
+    )  # fmt: skip
     wsum = 0.0
     f0, f1, f2, f3, f4, f5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     m0, m1, m2, m3, m4, m5 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0

@@ -28,7 +28,6 @@ import numpy as np
 
 from policies import _kdtree
 from policies._clf_prior import prior_velocity
-from policies._exp import exp_neg_inplace
 
 __all__ = [
     "MIN_FADE",
@@ -92,22 +91,11 @@ def wide_arrays(
     """The wide term at ``zq`` (6,) over the tree ``(z, val, _, lo, hi, start, end, cols)``
     (:func:`policies._kdtree.build`, values (Mw, 8)) at bandwidth ``h``; writes ``out`` (6,).
     ``kidx``, ``karg``: int64 / float64 scratch (Mw,)."""
-    cut = TRUNCATE * h * h
-    inv = 0.5 / (h * h)
-    dmin, n_leaves = _kdtree.search_arrays(
-        lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
-    )
-    # as in the narrow regression: the samples with a weight first, then their weights (in a
-    # vectorised loop), then the sums
-    cnt = 0
-    for t in range(n_leaves):
-        leaf = np.uint64(leaves[t])
-        for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
-            e = d2_rows[s] - dmin
-            kidx[cnt] = s
-            karg[cnt] = e
-            cnt += not (e > cut)
-    exp_neg_inplace(karg, cnt, inv)
+    # as in the narrow regression: the samples with a weight and their weights, then the sums
+    _, cnt = _kdtree.weighted_rows(
+        lo, hi, start, end, cols, zq, TRUNCATE * h * h, 0.5 / (h * h), stack, stack_d2, leaves,
+        d2_rows, kidx, karg,
+    )  # fmt: skip
     wsum = 0.0
     f0, f1, f2, f3, f4, f5, sp, sq = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for c in range(cnt):

@@ -1,6 +1,6 @@
 """A KD-tree over a fixed set of points in R^6 (built with numpy, searched from numba): the exact
 nearest squared distance and the leaves that can hold a point within a margin of it, in one
-descent.
+descent, and the kernel regressions' rows within that margin with their Gaussian weights.
 
 Layout: a complete binary tree of depth ``D`` stored implicitly (the children of node ``i``
 are ``2 i + 1`` and ``2 i + 2``, the leaves are the last ``2^D`` nodes). Each split halves its
@@ -21,7 +21,9 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["DIM", "LEAF_SIZE", "STACK_SIZE", "build", "search", "search_arrays"]
+from policies._exp import exp_neg_inplace
+
+__all__ = ["DIM", "LEAF_SIZE", "STACK_SIZE", "build", "search", "search_arrays", "weighted_rows"]
 
 #: Dimension of the points.
 DIM = 6
@@ -195,3 +197,30 @@ def search_arrays(
             stack[top] = a
             stack_d2[top] = da
     return best, n
+
+
+@numba.njit(cache=True, inline="always")
+def weighted_rows(
+    lo, hi, start, end, cols, zq, cut, inv, stack, stack_d2, leaves, d2_rows, kidx, karg
+):  # pragma: no cover - compiled
+    """The rows with ``d2 - dmin <= cut`` and their Gaussian weights ``exp(-(d2 - dmin) inv)``
+    (the nearest row 1), from one :func:`search_arrays`.
+
+    Writes their rows (tree order) into ``kidx[:n]`` and their weights into ``karg[:n]``
+    (int64 / float64 scratch of at least the number of points) and returns ``(dmin, n)``. The
+    rows are compacted without a branch per row, then weighted in one loop
+    (:func:`policies._exp.exp_neg_inplace`, vectorised).
+    """
+    dmin, n_leaves = search_arrays(
+        lo, hi, start, end, cols, zq, cut, stack, stack_d2, leaves, d2_rows
+    )
+    cnt = 0
+    for t in range(n_leaves):
+        leaf = np.uint64(leaves[t])
+        for s in range(np.uint64(start[leaf]), np.uint64(end[leaf])):
+            e = d2_rows[s] - dmin
+            kidx[cnt] = s
+            karg[cnt] = e
+            cnt += not (e > cut)
+    exp_neg_inplace(karg, cnt, inv)
+    return dmin, cnt
