@@ -13,8 +13,14 @@
 The orientation representation and the stability proof are in :mod:`policies._chart`.
 """
 
-from policies.clf_certificate import CertificateReport, check_clf_certificate
-from policies.clf_se3ds import CLFSE3DS, CertificateError
+from policies.clf import (
+    CLFSE3DS,
+    WSAQF,
+    CertificateError,
+    CertificateReport,
+    SE3LPVDSPrior,
+    check_clf_certificate,
+)
 from policies.decoupled import DecoupledSE3DS
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
@@ -31,12 +37,14 @@ __all__ = [
     "CLFSE3DS",
     "LPVDS",
     "SE3LPVDS",
+    "WSAQF",
     "BlockStability",
     "CertificateError",
     "CertificateReport",
     "ConvergenceReport",
     "DecoupledSE3DS",
     "QuaternionDS",
+    "SE3LPVDSPrior",
     "StabilityReport",
     "check_clf_certificate",
     "check_convergence",

@@ -399,6 +399,31 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             return lin[0], ang[0]
         return lin, ang
 
+    def predict_tangent(self, pos, quat):
+        """The flow of :meth:`predict` in the coordinates it is defined in: the linear velocity
+        and the velocity of the orientation's tangent coordinates ``x = chart(q)`` at ``q*``
+        (:mod:`policies._chart`; ``omega = R(q*) J_l(2x) (2 xdot)``).
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,) or (B, 3)
+        quat : array_like, shape (4,) or (B, 4)
+            wxyz.
+
+        Returns
+        -------
+        lin_vel : ndarray, shape (3,) or (B, 3)
+            Demo unit per second, world frame (as :meth:`predict`).
+        chart_vel : ndarray, shape (3,) or (B, 3)
+            ``xdot``, 1/s (zero for :class:`LPVDS`).
+        """
+        self._check_fitted()
+        p, q, single = _kernels.checked_poses(pos, quat)
+        lin, xdot, _ = _kernels.evaluate(self._kernel, p, q, want_chart=True)
+        if single:
+            return lin[0], xdot[0]
+        return lin, xdot
+
     def gamma(self, pos, quat):
         """Mixing weights of the K components (mirrored pairs summed) at one or a batch of poses.
 

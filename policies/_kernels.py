@@ -64,6 +64,7 @@ def _state(
     ang,
     gam,
     want_gamma,
+    want_chart,
     logs,
 ):  # pragma: no cover - compiled
     k_n = log_norm.shape[0]
@@ -208,6 +209,9 @@ def _state(
             xd2 += g * (ak[2, 0] * x0 + ak[2, 1] * x1 + ak[2, 2] * x2)
         if floor[2] > 0.0:
             xd0, xd1, xd2 = _floor(x0, x1, x2, xd0, xd1, xd2, p_quat, floor[2], floor[3])
+        if want_chart:  # the chart velocity itself (policies.SE3LPVDS.predict_tangent)
+            ang[i, 0], ang[i, 1], ang[i, 2] = xd0, xd1, xd2
+            return
         # w = J_l(r) v with r = 2x, v = 2 xdot
         r0, r1, r2 = 2.0 * x0, 2.0 * x1, 2.0 * x2
         v0, v1, v2 = 2.0 * xd0, 2.0 * xd1, 2.0 * xd2
@@ -257,6 +261,7 @@ def _serial(
     ang,
     gam,
     want_gamma,
+    want_chart,
     logs,
 ):  # pragma: no cover - compiled
     for i in range(pos.shape[0]):
@@ -283,6 +288,7 @@ def _serial(
             ang,
             gam,
             want_gamma,
+            want_chart,
             logs,
         )
 
@@ -310,6 +316,7 @@ def _parallel(
     ang,
     gam,
     want_gamma,
+    want_chart,
     logs,
 ):  # pragma: no cover - compiled
     for i in numba.prange(pos.shape[0]):
@@ -336,6 +343,7 @@ def _parallel(
             ang,
             gam,
             want_gamma,
+            want_chart,
             logs,
         )
 
@@ -386,8 +394,17 @@ def fast_states(pos, quat, tol: float):
     return p2, qn, single
 
 
-def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: bool = False):
-    """Twist (and optionally gamma) of a fitted model at a batch of states.
+def evaluate(
+    arrays: dict,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    *,
+    want_gamma: bool = False,
+    want_chart: bool = False,
+):
+    """Twist (and optionally gamma) of a fitted model at a batch of states; with ``want_chart``
+    the second output is the orientation's chart velocity ``xdot`` (1/s, :mod:`policies._chart`)
+    instead of the angular velocity.
 
     Parameters
     ----------
@@ -417,7 +434,8 @@ def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: boo
         pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
         arrays["precision"], arrays["log_norm"], arrays["a_pos"], arrays["p_att"],
         arrays["a_quat"], arrays["q_att"], arrays["basis_att"], arrays["r_att"],
-        arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam, want_gamma, logs,
+        arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam, want_gamma,
+        bool(want_chart), logs,
     )  # fmt: skip
     return lin, ang, (gam if want_gamma else None)
 

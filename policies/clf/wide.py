@@ -1,11 +1,11 @@
-"""The wide prior of :class:`policies.CLFSE3DS` (``prior="se3lpvds-wide"``): a wide kernel
-regression of the SE3LPVDS prior's residual, damped where neighbouring demonstrations disagree,
-and the spacing between demonstrations that limits the narrow residual's reach.
+"""The wide term of :class:`policies.clf.prior.SE3LPVDSPrior`: a wide kernel regression of the
+SE3LPVDS flow's residual, damped where neighbouring demonstrations disagree, and the spacing
+between demonstrations that limits the narrow residual's reach.
 
-With ``g`` the SE3LPVDS flow and ``r_i = zd_i - g(z_i)`` its residual at ``prior_samples``
+With ``g`` the SE3LPVDS flow and ``r_i = zd_i - g(z_i)`` its residual at ``max_wide_samples``
 evenly strided samples, the wide term is the Nadaraya-Watson regression (weights relative to
-the nearest sample and truncated exactly like the narrow one, no pull) at bandwidth
-``prior_bandwidth`` times the extent, each block ``b`` (position ``0:3``, orientation ``3:6``)
+the nearest sample and truncated exactly like the narrow one, no pull) at the wide bandwidth,
+each block ``b`` (position ``0:3``, orientation ``3:6``)
 multiplied by its agreement to the power ``agreement_power``::
 
     f_wb(z) = A_b(z)^p sum_i w_i r_ib / sum_i w_i,
@@ -27,11 +27,10 @@ import numba
 import numpy as np
 
 from policies import _kdtree
-from policies._clf_prior import prior_velocity
+from policies.clf.prior import flow_velocity
 
 __all__ = [
     "MIN_FADE",
-    "PARAMS_INDEX",
     "TRUNCATE",
     "demo_spacing",
     "fit_wide",
@@ -43,9 +42,6 @@ __all__ = [
 TRUNCATE = 36.0
 #: Smallest fade width of the narrow residual, in bandwidths (where two demos touch, s = 0).
 MIN_FADE = 1e-3
-#: Index in CLFSE3DS's ``params_`` of the first of the wide prior's four scalars: the wide
-#: bandwidth (0: no wide prior), ``agreement_power``, ``radius_spacing``, ``width_spacing``.
-PARAMS_INDEX = 20
 
 
 def wide_values(residual: np.ndarray) -> np.ndarray:
@@ -147,12 +143,12 @@ def wide_flow(tree: tuple, h: float, power: float, zq: np.ndarray) -> np.ndarray
     return out
 
 
-def fit_wide(prior, prep, z_all, zd_all, keep, *, q_att, w, bandwidth, power, n_samples):
-    """The wide prior of a CLFSE3DS fit.
+def fit_wide(flow, prep, z_all, zd_all, keep, *, w, bandwidth, power, n_samples):
+    """The wide term of a CLFSE3DS fit.
 
     Parameters
     ----------
-    prior : SE3LPVDS
+    flow : SE3LPVDS
         The fitted prior flow ``g``.
     prep : se3ds_gym.preparation.PreparedDemos
         The prepared demonstrations (N samples in all).
@@ -160,8 +156,6 @@ def fit_wide(prior, prep, z_all, zd_all, keep, *, q_att, w, bandwidth, power, n_
         Every sample's ``z`` and demonstrated velocity ``zd``.
     keep : ndarray, shape (M,)
         The narrow regression's samples (indices into the N).
-    q_att : ndarray, shape (4,)
-        The attractor's orientation, wxyz.
     w, bandwidth : float
         The orientation scale and the wide bandwidth (demo units).
     power : float
@@ -183,7 +177,7 @@ def fit_wide(prior, prep, z_all, zd_all, keep, *, q_att, w, bandwidth, power, n_
     sub = np.unique(np.linspace(0, n - 1, min(n, n_samples)).round().astype(int))
     pos, quat = np.ascontiguousarray(prep.pos[sub]), np.ascontiguousarray(prep.quat[sub])
     samples = np.ascontiguousarray(z_all[sub])
-    values = wide_values(zd_all[sub] - prior_velocity(prior, q_att, w, pos, quat))
+    values = wide_values(zd_all[sub] - flow_velocity(flow, w, pos, quat))
     at_keep = wide_flow(_kdtree.build(samples, values), bandwidth, power, z_all[keep])
     demo_id = np.repeat(np.arange(len(prep.n_samples)), prep.n_samples)[keep]
     return samples, values, demo_spacing(z_all[keep], demo_id), at_keep

@@ -1,6 +1,7 @@
 """Weighted sums of asymmetric quadratic functions (WSAQF), the Lyapunov candidates of
 :class:`policies.CLFSE3DS` (Khansari-Zadeh & Billard, "Learning control Lyapunov function to
-ensure stability of dynamical system-based robot reaching motions", 2014).
+ensure stability of dynamical system-based robot reaching motions", 2014), and
+:class:`WSAQF`, the estimator's choice of them (``CLFSE3DS(lyapunov=WSAQF(n_terms=3))``).
 
 In ``d`` dimensions, with ``L`` asymmetric terms::
 
@@ -9,7 +10,7 @@ In ``d`` dimensions, with ``L`` asymmetric terms::
 
 with ``P0`` symmetric positive definite and every ``P_l`` symmetric positive semidefinite.
 
-Properties (used by the stability proof of :mod:`policies.clf_se3ds`):
+Properties (used by the stability proof of :mod:`policies.clf.estimator`):
 
 - ``W(0) = 0`` and ``W(y) >= lambda_min(P0) |y|^2``: positive definite, radially unbounded.
 - ``W`` is continuously differentiable: ``beta_l a_l^2`` has the derivative ``2 beta_l a_l
@@ -18,6 +19,14 @@ Properties (used by the stability proof of :mod:`policies.clf_se3ds`):
   ``y . grad a_l = a_l + y^T P_l y`` and ``y . grad W = 2 y^T P0 y + sum_l 2 beta_l a_l (a_l +
   y^T P_l y) >= 2 y^T P0 y > 0`` for ``y != 0``. In particular ``grad W`` vanishes only at the
   origin (no spurious critical points).
+- ``W`` is convex: ``a_l`` is a convex quadratic (``P_l`` is PSD), ``max(0, a_l)`` is convex and
+  nonnegative, and its square is convex (``s -> s^2`` is convex and increasing on ``s >= 0``).
+  Its largest value over a box is therefore taken at a corner (:func:`max_over_box`).
+- Contraction toward the origin shrinks ``W`` at least quadratically: ``W(t y) <= t^2 W(y)`` for
+  ``0 <= t <= 1``. The quadratic term scales by ``t^2`` exactly; with ``A = y^T P_l y >= 0``,
+  ``a_l(t y) = t (t A - y^T P_l mu_l) <= t (A - y^T P_l mu_l) = t a_l(y)``, so an active term
+  (``a_l(y) >= 0``) gives ``0 <= max(0, a_l(t y)) <= t a_l(y)`` and an inactive one stays
+  inactive. Hence also ``y . grad W(y) >= 2 W(y)`` (the derivative at ``t = 1``).
 
 Fitting (:func:`fit_wsaqf`) minimises the criterion of the paper over the demonstrated
 states ``y_i`` and velocities ``v_i``: the mean of ``psi_i^2`` where ``psi_i = cos(grad W(y_i),
@@ -35,10 +44,23 @@ normalised by the block's spread, so both bounds are in spread units).
 
 from __future__ import annotations
 
+import itertools
+import numbers
+from typing import NamedTuple
+
 import numpy as np
 from scipy.optimize import Bounds, minimize
+from sklearn.base import BaseEstimator
 
-__all__ = ["MAX_CONDITION", "fit_wsaqf", "wsaqf_value_grad"]
+__all__ = [
+    "MAX_CONDITION",
+    "WSAQF",
+    "WSAQFParams",
+    "bound_over_ball",
+    "fit_wsaqf",
+    "max_over_box",
+    "wsaqf_value_grad",
+]
 
 #: Bound on the condition number of ``P0`` (minus one), kept by the parametrisation.
 MAX_CONDITION = 100.0
@@ -168,3 +190,73 @@ def fit_wsaqf(y, velocity, *, n_terms: int, max_iter: int, random_state=None):
     p = np.asarray(ps).reshape(n_terms, d, d)
     mu = np.asarray(mus).reshape(n_terms, d)
     return p0, 0.5 * (p + np.swapaxes(p, 1, 2)), mu, float(res.fun)
+
+
+class WSAQFParams(NamedTuple):
+    """One fitted WSAQF: ``p0`` (d, d) symmetric positive definite, ``p`` (L, d, d) symmetric
+    positive semidefinite, ``mu`` (L, d)."""
+
+    p0: np.ndarray
+    p: np.ndarray
+    mu: np.ndarray
+
+
+def max_over_box(params: WSAQFParams, lo, hi) -> float:
+    """The largest ``W`` over the box ``[lo, hi]`` (d,): ``W`` is convex, so it is the largest
+    value at the box's ``2^d`` corners."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    corners = np.array(
+        [np.where(np.array(c) > 0, hi, lo) for c in itertools.product((0, 1), repeat=len(lo))]
+    )
+    v, _ = wsaqf_value_grad(corners, *params)
+    return float(v.max())
+
+
+def bound_over_ball(params: WSAQFParams, radius: float) -> float:
+    """An upper bound of ``W`` over the ball ``|y| <= radius``:
+    ``lambda_max(P0) r^2 + sum_l (|P_l|_2 (r^2 + |mu_l| r))^2`` (``|a_l(y)| <= |P_l|_2 |y|
+    (|y| + |mu_l|)``)."""
+    r = float(radius)
+    out = float(np.linalg.eigvalsh(params.p0).max()) * r * r
+    for pl, ml in zip(params.p, params.mu, strict=True):
+        out += (float(np.linalg.norm(pl, 2)) * (r * r + float(np.linalg.norm(ml)) * r)) ** 2
+    return out
+
+
+def _check_count(name, value, *, minimum):
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
+        raise ValueError(f"{name}: expected an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class WSAQF(BaseEstimator):
+    """The Lyapunov function of each block of :class:`policies.CLFSE3DS`: a WSAQF (module
+    docstring) fitted to the block's demonstrated states and velocities.
+
+    Parameters
+    ----------
+    n_terms : int
+        Asymmetric terms ``L`` (0: a quadratic ``y^T P0 y``).
+    max_iter : int
+        L-BFGS iterations of each fit.
+    """
+
+    def __init__(self, n_terms=3, max_iter=200):
+        self.n_terms = n_terms
+        self.max_iter = max_iter
+
+    def check_params(self) -> dict:
+        """The validated parameters; ValueError names an invalid one."""
+        return {
+            "n_terms": _check_count("lyapunov.n_terms", self.n_terms, minimum=0),
+            "max_iter": _check_count("lyapunov.max_iter", self.max_iter, minimum=1),
+        }
+
+    def fit_block(self, y, velocity, *, random_state=None) -> tuple[WSAQFParams, float]:
+        """Fit to states ``y`` (N, 3) and velocities (N, 3) (spread units); returns the
+        parameters and the final criterion (:func:`fit_wsaqf`)."""
+        h = self.check_params()
+        p0, p, mu, obj = fit_wsaqf(
+            y, velocity, n_terms=h["n_terms"], max_iter=h["max_iter"], random_state=random_state
+        )
+        return WSAQFParams(p0, p, mu), obj
