@@ -146,20 +146,19 @@ def level_rate(rates, log_v_tol: float, log_v_max: float, v) -> np.ndarray:
     return np.asarray(rates)[np.clip(np.nan_to_num(b, nan=0.0, neginf=0.0), 0, n - 1).astype(int)]
 
 
-def _level_rate(r, w, margin, lam, width, lo, hi):
-    """The rate of one level for the multiplier ``lam``: the root of its optimality condition
-    (bisection; ``hi`` for a level without samples)."""
-    if r.size == 0:
-        return hi
-    a, b = lo, hi
-    for _ in range(80):
-        c = math.sqrt(a * b)
-        grad = 2.0 * margin * float(np.sum(w * np.maximum(0.0, margin * c - r)))
-        if grad - lam * width / (c * c) > 0.0:
-            b = c
-        else:
-            a = c
-    return b
+def _level_rates(b, r, w, margin, lam, width, lo, hi):
+    """Each level's rate (N_LEVELS,) for the multiplier ``lam``: the root of its optimality
+    condition (bisection in ``ln c``, all levels at once; ``hi`` for a level without samples)."""
+    a = np.full(N_LEVELS, math.log(lo))
+    z = np.full(N_LEVELS, math.log(hi))
+    for _ in range(60):
+        mid = 0.5 * (a + z)
+        c = np.exp(mid)
+        grad = 2.0 * margin * np.bincount(b, w * np.maximum(0.0, margin * c[b] - r), N_LEVELS)
+        up = grad - lam * width / (c * c) > 0.0
+        z = np.where(up, mid, z)
+        a = np.where(up, a, mid)
+    return np.exp(z)
 
 
 def choose_rates(
@@ -186,11 +185,10 @@ def choose_rates(
         )
     width = (log_v_max - log_v_tol) / N_LEVELS
     b = np.clip(np.floor((log_v - log_v_tol) / width), 0, N_LEVELS - 1).astype(int)
-    groups = [(r[b == k], w[b == k]) for k in range(N_LEVELS)]
     budget = n_budget - N_LEVELS
 
     def rates_for(lam):
-        return np.array([_level_rate(rk, wk, margin, lam, width, lo, hi) for rk, wk in groups])
+        return _level_rates(b, r, w, margin, lam, width, lo, hi)
 
     def steps(rates):  # the bound without its rounding up
         return float(np.sum(width / -np.log1p(-rates * dt)))
@@ -202,7 +200,7 @@ def choose_rates(
             lam_lo = lam
         else:
             lam_hi = lam
-        if lam_hi < lam_lo * (1.0 + 1e-9):
+        if lam_hi < lam_lo * (1.0 + 1e-6):
             break
     rates = rates_for(lam_hi)
     for _ in range(400):  # the rounding of the exact count: raise the rates a little
