@@ -46,3 +46,23 @@ def synthetic_demos(
             Demonstration(t=t, pos=pos, quat=quat, pos_unit=pos_unit, frame="world", name=f"s{i}")
         )
     return demos
+
+
+def loop_demos(n_samples: int = 60, duration: float = 2.0) -> list[Demonstration]:
+    """Two demos (cm) whose orientation loops 5.5 times around the goal while the position
+    closes in: the rotation vector has norm ``0.5 (1 - s)^0.5`` and turns through
+    ``pi + 11 pi s`` (the two demos in opposite senses), the position is ``20 (1 - s)^3`` cm
+    along x. Few samples per turn: the motion is mostly tangential to the level sets of any
+    Lyapunov function."""
+    s = np.linspace(0.0, 1.0, n_samples)
+    t = s * duration
+    out = []
+    for i, sense in enumerate((1.0, -1.0)):
+        r = 0.5 * np.sqrt(1.0 - s)
+        ang = np.pi + 11.0 * np.pi * s
+        rv = np.stack([r * np.cos(ang), sense * r * np.sin(ang), 0.0 * s], axis=1)
+        pos = np.stack([20.0 * (1.0 - s) ** 3, 0.0 * s, 0.0 * s], axis=1)
+        out.append(
+            Demonstration(t=t, pos=pos, quat=quat_from_rotvec(rv), pos_unit="cm", name=f"loop{i}")
+        )
+    return out

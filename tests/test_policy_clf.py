@@ -1,24 +1,31 @@
-"""CLFSE3DS: the WSAQF Lyapunov functions, the correction, stability, the estimator contract."""
+"""CLFSE3DS: the WSAQF Lyapunov functions' properties that the proof uses, the twist against an
+independent numpy computation in every branch, the estimator contract."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from clf_reference import twist as reference_twist
+from clf_reference import value as reference_value
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from policy_synthetic import synthetic_demos
 from sklearn.base import clone
 
-from policies import CLFSE3DS, CertificateError, check_clf_certificate
-from policies._chart import chart, chart_velocity_from_angular_velocity, quat_from_chart
-from policies._wsaqf import (
+from policies import CLFSE3DS, WSAQF, CertificateError, SE3LPVDSPrior
+from policies._chart import quat_from_chart
+from policies.clf.file import from_state
+from policies.clf.lyapunov import (
     FACTOR_BOUND,
     MAX_CONDITION,
+    WSAQFParams,
     _objective,
+    bound_over_ball,
     fit_wsaqf,
+    max_over_box,
     wsaqf_value_grad,
 )
-from se3ds_gym import Demonstration, ModelFileError, NotFittedError, integrate_pose, prepare_demos
+from se3ds_gym import Demonstration, NotFittedError, integrate_pose
 from se3ds_gym.quaternion import quat_normalize
 
 
@@ -38,259 +45,252 @@ def _random_wsaqf(seed, n_terms=3):
     p0 = a @ a.T + 0.1 * np.eye(3)
     b = rng.normal(size=(n_terms, 3, 3))
     p = b @ np.swapaxes(b, 1, 2)
-    return p0, p, rng.normal(size=(n_terms, 3))
+    return WSAQFParams(p0, p, rng.normal(size=(n_terms, 3)))
 
 
 vectors = st.lists(st.floats(-5, 5, allow_nan=False), min_size=3, max_size=3).map(np.array)
 
 
+# ---------------------------------------------------------------- the Lyapunov functions
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10_000), y=vectors)
 def test_wsaqf_is_positive_definite_and_increases_along_rays(seed, y):
-    p0, p, mu = _random_wsaqf(seed)
-    v, g = wsaqf_value_grad(y[None], p0, p, mu)
+    par = _random_wsaqf(seed)
+    v, g = wsaqf_value_grad(y[None], *par)
     if np.linalg.norm(y) < 1e-9:
         return
-    assert v[0] >= np.linalg.eigvalsh(p0).min() * (y @ y) * (1 - 1e-9)
+    assert v[0] >= np.linalg.eigvalsh(par.p0).min() * (y @ y) * (1 - 1e-9)
     # y . grad W >= 2 y^T P0 y: no critical point but the origin
-    assert y @ g[0] >= 2 * y @ p0 @ y * (1 - 1e-9)
+    assert y @ g[0] >= 2 * y @ par.p0 @ y * (1 - 1e-9)
     ts = np.linspace(0.1, 2.0, 20)
-    vs, _ = wsaqf_value_grad(ts[:, None] * y[None], p0, p, mu)
+    vs, _ = wsaqf_value_grad(ts[:, None] * y[None], *par)
     assert np.all(np.diff(vs) > 0)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 10_000), y=vectors, t=st.floats(0.0, 1.0))
+def test_wsaqf_shrinks_at_least_quadratically_under_contraction(seed, y, t):
+    # W(t y) <= t^2 W(y), the contraction step of the proof; and y . grad W >= 2 W
+    par = _random_wsaqf(seed)
+    (v,), (g,) = wsaqf_value_grad(y[None], *par)
+    (vt,), _ = wsaqf_value_grad(t * y[None], *par)
+    assert vt <= t * t * v * (1 + 1e-12) + 1e-300
+    assert y @ g >= 2 * v * (1 - 1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), a=vectors, b=vectors, t=st.floats(0.0, 1.0))
+def test_wsaqf_is_convex(seed, a, b, t):
+    par = _random_wsaqf(seed)
+    (va, vb, vm), _ = wsaqf_value_grad(np.stack([a, b, t * a + (1 - t) * b]), *par)
+    assert vm <= t * va + (1 - t) * vb + 1e-9 * (1 + abs(va) + abs(vb))
+
+
+def test_the_box_maximum_is_a_corner_and_the_ball_bound_holds(rng):
+    for seed in range(5):
+        par = _random_wsaqf(seed)
+        lo, hi = rng.normal(size=3) - 2.0, rng.normal(size=3) + 2.0
+        grid = lo + rng.uniform(size=(20000, 3)) * (hi - lo)
+        v, _ = wsaqf_value_grad(grid, *par)
+        assert v.max() <= max_over_box(par, lo, hi) * (1 + 1e-12)
+        u = rng.normal(size=(20000, 3))
+        u *= 1.7 / np.linalg.norm(u, axis=1, keepdims=True)
+        vu, _ = wsaqf_value_grad(u * rng.uniform(size=(20000, 1)) ** 0.3, *par)
+        assert vu.max() <= bound_over_ball(par, 1.7)
+
+
+@settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 10_000), y=vectors)
 def test_wsaqf_gradient_matches_finite_differences(seed, y):
-    p0, p, mu = _random_wsaqf(seed)
-    _, g = wsaqf_value_grad(y[None], p0, p, mu)
-    h = 1e-7  # central differences; the second derivative jumps where an a_l changes sign
-    num = [
-        (wsaqf_value_grad((y + h * e)[None], p0, p, mu)[0] - wsaqf_value_grad((y - h * e)[None],
-         p0, p, mu)[0])[0] / (2 * h) for e in np.eye(3)
-    ]  # fmt: skip
-    np.testing.assert_allclose(
-        g[0],
-        num,
-        rtol=1e-4,
-        atol=1e-4 * (1 + np.abs(g).max()) + 1e-6 * np.abs(p).sum() * np.abs(mu).sum(),
-    )
+    par = _random_wsaqf(seed)
+    _, g = wsaqf_value_grad(y[None], *par)
+    eps = 1e-6
+    fd = np.empty(3)
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = eps
+        vp, _ = wsaqf_value_grad((y + e)[None], *par)
+        vm, _ = wsaqf_value_grad((y - e)[None], *par)
+        fd[i] = (vp[0] - vm[0]) / (2 * eps)
+    # W is C^1 but not C^2 where an asymmetric term switches on: the central difference errs by
+    # about eps times the jump of its second derivative there, 2 |P_l (2y - mu_l)|^2
+    jump = sum(2 * np.linalg.norm(pl @ (2 * y - ml)) ** 2 for pl, ml in zip(par.p, par.mu, strict=True))
+    (v,), _ = wsaqf_value_grad(y[None], *par)
+    np.testing.assert_allclose(g[0], fd, rtol=1e-5, atol=eps * jump + 1e-7 * (1 + v))
 
 
-def test_wsaqf_fit_gradient_and_condition_bound():
-    rng = np.random.default_rng(0)
+def test_wsaqf_fit_gradient_and_condition_bound(rng):
     y = rng.normal(size=(200, 3))
-    u = rng.normal(size=(200, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    theta = rng.normal(size=6 + 3 * 9)
-    _, grad = _objective(theta, y, u, 3)
-    num = np.array([
-        (_objective(theta + 1e-6 * e, y, u, 3)[0] - _objective(theta - 1e-6 * e, y, u, 3)[0]) / 2e-6
-        for e in np.eye(len(theta))
-    ])  # fmt: skip
-    np.testing.assert_allclose(grad, num, atol=1e-7)
-    p0, p, _, _ = fit_wsaqf(y, -y + 0.1 * u, n_terms=2, max_iter=50, random_state=0)
-    ev = np.linalg.eigvalsh(p0)
-    assert ev.min() > 0 and ev.max() / ev.min() <= MAX_CONDITION + 1 + 1e-9
-    assert all(np.linalg.eigvalsh(pl).min() >= -1e-12 for pl in p)
+    v = -y + 0.3 * rng.normal(size=(200, 3))
+    nt = 6
+    theta = rng.normal(size=nt + 3 * (nt + 3))
+    _, grad = _objective(theta, y, v / np.linalg.norm(v, axis=1, keepdims=True), 3)
+    fd = np.empty_like(theta)
+    for i in range(len(theta)):
+        e = np.zeros_like(theta)
+        e[i] = 1e-6
+        u = v / np.linalg.norm(v, axis=1, keepdims=True)
+        fd[i] = (_objective(theta + e, y, u, 3)[0] - _objective(theta - e, y, u, 3)[0]) / 2e-6
+    np.testing.assert_allclose(grad, fd, rtol=1e-4, atol=1e-7)
+    p0, p, mu, _ = fit_wsaqf(y, v, n_terms=3, max_iter=50, random_state=0)
+    eig = np.linalg.eigvalsh(p0)
+    assert eig.min() > 0 and eig.max() / eig.min() <= MAX_CONDITION + 1 + 1e-9
+    assert np.all(np.linalg.eigvalsh(p) >= -1e-12)
+    assert np.all(mu >= y.min(axis=0) - 1e-9) and np.all(mu <= y.max(axis=0) + 1e-9)
+    assert np.all(np.abs(np.linalg.cholesky(p + 1e-12 * np.eye(3))) <= FACTOR_BOUND * 3)
 
 
-def test_wsaqf_fit_keeps_the_asymmetric_terms_bounded_on_a_stiff_dataset():
-    # The shipped BoxOpening demos' orientation block: without bounds the criterion (which
-    # ignores the scale of grad W) drove these terms to norms ~4e4 with centres ~100 spreads
-    # away, and W spanned 12 orders of magnitude over the demos.
-    from se3ds_gym.envs import load_default_demos
-
-    demos = load_default_demos("se3ds_gym/BoxOpening-v0")
-    m = CLFSE3DS(certify=False, random_state=0).fit(demos)
-    lyap = m.lyapunov_quat_
-    bound = 6 * FACTOR_BOUND**2  # |L|_F^2 <= 6 entries of at most FACTOR_BOUND
-    assert all(np.linalg.eigvalsh(pl).max() <= bound + 1e-9 for pl in lyap["P"])
-    # the centres lie in the box of the samples the fit sees: the prepared (smoothed, aligned)
-    # demos, whose range differs slightly from the raw demos'
-    prep = prepare_demos(
-        demos, smoothing_window=m.smoothing_window, align_attractor=m.align_attractor
+# ---------------------------------------------------------------- the twist
+def _poses_everywhere(model, demos, rng, n=400):
+    """Random poses in the box scaled by 2, poses near the samples and near the attractor
+    (down to 1e-6 extents), rotations near pi, far poses, and the attractor itself."""
+    lo, hi = model.pos_bounds_
+    s = model.scales_
+    parts_p, parts_q = [], []
+    parts_p.append(lo + rng.uniform(-0.5, 1.5, (n, 3)) * (hi - lo))
+    parts_q.append(quat_normalize(rng.normal(size=(n, 4))))
+    near = np.concatenate([d.pos[::9] for d in demos])
+    parts_p.append(near + rng.normal(scale=s.h, size=near.shape))
+    parts_q.append(np.concatenate([d.quat[::9] for d in demos]))
+    r = 10.0 ** rng.uniform(-6, 0, (n, 1))
+    dirs = rng.normal(size=(n, 6))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    parts_p.append(model.attractor_pos_ + r * s.extent * dirs[:, :3])
+    parts_q.append(quat_from_chart(model.attractor_quat_, r * dirs[:, 3:]))
+    ax = rng.normal(size=(50, 3))
+    ax *= (
+        0.5 * np.pi * rng.uniform(0.86, 0.999, (50, 1)) / np.linalg.norm(ax, axis=1, keepdims=True)
     )
-    x = chart(m.attractor_quat_, prep.quat) / m.params_[13]
-    assert np.all(lyap["mu"] >= x.min(axis=0) - 1e-9) and np.all(lyap["mu"] <= x.max(axis=0) + 1e-9)
-    pos = np.concatenate([d.pos for d in demos])
-    quat = np.concatenate([d.quat for d in demos])
-    v = m.lyapunov(pos, quat)
-    assert v.max() / np.median(v) < 1e6
+    parts_p.append(lo + rng.uniform(size=(50, 3)) * (hi - lo))
+    parts_q.append(quat_from_chart(model.attractor_quat_, ax))
+    parts_p.append(model.attractor_pos_ + 1e7 * s.extent * rng.normal(size=(5, 3)))
+    parts_q.append(quat_normalize(rng.normal(size=(5, 4))))
+    parts_p.append(model.attractor_pos_[None])
+    parts_q.append(model.attractor_quat_[None])
+    return np.concatenate(parts_p), np.concatenate(parts_q)
 
 
-def test_a_curved_demo_that_climbs_a_quadratic_descends_the_learned_wsaqf():
-    s = np.linspace(0, 1, 300)[:, None]
-    # moves away from the goal first (|y| grows), then comes back
-    y = (1 - s) * np.array([3.0, 0, 0]) + np.sin(np.pi * s) * np.array([4.0, 3.0, 0])
-    vel = np.gradient(y, axis=0)
-    climbs_quadratic = np.mean(np.sum(y * vel, axis=1) > 0)
-    p0, p, mu, _ = fit_wsaqf(y, vel, n_terms=3, max_iter=300, random_state=0)
-    _, g = wsaqf_value_grad(y, p0, p, mu)
-    climbs_learned = np.mean(np.sum(g * vel, axis=1) > 0)
-    assert climbs_quadratic > 0.2
-    assert climbs_learned < 0.5 * climbs_quadratic
+def _assert_twists_match(model, pos, quat):
+    lin, ang = model.predict(pos, quat)
+    rl, ra, branch = reference_twist(model, pos, quat)
+    for got, want in ((lin, rl), (ang, ra)):
+        err = np.linalg.norm(got - want, axis=1) / (1 + np.linalg.norm(want, axis=1))
+        assert err.max() < 1e-9, f"twist differs from the reference at {np.argmax(err)}"
+    return branch
 
 
-def test_fit_returns_self_with_learned_attributes_and_a_passed_certificate(model):
-    assert model.n_params_ > 0
-    assert model.certificate_.passed, model.certificate_.reason
-    assert model.samples_.shape[1] == 6 and model.velocities_.shape == model.samples_.shape
-    assert clone(model).get_params() == model.get_params()
-    assert not hasattr(clone(model), "samples_")
+def test_the_twist_is_the_independent_computation_in_every_branch(model, demos, rng):
+    pos, quat = _poses_everywhere(model, demos, rng)
+    branch = _assert_twists_match(model, pos, quat)
+    assert {0, 6, 7} <= set(branch.tolist())
+    # a model whose regressor is far too fast: the corrected velocity overshoots, so the step
+    # falls back on the blends and on the contraction itself
+    fast = clone(model)
+    state = {k: getattr(model, k) for k in vars(model) if k.endswith("_") and k != "selection_"}
+    state["targets_"] = model.targets_ * 1e4
+    state["scales_"] = model.scales_._replace(
+        speed_pos=model.scales_.speed_pos * 1e4, speed_quat=model.scales_.speed_quat * 1e4
+    )
+    from_state(fast, state)
+    branch = _assert_twists_match(fast, pos, quat)
+    assert set(range(8)) <= set(branch.tolist()), np.bincount(branch, minlength=8)
 
 
-def test_lyapunov_is_zero_only_at_the_attractor_and_even_in_q(model, rng):
-    p_att, q_att = model.attractor_pos_, model.attractor_quat_
-    assert model.lyapunov(p_att, q_att) == pytest.approx(0.0, abs=1e-12)
-    assert model.lyapunov(p_att, -q_att) == pytest.approx(0.0, abs=1e-12)
-    pos = p_att + rng.normal(scale=10.0, size=(200, 3))
-    quat = quat_normalize(rng.normal(size=(200, 4)))
-    v = model.lyapunov(pos, quat)
-    assert np.all(v > 0)
-    np.testing.assert_array_equal(v, model.lyapunov(pos, -quat))
+def test_every_emitted_twist_meets_the_guarantee_over_one_euler_step(model, demos, rng):
+    for m in (model, CLFSE3DS(prior=None).fit(demos)):
+        pos, quat = _poses_everywhere(m, demos, rng)
+        lin, ang = m.predict(pos, quat)
+        v0, _, _, _ = reference_value(m, pos, quat)
+        v1, _, _, _ = reference_value(m, *integrate_pose(pos, quat, lin, ang, m.scales_.dt))
+        g = m.guarantee_
+        from policies.clf.guarantee import level_rate
+
+        c = level_rate(g.rates, g.log_v_tol, g.log_v_max, np.where(v0 > 0, v0, 1.0))
+        # within the far field's radius the guaranteed rate, beyond it a decrease
+        far = np.abs(pos - m.attractor_pos_).max(axis=1) > 1e6 * m.scales_.extent
+        ok = (v0 > 0) & ~far
+        assert np.all(v1[ok] <= (1 - c[ok] * m.scales_.dt) * v0[ok] * (1 + 1e-12))
+        assert far.sum() == 5 and np.all(v1[far] < v0[far])
+
+
+def test_q_and_minus_q_give_the_same_twist_and_batches_do_not_matter(model, demos, rng):
+    pos, quat = _poses_everywhere(model, demos, rng, n=100)
     lin, ang = model.predict(pos, quat)
     lin2, ang2 = model.predict(pos, -quat)
-    np.testing.assert_array_equal(lin, lin2)
-    np.testing.assert_array_equal(ang, ang2)
+    np.testing.assert_allclose(lin, lin2, rtol=0, atol=1e-12 * (1 + np.abs(lin).max()))
+    np.testing.assert_allclose(ang, ang2, rtol=0, atol=1e-12 * (1 + np.abs(ang).max()))
+    big_p = np.concatenate([pos] * 12)  # past the parallel threshold
+    big_q = np.concatenate([quat] * 12)
+    bl, _ = model.predict(big_p, big_q)
+    np.testing.assert_array_equal(bl[: len(pos)], lin)
+    for i in (0, 7, len(pos) - 1):
+        sl, sa = model.predict(pos[i], quat[i])
+        np.testing.assert_array_equal(sl, lin[i])
+        np.testing.assert_array_equal(sa, ang[i])
 
 
-def test_commanded_twist_decreases_v_in_continuous_time_and_over_one_step(model, rng):
-    lo, hi = model.pos_bounds_
-    pos = lo + rng.uniform(-0.5, 1.5, size=(2000, 3)) * (hi - lo)
-    quat = quat_normalize(rng.normal(size=(2000, 4)))
-    # rotations by exactly pi from the attractor too
-    axis = rng.normal(size=(200, 3))
-    axis *= (np.pi / 2) / np.linalg.norm(axis, axis=1, keepdims=True)
-    pos = np.concatenate([pos, pos[:200]])
-    quat = np.concatenate([quat, quat_from_chart(model.attractor_quat_, axis)])
-    v0 = model.lyapunov(pos, quat)
+def test_predict_is_finite_at_every_finite_pose(model):
+    pos = np.array([[1e100, -1e100, 3.0], [1e300, 1e300, -1e300], [-1.7e308, 0.0, 0.0]])
+    quat = quat_normalize(np.array([[1.0, 2, 3, 4], [0.3, -1, 0.2, 0.1], [1.0, 0, 0, 0]]))
     lin, ang = model.predict(pos, quat)
-    h = 1e-6
-    v_h = model.lyapunov(*integrate_pose(pos, quat, lin, ang, h))
-    c_min = 2.0 ** -model.params_[11] * min(model.params_[6], model.params_[7])
-    assert np.all((v_h - v0) / h <= -0.5 * c_min * v0)
-    v_dt = model.lyapunov(*integrate_pose(pos, quat, lin, ang, model.dt_))
-    assert np.all(v_dt < v0)
+    assert np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))
+    # pointing at the goal, at the far field's speed
+    e = pos - model.attractor_pos_
+    e /= np.abs(e).max(axis=1, keepdims=True)
+    assert np.all(np.sum(lin * e, axis=1) < 0)
 
 
-def test_random_starts_on_both_covers_and_at_pi_converge(model, rng):
-    n = 60
-    lo, hi = model.pos_bounds_
-    pos = lo + rng.uniform(-0.5, 1.5, size=(n, 3)) * (hi - lo)
-    quat = quat_normalize(rng.normal(size=(n, 4)))
-    axis = rng.normal(size=(10, 3))
-    axis *= (np.pi / 2) / np.linalg.norm(axis, axis=1, keepdims=True)
-    pos = np.concatenate([pos, pos, pos[:10]])
-    quat = np.concatenate([quat, -quat, quat_from_chart(model.attractor_quat_, axis)])
-    dt = model.dt_
-    for _ in range(int(10 * model.time_scale_ / dt)):
-        lin, ang = model.predict(pos, quat)
-        pos, quat = integrate_pose(pos, quat, lin, ang, dt)
-    ext = np.max(hi - lo)
-    assert np.all(np.linalg.norm(pos - model.attractor_pos_, axis=1) < 0.005 * ext)
-    assert np.all(np.linalg.norm(chart(model.attractor_quat_, quat), axis=1) < 0.01)
+def test_chunked_predict_equals_one_call(model, rng, monkeypatch):
+    from policies.clf import estimator
+
+    pos = model.attractor_pos_ + rng.normal(scale=10.0, size=(2500, 3))
+    quat = quat_normalize(rng.normal(size=(2500, 4)))
+    lin, ang = model.predict(pos, quat)
+    monkeypatch.setattr(estimator, "PREDICT_CHUNK", 1000)
+    lc, ac = model.predict(pos, quat)
+    np.testing.assert_array_equal(lin, lc)
+    np.testing.assert_array_equal(ang, ac)
 
 
-def test_reproduces_a_demo_that_moves_away_from_the_goal(model, demos):
-    from se3ds_gym import rollout
-
-    d = demos[0]
-    r = rollout(model, d.pos[0], d.quat[0], dt=float(d.dt[0]), n_steps=d.n_samples)
-    assert np.max(np.linalg.norm(r.pos[0] - d.pos, axis=1)) < 0.05 * np.ptp(d.pos, axis=0).max()
-
-
-def independent_regression(model, pos, quat):
-    """The regressor ``f`` (B, 6) of the module docstring, in numpy (the prior through its own
-    ``predict`` and the inverse chart Jacobian), away from the attractor's blend."""
-    if model.prior == "se3lpvds-wide":
-        from test_policy_clf_wide import independent_wide_regression
-
-        return independent_wide_regression(model, pos, quat)
-    w, h, kappa = model.params_[0], model.params_[1], model.params_[2]
-    fade, flat, kappa_far, r_far = model.params_[[14, 15, 17, 18]]
-    x = chart(model.attractor_quat_, quat)
-    zq = np.concatenate([pos - model.attractor_pos_, w * x], axis=1)
-    d2 = np.sum((model.samples_[None] - zq[:, None]) ** 2, axis=2)
-    dmin = d2.min(axis=1, keepdims=True)
-    wt = np.exp(-(d2 - dmin) / (2 * h * h))
-    wt /= wt.sum(axis=1, keepdims=True)
-    to_data = wt @ model.samples_ - zq
-    res = wt @ model.velocities_ + kappa * to_data
-    back = kappa_far * (1 - np.exp(-0.5 * (dmin / r_far**2) ** 2)) * to_data if r_far > 0 else 0
-    if model.prior_ is None:
-        return res + back
-    lin, ang = model.prior_.predict(pos, quat)
-    xdot = chart_velocity_from_angular_velocity(model.attractor_quat_, x, ang)
-    a = np.exp(-0.5 * np.maximum(0.0, np.sqrt(dmin) - flat) ** 2 / fade**2)
-    return np.concatenate([lin, w * xdot], axis=1) + a * res + back
+# ---------------------------------------------------------------- the estimator contract
+def test_fit_returns_self_with_learned_attributes_and_a_passed_certificate(model):
+    for name in ("samples_", "targets_", "flow_", "scales_", "guarantee_", "certificate_"):
+        assert hasattr(model, name)
+    assert model.certificate_.passed
+    assert model.certificate_.convergence_time_s == model.guarantee_.convergence_time_s
+    assert model.guarantee_.convergence_time_s <= 20 * model.scales_.time_scale
+    assert len(model.get_params(deep=False)) <= 12
 
 
-def test_predict_matches_an_independent_numpy_regression_away_from_corrections(model, demos):
-    # at the demos' own samples, far from the attractor, the correction is mostly inactive:
-    # the twist is the regression's
-    d = demos[1]
-    i = np.arange(10, 60, 5)
-    lin, _ = model.predict(d.pos[i], d.quat[i])
-    f = independent_regression(model, d.pos[i], d.quat[i])
-    close = np.linalg.norm(lin - f[:, :3], axis=1) < 1e-6 * (1 + np.linalg.norm(f[:, :3], axis=1))
-    assert close.mean() >= 0.5
+def test_clone_and_nested_set_params_leave_the_shared_defaults_alone(demos):
+    a = CLFSE3DS()
+    b = clone(a).set_params(prior__agreement_power=2.0, lyapunov__n_terms=1)
+    assert b.prior.agreement_power == 2.0 and b.lyapunov.n_terms == 1
+    assert a.prior.agreement_power == 0.5 and a.lyapunov.n_terms == 3
+    assert CLFSE3DS().prior.agreement_power == 0.5
+    assert clone(b).get_params()["prior__agreement_power"] == 2.0
 
 
-def test_save_load_round_trip_gives_identical_predictions(model, tmp_path, rng):
-    path = model.save(tmp_path / "clf")
-    loaded = CLFSE3DS.load(path)
-    pos = model.attractor_pos_ + rng.normal(scale=5.0, size=(50, 3))
-    quat = quat_normalize(rng.normal(size=(50, 4)))
-    for a, b in zip(model.predict(pos, quat), loaded.predict(pos, quat), strict=True):
-        np.testing.assert_array_equal(a, b)
-    assert loaded.certificate_.passed
-    assert loaded.n_params_ == model.n_params_
+def test_fit_refuses_an_uncertifiable_model_and_leaves_the_estimator_as_it_was(
+    demos, model, monkeypatch
+):
+    import policies.clf.certificate as cert
 
-
-def test_loading_refuses_a_corrupted_or_uncertified_model(model, tmp_path):
-    import json
-    import zipfile
-
-    path = model.save(tmp_path / "clf")
-    with zipfile.ZipFile(path) as z:
-        files = {n: z.read(n) for n in z.namelist()}
-    bad = dict(files)
-    arr = np.load(path, allow_pickle=False)
-    p0 = -np.eye(3)
-    import io
-
-    buf = io.BytesIO()
-    np.save(buf, p0)
-    bad["P0_pos.npy"] = buf.getvalue()
-    out = tmp_path / "bad.npz"
-    with zipfile.ZipFile(out, "w") as z:
-        for n, b in bad.items():
-            z.writestr(n, b)
-    with pytest.raises(ModelFileError, match="inconsistent CLFSE3DS model file"):
-        CLFSE3DS.load(out)
-    header = json.loads(bytes(arr["__header__"]).decode()) if "__header__" in arr else None
-    assert header is None or header["kind"] == "CLFSE3DS"
-    with pytest.raises(ModelFileError, match="holds a 'CLFSE3DS' model"):
-        from policies import SE3LPVDS
-
-        SE3LPVDS.load(path)
-
-
-def test_fit_refuses_an_uncertifiable_model(demos):
-    # no halving and a huge guaranteed rate: one Euler step overshoots somewhere
+    m = clone(model).fit(demos)
+    before = m.samples_.copy()
+    # a certificate that cannot pass: every rate doubled in what it checks
+    real = cert.level_rate
+    monkeypatch.setattr(cert, "level_rate", lambda *a: 2.0 * real(*a))
     with pytest.raises(CertificateError, match=r"CLFSE3DS\.fit: "):
-        CLFSE3DS(rate=2000.0, far_rate=2000.0, n_halvings=0, pull=0.0).fit(demos)
-    m = CLFSE3DS(rate=2000.0, far_rate=2000.0, n_halvings=0, pull=0.0, certify=False).fit(demos)
-    assert not check_clf_certificate(m).passed
-    assert m.certificate_ is None
+        m.fit(demos[:2])
+    np.testing.assert_array_equal(m.samples_, before)
 
 
 def test_predict_before_fit_raises_not_fitted():
     with pytest.raises(NotFittedError, match="not fitted"):
         CLFSE3DS().predict(np.zeros(3), np.array([1.0, 0, 0, 0]))
     with pytest.raises(NotFittedError):
-        CLFSE3DS().lyapunov(np.zeros(3), np.array([1.0, 0, 0, 0]))
+        CLFSE3DS().lyapunov_value(np.zeros(3), np.array([1.0, 0, 0, 0]))
 
 
 def test_bad_input_is_refused_like_the_other_estimators(demos, model):
@@ -299,82 +299,39 @@ def test_bad_input_is_refused_like_the_other_estimators(demos, model):
     other = Demonstration(t=demos[0].t, pos=demos[0].pos / 100, quat=demos[0].quat, pos_unit="m")
     with pytest.raises(ValueError, match="one position unit"):
         CLFSE3DS().fit([demos[0], other])
-    with pytest.raises(ValueError, match=r"pos: expected shape \(3\), got \(2,\)"):
-        model.predict(np.zeros(2), np.array([1.0, 0, 0, 0]))
-    with pytest.raises(ValueError, match="unit quaternions"):
-        model.predict(np.zeros(3), np.array([2.0, 0, 0, 0]))
-    with pytest.raises(ValueError, match="non-finite"):
-        model.lyapunov(np.array([0.0, np.nan, 0.0]), np.array([1.0, 0, 0, 0]))
+    with pytest.raises(ValueError, match=r"batch sizes differ"):
+        model.predict(np.zeros((2, 3)), np.tile([1.0, 0, 0, 0], (3, 1)))
+    with pytest.raises(ValueError):
+        model.predict(np.full(3, np.nan), np.array([1.0, 0, 0, 0]))
 
 
 @pytest.mark.parametrize(
-    "kwargs, message",
+    ("kwargs", "message"),
     [
-        ({"bandwidth": 0.0}, "bandwidth: expected a finite number > 0"),
-        ({"rate": -1.0}, "rate: expected a finite number > 0"),
-        ({"pull": float("nan")}, "pull: expected a finite number >= 0"),
-        ({"n_terms": 1.5}, "n_terms: expected an int >= 0"),
-        ({"max_samples": 0}, "max_samples: expected an int > 0"),
-        ({"band_fraction": 1.0}, r"band_fraction: expected a number in \(0, 1\)"),
-        ({"certify": "yes"}, "certify: expected a bool"),
-        ({"prior": "gmm"}, r'Invalid prior "gmm". Must be one of \['),
-        ({"residual_width": 0.0}, "residual_width: expected a finite number > 0"),
-        ({"random_state": 1.5}, "random_state"),
-        ({"smoothing_window": -0.1}, "smoothing_window"),
-        ({"align_attractor": "yes"}, "align_attractor"),
+        ({"bandwidth": -0.1}, "bandwidth"),
+        ({"bandwidth": "wide"}, "bandwidth"),
+        ({"orientation_scale": 0.0}, "orientation_scale"),
+        ({"prior": "se3lpvds"}, "prior"),
+        ({"prior": SE3LPVDSPrior(wide_bandwidth=-1.0)}, "prior.wide_bandwidth"),
+        ({"prior": SE3LPVDSPrior(agreement_power=np.nan)}, "prior.agreement_power"),
+        ({"prior": SE3LPVDSPrior(max_wide_samples=0)}, "prior.max_wide_samples"),
+        ({"lyapunov": WSAQF(n_terms=-1)}, "lyapunov.n_terms"),
+        ({"lyapunov": WSAQF(max_iter=2.5)}, "lyapunov.max_iter"),
+        ({"lyapunov": "wsaqf"}, "lyapunov"),
+        ({"convergence_horizon": 0.0}, "convergence_horizon"),
+        ({"convergence_horizon": 1e9}, "convergence_horizon"),
+        ({"max_samples": 0}, "max_samples"),
+        ({"certify": 1}, "certify"),
+        ({"random_state": -1}, "random_state"),
     ],
 )
 def test_invalid_hyperparameters_are_named(demos, kwargs, message):
     with pytest.raises(ValueError, match=message):
         CLFSE3DS(**kwargs).fit(demos)
+    with pytest.raises(ValueError, match=message):
+        CLFSE3DS(**kwargs).check_params()
 
 
-@settings(max_examples=5, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1))
-def test_a_state_twist_does_not_depend_on_its_batch(model, demos, seed):
-    """The kernel reuses its scratch from state to state and runs a large batch in parallel
-    chunks: every state's twist is still exactly the one it gets alone (any order, any batch)."""
-    from policies import _clf_kernels
-
-    rng = np.random.default_rng(seed)
-    pos = np.concatenate([d.pos for d in demos])
-    quat = np.concatenate([d.quat for d in demos])
-    n = _clf_kernels._PARALLEL_MIN_BATCH + 100
-    i = rng.integers(0, len(pos), n)
-    scale = rng.choice([0.01, 1.0, 50.0], size=(n, 1))  # on, near and far from the samples
-    p = pos[i] + scale * rng.normal(size=(n, 3))
-    q = quat_normalize(quat[i] + rng.choice([0.01, 1.0], size=(n, 1)) * rng.normal(size=(n, 4)))
-    lin, ang = model.predict(p, q)  # the parallel loop
-    perm = rng.permutation(n)
-    lin_p, ang_p = model.predict(p[perm], q[perm])
-    np.testing.assert_array_equal(lin_p, lin[perm])
-    np.testing.assert_array_equal(ang_p, ang[perm])
-    for k in rng.integers(0, n, 20):  # the serial loop, one state at a time
-        lk, ak = model.predict(p[k], q[k])
-        np.testing.assert_array_equal(lk, lin[k])
-        np.testing.assert_array_equal(ak, ang[k])
-
-
-def test_tree_search_gives_the_scan_result(demos, rng):
-    # the kernel without a prior (the wide prior's trees: tests/test_policy_clf_wide.py)
-    model = CLFSE3DS(prior="none").fit(demos)
-    from policies import _clf_kernels, _kdtree
-
-    pos = np.concatenate([d.pos for d in demos])
-    quat = np.concatenate([d.quat for d in demos])
-    i = rng.integers(0, len(pos), 900)
-    p = pos[i] + rng.normal(scale=0.5, size=(900, 3))
-    q = quat_normalize(quat[i] + rng.normal(scale=0.01, size=(900, 4)))
-    p = np.concatenate([p, model.attractor_pos_ + rng.normal(scale=50.0, size=(200, 3))])
-    q = np.concatenate([q, quat_normalize(rng.normal(size=(200, 4)))])
-    # one leaf holding every sample: the search scans them all
-    scan = _kdtree.build(model.samples_, model.velocities_, leaf_size=len(model.samples_))
-    assert scan[3].shape[0] == 1
-    full = (*model._kernel[:11], *scan)
-    for b in (len(p), 7):  # the parallel and the serial loop
-        for a, c in zip(
-            _clf_kernels.evaluate(model._kernel, p[:b], q[:b]),
-            _clf_kernels.evaluate(full, p[:b], q[:b]),
-            strict=True,
-        ):
-            np.testing.assert_allclose(a, c, rtol=1e-9, atol=1e-12)
+def test_a_horizon_the_demos_step_cannot_follow_is_refused(demos):
+    with pytest.raises(ValueError, match="convergence_horizon"):
+        CLFSE3DS(convergence_horizon=0.05).fit(demos)

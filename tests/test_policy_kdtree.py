@@ -8,8 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from policies import _clf_kernels, _kdtree
+from policies import _kdtree
 from policies._chart import chart
+from policies.clf import kernel as clf_kernel
 from se3ds_gym.quaternion import quat_normalize
 
 
@@ -147,8 +148,8 @@ def clf_model():
 
 def test_regression_sums_match_numpy_at_random_orientations(clf_model, rng):
     m = clf_model
-    tree = m._kernel[11:]
-    w, h = m.params_[0], m.params_[1]
+    tree = tuple(m._kernel[2])
+    w, h = m.scales_.w, m.scales_.h
     lo, hi = m.pos_bounds_
     n_q = 300
     pos = lo + rng.uniform(-0.5, 1.5, size=(n_q, 3)) * (hi - lo)
@@ -161,11 +162,11 @@ def test_regression_sums_match_numpy_at_random_orientations(clf_model, rng):
     f, s = np.empty(6), np.empty(6)
     for zq in zq_all:
         _check_against_scan(m.samples_, tree, zq, cut)
-        wsum, dmin = _clf_kernels._regress(zq, tree, h, work, f, s)
+        wsum, dmin = clf_kernel._regress(zq, tree, h, work, f, s)
         d2 = _scan_sqdist(m.samples_, zq)
         assert dmin == d2.min()
         wt = np.where(d2 - dmin <= cut, np.exp(-(d2 - dmin) / (2 * h * h)), 0.0)
         assert wsum == pytest.approx(wt.sum(), rel=1e-13)
-        for got, rows in ((f, m.velocities_), (s, m.samples_)):
+        for got, rows in ((f, m.targets_), (s, m.samples_)):
             scale = (wt @ np.abs(rows)).max()
             np.testing.assert_allclose(got, wt @ rows, rtol=1e-12, atol=1e-12 * scale)
