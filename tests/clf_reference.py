@@ -112,12 +112,26 @@ def twist(model, pos, quat):
     us_p, us_q = -gain[:, None] * e, -gain[:, None] * x
     fp = (1 - beta)[:, None] * fp + beta[:, None] * us_p
     fq = (1 - beta)[:, None] * fq + beta[:, None] * us_q
-    gf = np.sum(gp * fp, axis=1) + np.sum(gq * fq, axis=1)
-    gmg = s.spread_pos**2 * np.sum(gp**2, axis=1) + s.spread_quat**2 * np.sum(gq**2, axis=1)
-    r = gf + s.correction_margin * c * v0
-    lam = np.where((gmg > 0) & (r > 0), r / np.where(gmg > 0, gmg, 1), 0.0)
-    up = fp - lam[:, None] * s.spread_pos**2 * gp
-    uq = fq - lam[:, None] * s.spread_quat**2 * gq
+    # the correction in the scaled coordinates xi = (e / s_p, x / s_q), with the metric
+    # N = I + b (I - f^ f^T): u_xi = f_xi - lam N^-1 g_xi, lam the smallest meeting the rate
+    sc = np.concatenate([np.full(3, s.spread_pos), np.full(3, s.spread_quat)])
+    f_xi = np.concatenate([fp, fq], axis=1) / sc
+    g_xi = np.concatenate([gp, gq], axis=1) * sc
+    gf = np.sum(f_xi * g_xi, axis=1)
+    gg = np.sum(g_xi**2, axis=1)
+    rho = s.correction_margin * c * v0
+    nf = np.linalg.norm(f_xi, axis=1)
+    fhat = f_xi / np.where(nf > 0, nf, 1.0)[:, None]
+    cos = -gf / np.where((nf > 0) & (gg > 0), nf * np.sqrt(gg), 1.0)
+    b = s.along_flow * np.clip(cos / 0.2, 0, 1) * nf**2 / (nf**2 + 0.01 * rho**2 / np.where(gg > 0, gg, 1))
+    b = np.where((nf > 0) & (gf < 0), b, 0.0)
+    fg = np.sum(fhat * g_xi, axis=1)
+    ninv_g = fg[:, None] * fhat + (g_xi - fg[:, None] * fhat) / (1 + b)[:, None]
+    den = np.sum(g_xi * ninv_g, axis=1)
+    need = (gf + rho > 0) & (gg > 0)
+    lam = np.where(need, (gf + rho) / np.where(need, den, 1.0), 0.0)
+    u = (f_xi - lam[:, None] * ninv_g) * sc
+    up, uq = u[:, :3], u[:, 3:]
     lin, cq = us_p.copy(), us_q.copy()
     branch = np.full(len(pos), 5)
     bound = v0 - ACCEPT * c * dt * v0

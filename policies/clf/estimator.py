@@ -41,12 +41,16 @@ c dt)) / dt``:
 1. Blend. ``f~ = (1 - beta) f + beta u_s`` with ``beta = 1`` at the attractor (a Gaussian of
    radius ``r0`` in ``z``) and at the rotations by pi (a smoothstep from ``|x| = 0.85 pi / 2`` to
    ``pi / 2``), so ``f~(0) = 0`` and near ``|x| = pi/2`` the orientation heads inward.
-2. Correction. ``u_c = f~ - lam (s_p^2 g_p, s_q^2 g_q)``,
-   ``lam = max(0, g . f~ + c_c V) / (s_p^2 |g_p|^2 + s_q^2 |g_q|^2)`` with ``c_c = 1.5 c``: the
-   closest velocity in the spread-scaled coordinates along which the total ``V`` falls at
-   ``c_c``. One block may climb its own ``W_b`` while the other descends faster, as a
-   demonstration that moves away from the goal position while it turns toward the goal
-   orientation does.
+2. Correction. In the spread-scaled coordinates ``xi = (e / s_p, x / s_q)``, ``u_c`` is the
+   closest velocity to ``f~`` along which the total ``V`` falls at ``c_c = 1.5 c``, closest in
+   the metric ``N = I + b (I - f^ f^T)`` (``f^`` the unit flow):
+   ``u_c = f~ - lam N^-1 g``, ``lam = max(0, g . f~ + c_c V) / (g . N^-1 g)`` (in ``xi``).
+   ``b`` is :data:`policies.clf.fit.ALONG_FLOW` where ``f~`` descends ``V`` but too slowly, so that the flow is sped up along
+   its own path rather than turned off it, and fades to 0 (the plain closest velocity) as
+   ``f~`` turns level or uphill or is slow against the speed the rate needs
+   (:mod:`policies.clf.kernel`). One block may climb its own ``W_b`` while the other descends
+   faster, as a demonstration that moves away from the goal position while it turns toward
+   the goal orientation does.
 3. Step. The first of ``u_j = (1 - l_j) u_c + l_j u_s``, ``l_j = 0, 1/2, 3/4, 7/8, 15/16``, whose
    explicit Euler step (:func:`se3ds_gym.integrate_pose` at ``dt``) gives
    ``V' <= V - (1 + 1e-6) c dt V``; if none does, ``u_s`` itself.
@@ -74,7 +78,8 @@ Stability and time argument
    the box the pose is within the tolerances after ``N`` steps
    (:mod:`policies.clf.guarantee`). ``V`` never rises, and no step can be smaller than the
    contraction's: nothing can stall the flow.
-4. Continuous time. ``g . u_c <= -c_c V``; ``g . u_s = -k_s (y_p . grad W_p + y_q . grad W_q)
+4. Continuous time. ``g . u_c <= -c_c V`` (``N^-1`` is positive definite, so ``lam`` is
+   defined and the bound met with equality when it acts); ``g . u_s = -k_s (y_p . grad W_p + y_q . grad W_q)
    <= -2 k_s V <= -1.01 c V`` (``2 (1 - sqrt(1 - a)) >= a``); their convex combinations satisfy
    ``Vdot <= -c V`` too, and so does every velocity in the convex hull of nearby values (the
    Filippov solutions where the selection of step 3, the blend or the kernel's truncation

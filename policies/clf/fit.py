@@ -60,6 +60,9 @@ CORRECTION_MARGIN = 1.5
 #: ``c dt``; its gain ``kappa_s / dt`` is at least ``PULL / T`` (a brisk return near the
 #: attractor), but ``kappa_s`` at most ``CONTRACTION_STEP``.
 SAFE_MARGIN = 1.01
+#: How much more the correction weighs a change of the flow's direction than of its speed,
+#: where the flow descends V too slowly (0: the closest velocity in the scaled coordinates).
+ALONG_FLOW = 100.0
 CONTRACTION_STEP = 0.5
 #: Beyond this many extents from the attractor (in ``z``) the twist is the contraction at a
 #: constant speed (every square in it would overflow far beyond).
@@ -131,6 +134,7 @@ def kernel_scalars(
         correction_margin=CORRECTION_MARGIN,
         safe_margin=SAFE_MARGIN,
         contraction=min(PULL / t, CONTRACTION_STEP / dt),
+        along_flow=ALONG_FLOW,
         far_radius=FAR_RADIUS * scales.extent,
         far_speed=SPEED_LIMIT * scales.speed_pos,
     )

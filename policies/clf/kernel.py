@@ -129,6 +129,7 @@ class Scalars(NamedTuple):
     correction_margin: float
     safe_margin: float
     contraction: float
+    along_flow: float
     far_radius: float
     far_speed: float
 
@@ -477,10 +478,31 @@ def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragm
             gf += gp[j] * fp[j] + gq[j] * fq[j]
             gmg += sp * sp * gp[j] * gp[j] + sq * sq * gq[j] * gq[j]
         r = gf + c_corr * v0
-        lam = r / gmg if (gmg > 0.0 and r > 0.0) else 0.0
         for j in range(3):
-            up[j] = fp[j] - lam * sp * sp * gp[j]
-            uq[j] = fq[j] - lam * sq * sq * gq[j]
+            up[j] = fp[j]
+            uq[j] = fq[j]
+        if r > 0.0 and gmg > 0.0:
+            # in the scaled coordinates xi = (e / sp, x / sq): the change is measured with the
+            # metric I + b (I - f^ f^T), which prefers speeding the flow up along its own
+            # direction (the path kept) where it descends V but too slowly; b fades to 0 as
+            # the flow turns to level or uphill, or is slow against the speed the rate needs
+            nf2 = 0.0
+            for j in range(3):
+                nf2 += fp[j] * fp[j] / (sp * sp) + fq[j] * fq[j] / (sq * sq)
+            b = 0.0
+            fg = 0.0
+            if nf2 > 0.0 and gf < 0.0:
+                fg = gf / math.sqrt(nf2)  # f^ . g_xi
+                need2 = (c_corr * v0) ** 2 / gmg  # squared speed along g the rate needs
+                b = s.along_flow * min(1.0, -fg / math.sqrt(gmg) / 0.2) * nf2 / (nf2 + 0.01 * need2)
+            den = fg * fg + (gmg - fg * fg) / (1.0 + b)
+            lam = r / den
+            ka = lam * fg * b / (1.0 + b) / math.sqrt(nf2) if b > 0.0 else 0.0
+            kg = lam / (1.0 + b)
+            # u_xi = f_xi - lam N^-1 g_xi,  N^-1 g = (f^.g) f^ + (g - (f^.g) f^) / (1 + b)
+            for j in range(3):
+                up[j] = fp[j] - ka * fp[j] - kg * sp * sp * gp[j]
+                uq[j] = fq[j] - ka * fq[j] - kg * sq * sq * gq[j]
         # one Euler step of dt must give V' <= (1 - c dt) V: the corrected velocity, then
         # blends toward the contraction, then the contraction itself (which does, by
         # W(t y) <= t^2 W(y))

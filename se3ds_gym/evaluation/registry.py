@@ -105,8 +105,15 @@ class PolicySpec:
         )  # fmt: skip
 
     def make(self):
-        """A new, unfitted estimator."""
-        return self.load_class()(**self.params)
+        """A new, unfitted estimator: ``Class(**params)``, with the nested parameters of
+        parameter objects (``"prior__agreement_power"``, scikit-learn's ``__`` syntax) set
+        through ``set_params`` afterwards."""
+        plain = {k: v for k, v in self.params.items() if "__" not in k}
+        nested = {k: v for k, v in self.params.items() if "__" in k}
+        estimator = self.load_class()(**plain)
+        if nested:
+            estimator.set_params(**nested)
+        return estimator
 
 
 _REGISTRY: dict[str, PolicySpec] = {}
@@ -225,10 +232,10 @@ def check_policies(
     out = []
     for s in specs:
         s = s.with_params(**overrides.get(s.name, {}))
-        cls = s.load_class()
+        s.load_class()
         try:
-            estimator = cls(**s.params)
-        except TypeError as exc:
+            estimator = s.make()
+        except (TypeError, ValueError, AttributeError) as exc:
             raise EvaluationError(
                 f"policy {s.name!r}: bad parameters {dict(s.params)} ({exc})"
             ) from None
