@@ -1,5 +1,7 @@
 """Cost and stability of CLFSE3DS: predict latency and throughput, fit time (with and without
-its certificate), the sampled certificate and the convergence from random starts.
+its certificate), the sampled certificate, the continuous-time decrease at 1e5 sampled poses,
+and the convergence from 1000 random starts within the guaranteed time (also for the looping
+demonstrations of ``tests/policy_synthetic.py``).
 
 Usage::
 
@@ -29,9 +31,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from benchmarks import bench_policy_speed as speed
-from policies import CLFSE3DS, check_clf_certificate, check_convergence
-from se3ds_gym import load_robotasks9
+from policies import CLFSE3DS, check_clf_certificate
+from policies.clf.guarantee import POS_TOL_FRACTION, QUAT_TOL
+from se3ds_gym import integrate_pose, load_robotasks9
+from se3ds_gym.quaternion import quat_normalize
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robotasks9"
 
@@ -67,8 +73,8 @@ def compare_with(
 ) -> None:
     """Predict's cost here and with the package in ``checkout``, alternately, on ``model``."""
     checkout = checkout.resolve()
-    if not (checkout / "policies" / "clf_se3ds.py").is_file():
-        raise SystemExit(f"--compare-with: no policies/clf_se3ds.py in {checkout}")
+    if not any((checkout / "policies" / f).exists() for f in ("clf", "clf_se3ds.py")):
+        raise SystemExit(f"--compare-with: no CLFSE3DS in {checkout}/policies")
     env = dict(os.environ, PYTHONPATH=str(checkout))
     with tempfile.TemporaryDirectory(prefix="bench-clf-") as tmp:
         path = model.save(Path(tmp) / "model.npz")
@@ -98,18 +104,65 @@ def bench_fit(data, overrides: dict) -> None:
     print(f"  load average {speed._load()}")
 
 
+def _rollout_check(model, n_starts: int, seed: int):
+    """Euler rollouts at the model's step from starts in the demos' box scaled by 2 with uniform
+    orientations, for the guaranteed number of steps: the share within the guarantee's
+    tolerances, the slowest time (s), and the number of steps at which ``V`` rose."""
+    rng = np.random.default_rng(seed)
+    lo, hi = model.pos_bounds_
+    pos = 0.5 * (lo + hi) + rng.uniform(-1, 1, (n_starts, 3)) * (hi - lo)
+    quat = quat_normalize(rng.normal(size=(n_starts, 4)))
+    s, g = model.scales_, model.guarantee_
+    v = model.lyapunov_value(pos, quat)
+    done = np.full(n_starts, -1)
+    rises = 0
+    for k in range(g.n_steps):
+        lin, ang = model.predict(pos, quat)
+        pos, quat = integrate_pose(pos, quat, lin, ang, s.dt)
+        v1 = model.lyapunov_value(pos, quat)
+        rises += int(np.sum(v1 > v))
+        v = v1
+        pe = np.linalg.norm(pos - model.attractor_pos_, axis=1)
+        qe = np.arccos(np.clip(np.abs(quat @ model.attractor_quat_), 0.0, 1.0))
+        inside = (pe <= POS_TOL_FRACTION * s.extent) & (qe <= QUAT_TOL)
+        done[(done < 0) & inside] = k + 1
+        if np.all(done > 0):
+            break
+    return float(np.mean(done > 0)), float(done.max() * s.dt), rises
+
+
+def _decrease_check(model, n: int, seed: int):
+    """``Vdot < 0`` at ``n`` poses (box x2, uniform S^3 and near the samples) away from the
+    attractor (``V > 1e-12 V_max``): the number of poses where it fails."""
+    from policies.clf.certificate import _vdot
+
+    rng = np.random.default_rng(seed)
+    lo, hi = model.pos_bounds_
+    pos = 0.5 * (lo + hi) + rng.uniform(-1, 1, (n, 3)) * (hi - lo)
+    quat = quat_normalize(rng.normal(size=(n, 4)))
+    v0 = model.lyapunov_value(pos, quat)
+    lin, ang = model.predict(pos, quat)
+    vdot = _vdot(model, pos, quat, lin, ang, v0)
+    away = v0 > 1e-12 * np.exp(model.guarantee_.log_v_max)
+    return int(np.sum(vdot[away] >= 0)), int(np.sum(away))
+
+
 def bench_stability(data, skip_convergence: bool, overrides: dict) -> None:
-    print("certificate (20 000 sampled poses and their -q) and 1000 random starts (box x2, "
-          "uniform S^3, Euler at the demo step, 10x the mean demo duration):")  # fmt: skip
+    print("certificate (its own 25 000 sampled poses and their -q), Vdot < 0 at 1e5 more poses, "
+          "and 1000 random starts (box x2, uniform S^3, Euler at the demo step) within the "
+          "guaranteed time (within 1 % of the extent and 0.05 rad):")  # fmt: skip
     for task, demos in data.items():
         m = CLFSE3DS(**overrides).fit(demos)
-        r = check_clf_certificate(m, random_state=1)
-        line = (f"  {task:22s} passed {r.passed}, worst Vdot/V {r.worst_rate:.3g} 1/s "
-                f"(bound {-0.5 * r.min_rate:.3g}), Euler-step increases {r.n_step_increases}, "
-                f"worst step ratio {r.worst_step_ratio:.6f}")  # fmt: skip
+        r = m.certificate_ or check_clf_certificate(m)
+        bad, n_away = _decrease_check(m, 100_000, seed=1)
+        t_g = m.guarantee_.convergence_time_s
+        line = (f"  {task:22s} passed {r.passed}, worst Vdot/(c V) {r.worst_rate:.3g} and step "
+                f"(V'-V)/(c dt V) {r.worst_step_ratio:.3g} (bounds -1); Vdot >= 0 at {bad} of "
+                f"{n_away}; guaranteed {t_g:.1f} s = {t_g / m.scales_.time_scale:.1f} T")  # fmt: skip
         if not skip_convergence:
-            c = check_convergence(m, n_starts=1000)
-            line += f"; converged {100 * c.frac_converged:.1f} %, slowest {c.max_time:.1f} s"
+            frac, slowest, rises = _rollout_check(m, 1000, seed=2)
+            line += (f"; converged {100 * frac:.1f} %, slowest {slowest:.1f} s "
+                     f"({slowest / m.scales_.time_scale:.2f} T), V rose at {rises} steps")  # fmt: skip
         print(line, flush=True)
 
 
@@ -131,6 +184,11 @@ def main(argv=None) -> None:
         except (ValueError, SyntaxError):
             raise SystemExit(f"--set {name}: {value!r} is not a Python literal") from None
     data = load_robotasks9(args.data)
+    if not args.skip_convergence:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from policy_synthetic import loop_demos
+
+        data["loop demos (synthetic)"] = loop_demos()
     first = next(iter(data.values()))
     t0 = time.perf_counter()
     model = CLFSE3DS(**overrides).fit(first)

@@ -1,7 +1,7 @@
 """Gaussian kernel weights ``exp(-u)``, ``u >= 0``, in a loop that the compiler vectorises.
 
 ``math.exp`` compiles to a call into the C library, one value at a time, and it dominates the
-kernel regressions of :mod:`policies._clf_kernels`. :func:`exp_neg_inplace` evaluates the same
+kernel regressions of :mod:`policies.clf.kernel`. :func:`exp_neg_inplace` evaluates the same
 function with arithmetic only, so LLVM runs it several values per instruction:
 
     u = k ln 2 - r,  k = round(u / ln 2),  |r| <= ln(2) / 2,

@@ -335,3 +335,14 @@ def test_invalid_hyperparameters_are_named(demos, kwargs, message):
 def test_a_horizon_the_demos_step_cannot_follow_is_refused(demos):
     with pytest.raises(ValueError, match="convergence_horizon"):
         CLFSE3DS(convergence_horizon=0.05).fit(demos)
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_files_of_the_first_clfse3ds_are_refused_with_a_message_to_refit(version):
+    from pathlib import Path
+
+    from se3ds_gym import ModelFileError
+
+    path = Path(__file__).parent / "data" / f"model_v{version}_CLFSE3DS.npz"
+    with pytest.raises(ModelFileError, match=f"version {version} CLFSE3DS file.*refit"):
+        CLFSE3DS.load(path)
