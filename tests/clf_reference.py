@@ -123,7 +123,12 @@ def twist(model, pos, quat):
     nf = np.linalg.norm(f_xi, axis=1)
     fhat = f_xi / np.where(nf > 0, nf, 1.0)[:, None]
     cos = -gf / np.where((nf > 0) & (gg > 0), nf * np.sqrt(gg), 1.0)
-    b = s.along_flow * np.clip(cos / 0.2, 0, 1) * nf**2 / (nf**2 + 0.01 * rho**2 / np.where(gg > 0, gg, 1))
+    b = (
+        s.along_flow
+        * np.clip(cos / 0.2, 0, 1)
+        * nf**2
+        / (nf**2 + 0.01 * rho**2 / np.where(gg > 0, gg, 1))
+    )
     b = np.where((nf > 0) & (gf < 0), b, 0.0)
     fg = np.sum(fhat * g_xi, axis=1)
     ninv_g = fg[:, None] * fhat + (g_xi - fg[:, None] * fhat) / (1 + b)[:, None]

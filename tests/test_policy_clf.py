@@ -114,7 +114,9 @@ def test_wsaqf_gradient_matches_finite_differences(seed, y):
         fd[i] = (vp[0] - vm[0]) / (2 * eps)
     # W is C^1 but not C^2 where an asymmetric term switches on: the central difference errs by
     # about eps times the jump of its second derivative there, 2 |P_l (2y - mu_l)|^2
-    jump = sum(2 * np.linalg.norm(pl @ (2 * y - ml)) ** 2 for pl, ml in zip(par.p, par.mu, strict=True))
+    jump = sum(
+        2 * np.linalg.norm(pl @ (2 * y - ml)) ** 2 for pl, ml in zip(par.p, par.mu, strict=True)
+    )
     (v,), _ = wsaqf_value_grad(y[None], *par)
     np.testing.assert_allclose(g[0], fd, rtol=1e-5, atol=eps * jump + 1e-7 * (1 + v))
 

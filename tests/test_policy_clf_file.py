@@ -253,18 +253,7 @@ def test_huge_scale_fields(saved, model, tmp_path, name, probe):
 @pytest.mark.parametrize(
     "name, value",
     [
-        pytest.param(
-            n,
-            v,
-            marks=pytest.mark.xfail(
-                strict=True,
-                raises=AssertionError if v > 1 else OverflowError,
-                reason="an extreme spread is not range-checked: 1e300 fails in level_bounds "
-                "with 'math domain error' (log of an underflowed V_tol), a message that names "
-                "no field; 1e-300 overflows in the WSAQF bounds and an OverflowError escapes",
-            ),
-            id=f"{n}={v:g}",
-        )
+        pytest.param(n, v, id=f"{n}={v:g}")
         for n in ("spread_pos", "spread_quat")
         for v in (1e300, 1e-300)
     ],
@@ -276,13 +265,6 @@ def test_extreme_spreads_are_refused_by_name(saved, tmp_path, name, value):
     _refused(_mutated(saved, tmp_path / "m.npz", header=edit), _field(name))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=OverflowError,
-    reason="speed_pos / speed_quat of 1e300 pass the range check, then the bound of the wide "
-    "values, (1e3 (speed_pos + w speed_quat))**2, overflows a Python float: an OverflowError "
-    "escapes load instead of a ModelFileError",
-)
 @pytest.mark.parametrize("name", ["speed_pos", "speed_quat"])
 def test_huge_speeds_are_refused_by_name(saved, tmp_path, name):
     def edit(h):
@@ -307,15 +289,6 @@ def test_far_field_of_the_saved_model_decreases_v(saved):
     assert np.all(_far_step_ratio(CLFSE3DS.load(saved)) < 1.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="speed_pos is only checked > 0 and finite on load, and the sampled certificate never "
-    "reaches the far field (beyond 1e6 extents): with speed_pos = 1e12 the model loads and one "
-    "Euler step of its far-field contraction, at speed 2 speed_pos, overshoots the attractor and "
-    "raises V by a factor of about 1e11 (the far-field argument needs dt * 2 speed_pos below "
-    "1e6 extents)",
-)
 def test_a_far_field_made_unstable_by_speed_pos_is_refused(saved, tmp_path):
     def edit(h):
         h["meta"]["scales"]["speed_pos"] = 1e12
@@ -328,22 +301,6 @@ def test_a_far_field_made_unstable_by_speed_pos_is_refused(saved, tmp_path):
         return
     ratio = _far_step_ratio(loaded)
     assert np.all(ratio < 1.0), f"V' / V = {ratio}"
-
-
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="the far field (beyond 1e6 extents) is the contraction at the constant speed "
-    "2 speed_pos, whose decay per step, about 2 dt v_far / |z|, vanishes as |z| grows: there "
-    "one Euler step does not give V' <= (1 - c(V) dt) V, although the estimator's proof "
-    "(step 3) states it 'from every pose' (the time guarantee itself is unaffected: from the "
-    "starts' box V never reaches the far field)",
-)
-def test_far_field_meets_the_guaranteed_rate(model):
-    g = model.guarantee_
-    ratio = _far_step_ratio(model)
-    # above V_max the rate is the last level's
-    assert np.all(ratio <= 1.0 - g.rates[-1] * model.scales_.dt), f"V' / V = {ratio}"
 
 
 def test_wide_h_without_a_wide_regression_must_be_zero(saved_bare, tmp_path):
@@ -551,13 +508,6 @@ def test_lyapunov_objective_entries_are_checked(saved, tmp_path, edit, expected,
     _check(_mutated(saved, tmp_path / "m.npz", header=edit), expected, probe)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="a lyapunov_objective value out of [-1, 1] or not a number is refused with a message "
-    "naming only 'pos' / 'quat' (e.g. 'pos: expected <= 1, got 2.0'), which could be any "
-    "position field: file.py checks the entries with _number(objective, k) without the prefix",
-)
 @pytest.mark.parametrize(
     "key, value", [("pos", 2.0), ("quat", -2.0), ("pos", float("nan")), ("quat", "x")]
 )
@@ -727,22 +677,7 @@ def test_every_array_is_checked(saved, tmp_path, member, probe):
     )
 
 
-_SCALAR_XFAIL = pytest.mark.xfail(
-    strict=True,
-    raises=IndexError,
-    reason="load_clf reads arrays['samples'].shape[0] and arrays['wide_samples'].shape[0] for "
-    "the expected shapes before any shape is checked: a 0-d member there raises IndexError "
-    "('tuple index out of range'), which escapes load instead of a ModelFileError",
-)
-
-
-@pytest.mark.parametrize(
-    "member",
-    [
-        pytest.param(m, marks=_SCALAR_XFAIL) if m in ("samples", "wide_samples") else m
-        for m in ARRAY_MEMBERS
-    ],
-)
+@pytest.mark.parametrize("member", ARRAY_MEMBERS)
 def test_a_scalar_in_place_of_an_array_is_refused(saved, tmp_path, member):
     def edit(a):
         a[member] = np.asarray(a[member].reshape(-1)[0])

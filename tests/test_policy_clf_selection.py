@@ -187,27 +187,20 @@ def test_orientation_scale_is_clipped_to_its_range_in_extents():
     )
 
 
-def test_a_demo_whose_orientation_does_not_move_counts_with_pi_over_two():
+def test_a_demo_whose_orientation_does_not_move_counts_with_the_shortest_chart_path():
+    from policies.clf.selection import MIN_CHART_PATH, ORIENTATION_RANGE
+
     lp = np.array([10.0, 12.0, 30.0])
     lq = np.array([0.8, 0.0, 1.0])
-    ratios = [10.0 / 0.8, 12.0 / (np.pi / 2), 30.0 / 1.0]
+    ratios = [10.0 / 0.8, 12.0 / MIN_CHART_PATH, 30.0 / 1.0]
     expected = ORIENTATION_PATHS * statistics.median(ratios)
     assert orientation_scale(lp, lq, extent=40.0) == pytest.approx(expected, rel=1e-14)
-    # every demo still: the median ratio of the paths to pi / 2
+    # every demo still: a large ratio, clipped to the range
     still = orientation_scale([10.0, 20.0, 40.0], [0.0, 0.0, 0.0], extent=40.0)
-    assert still == pytest.approx(ORIENTATION_PATHS * 20.0 / (np.pi / 2), rel=1e-14)
+    assert still == pytest.approx(ORIENTATION_RANGE[1] * 40.0, rel=1e-14)
     assert np.isfinite(still)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="orientation_scale treats a chart path of exactly 0 as pi / 2 but floors a nonzero "
-    "one at 1e-3 pi / 2 (an undocumented floor): a demo whose orientation moves by 1e-12 rad "
-    "(rounding) counts with a 1000 times larger ratio than one that does not move at all, so w "
-    "jumps up as the chart path leaves 0 (the docstring: 'a demo whose orientation does not "
-    "move counts with the ratio of its path to pi / 2')",
-)
 def test_orientation_scale_does_not_jump_when_the_orientation_barely_moves():
     still = orientation_scale([10.0], [0.0], extent=40.0)
     barely = orientation_scale([10.0], [1e-12], extent=40.0)

@@ -72,12 +72,15 @@ Stability and time argument
    Exp(-kappa x) Exp(x) = q* Exp((1 - kappa) x)``: the chart point is ``(1 - kappa) x``, on the
    same hemisphere. By 1, ``V' <= (1 - kappa)^2 V = (1 - 1.01 c dt) V``. (The far field is a
    contraction too, with ``t = 1 - dt v_far / |z|`` in ``(0, 1)``: ``V' <= t^2 V < V``.)
-3. Every step decreases ``V`` at the guaranteed rate: the emitted twist is a candidate that
-   passed the check of step 3, or the contraction, which passes it by 2. Hence, along the
-   Euler rollout at ``dt``, ``V_n <= (1 - c dt)^n V_0`` from every pose, and from every start in
-   the box the pose is within the tolerances after ``N`` steps
-   (:mod:`policies.clf.guarantee`). ``V`` never rises, and no step can be smaller than the
-   contraction's: nothing can stall the flow.
+3. Every step within the far field's radius decreases ``V`` at the guaranteed rate: the
+   emitted twist is a candidate that passed the check of step 3, or the contraction, which
+   passes it by 2 (beyond the radius, ``V`` falls at every step, more slowly, until the pose is
+   within it: a file cannot make ``dt v_far`` larger than twice the extent,
+   :mod:`policies.clf.file`). Hence, along the Euler rollout at ``dt``,
+   ``V_n <= (1 - c dt)^n V_0`` from every pose within the radius, and from every start in the
+   box the pose is within the tolerances after ``N`` steps (:mod:`policies.clf.guarantee`).
+   ``V`` never rises, and no step can be smaller than the contraction's: nothing can stall the
+   flow.
 4. Continuous time. ``g . u_c <= -c_c V`` (``N^-1`` is positive definite, so ``lam`` is
    defined and the bound met with equality when it acts); ``g . u_s = -k_s (y_p . grad W_p + y_q . grad W_q)
    <= -2 k_s V <= -1.01 c V`` (``2 (1 - sqrt(1 - a)) >= a``); their convex combinations satisfy

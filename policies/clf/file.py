@@ -101,6 +101,13 @@ def save_clf(model, path):
     )
 
 
+def _rows(arrays: dict, name: str) -> int:
+    """The first dimension a member declares (0 when absent or 0-d: the shape check then names
+    it)."""
+    a = arrays.get(name)
+    return a.shape[0] if a is not None and a.ndim >= 1 else 0
+
+
 class _Bad(ValueError):
     """A value out of its range; the message names it."""
 
@@ -134,6 +141,22 @@ def _check_scales(raw) -> DataScales:
                 f"scales.{name}: expected at most {MAX_EXTENTS:g} extents, got {getattr(s, name):g}"
             )
     return s
+
+
+def _check_scale_limits(s: DataScales) -> None:
+    """The scales against what demos can give (after ``extent`` is checked against the bounds):
+    every sample lies in the box (diagonal ``extent``) and every chart point in the ball of
+    radius ``pi / 2``, so no step moves farther than those and no spread exceeds them."""
+    limits = {
+        "spread_pos": (1e-9 * s.extent, s.extent),
+        "spread_quat": (1e-12, 0.5 * math.pi),
+        "speed_pos": (0.0, s.extent / s.dt),
+        "speed_quat": (0.0, math.pi / s.dt),
+    }
+    for name, (lo, hi) in limits.items():
+        v = getattr(s, name)
+        if not lo < v <= hi * (1 + 1e-9):
+            raise _Bad(f"scales.{name}: expected a value in ({lo:.4g}, {hi:.4g}], got {v:.4g}")
 
 
 def _check_array(name, a, *, bound=None, lo=None):
@@ -218,7 +241,7 @@ def load_clf(cls, path):
         model, h = _params(meta, cls)
         scales = _check_scales(meta.get("scales"))
         n_terms = h["lyapunov"].n_terms
-        m = arrays["samples"].shape[0] if "samples" in arrays else 0
+        m = _rows(arrays, "samples")
         wide = h["prior"] is not None and h["prior"]["wide_bandwidth"] is not None
         expected = {
             "attractor_pos": (3,),
@@ -231,7 +254,7 @@ def load_clf(cls, path):
         for b in ("pos", "quat"):
             expected.update({f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)})
         if wide:
-            mw = arrays["wide_samples"].shape[0] if "wide_samples" in arrays else 0
+            mw = _rows(arrays, "wide_samples")
             expected.update(wide_samples=(mw, 6), wide_values=(mw, 8), spacing=(m,))
         own = {k: v for k, v in arrays.items() if not k.startswith(_PREFIX)}
         check_model_arrays(path, own, expected)
@@ -258,6 +281,7 @@ def load_clf(cls, path):
             raise _Bad(
                 f"scales.extent: expected the diagonal of pos_bounds ({ext:.6g}), got {scales.extent:.6g}"
             )
+        _check_scale_limits(scales)
         if np.abs(state["samples_"][:, 3:]).max() > scales.w * 0.5 * math.pi * (1 + 1e-9):
             raise _Bad("samples: expected orientation coordinates within w pi / 2")
         lyap = {b: _check_wsaqf(b, arrays) for b in ("pos", "quat")}
@@ -306,7 +330,10 @@ def load_clf(cls, path):
         if not isinstance(objective, dict) or set(objective) != {"pos", "quat"}:
             raise _Bad("lyapunov_objective: expected the entries pos and quat")
         for k in ("pos", "quat"):
-            _number(objective, k, lo=-1.0, lo_open=False, hi=1.0)
+            try:
+                _number(objective, k, lo=-1.0, lo_open=False, hi=1.0)
+            except _Bad as exc:
+                raise _Bad(f"lyapunov_objective.{exc}") from None
         state.update(
             flow_=flow,
             lyapunov_pos_=lyap["pos"],
@@ -336,7 +363,7 @@ def load_clf(cls, path):
         model = from_state(model, state)
     except ModelFileError:
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, ArithmeticError) as exc:
         raise ModelFileError(f"{path}: invalid {cls.__name__} model file: {exc}") from None
     from policies.clf.certificate import check_clf_certificate
 

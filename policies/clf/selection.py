@@ -8,8 +8,10 @@ The kernel distance is ``|e - e_i|^2 + w^2 |x - x_i|^2`` (``e`` position, ``x`` 
 (demo units per rad) sets how much an orientation difference counts against a position one.
 ``w`` is :data:`ORIENTATION_PATHS` times the median over the demos of the ratio of each demo's
 position path length to its chart path length: a unit of progress along a demonstration then
-weighs alike in both blocks, whatever the task's mix of translation and rotation (a demo whose
-orientation does not move counts with the ratio of its path to ``pi / 2``).
+weighs alike in both blocks, whatever the task's mix of translation and rotation (a chart path shorter than
+:data:`MIN_CHART_PATH` counts as that long, so a demo whose orientation hardly moves gives a
+large ratio, not an infinite one); ``w`` is then clipped to :data:`ORIENTATION_RANGE` extents
+per rad.
 
 Wide bandwidth: leave-one-demo-out cross-validation
 ----------------------------------------------------
@@ -53,6 +55,8 @@ __all__ = [
 
 #: Orientation scale, in median ratios of a demo's position path length to its chart path length.
 ORIENTATION_PATHS = 2.5
+#: Shortest chart path a demo counts with, rad (0.1 degree of rotation).
+MIN_CHART_PATH = 1e-3 * np.pi / 2
 #: Range of the orientation scale, in extents per rad.
 ORIENTATION_RANGE = (0.1, 100.0)
 #: Candidate wide bandwidths, in fractions of the extent.
@@ -83,8 +87,7 @@ def orientation_scale(pos_paths, chart_paths, *, extent: float) -> float:
     """``w`` (demo units per rad) from each demo's position and chart path lengths (module
     docstring), within :data:`ORIENTATION_RANGE` extents per rad."""
     lp = np.asarray(pos_paths, dtype=float)
-    lq = np.maximum(np.asarray(chart_paths, dtype=float), 1e-3 * np.pi / 2)
-    lq = np.where(np.asarray(chart_paths) > 0, lq, np.pi / 2)
+    lq = np.maximum(np.asarray(chart_paths, dtype=float), MIN_CHART_PATH)
     w = ORIENTATION_PATHS * float(np.median(lp / lq))
     return float(np.clip(w, ORIENTATION_RANGE[0] * extent, ORIENTATION_RANGE[1] * extent))
 
