@@ -158,11 +158,13 @@ def bench_stability(data, skip_convergence: bool, overrides: dict) -> None:
         t_g = m.guarantee_.convergence_time_s
         line = (f"  {task:22s} passed {r.passed}, worst Vdot/(c V) {r.worst_rate:.3g} and step "
                 f"(V'-V)/(c dt V) {r.worst_step_ratio:.3g} (bounds -1); Vdot >= 0 at {bad} of "
-                f"{n_away}; guaranteed {t_g:.1f} s = {t_g / m.scales_.time_scale:.1f} T")  # fmt: skip
+                f"{n_away}; guaranteed {t_g:.1f} s = "
+                f"{t_g / m.scales_.time_scale:.1f} T")  # fmt: skip
         if not skip_convergence:
             frac, slowest, rises = _rollout_check(m, 1000, seed=2)
             line += (f"; converged {100 * frac:.1f} %, slowest {slowest:.1f} s "
-                     f"({slowest / m.scales_.time_scale:.2f} T), V rose at {rises} steps")  # fmt: skip
+                     f"({slowest / m.scales_.time_scale:.2f} T), V rose at {rises} "
+                     "steps")  # fmt: skip
         print(line, flush=True)
 
 

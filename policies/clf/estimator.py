@@ -11,7 +11,8 @@ regression of what it misses; ``f0 = 0`` with ``prior=None``) plus a Gaussian-ke
 (Nadaraya-Watson) regression of the residual ``r_i = zd_i - f0(z_i)`` of the demonstrated
 velocities ``zd_i`` at the samples ``z_i``, with a pull toward the local data::
 
-    f(z) = f0(z) + a(d) sum_i w_i(z) (r_i + kappa (z_i - z)) + kappa_far b(d) sum_i w_i(z) (z_i - z),
+    f(z) = f0(z) + a(d) sum_i w_i(z) (r_i + kappa (z_i - z))
+                 + kappa_far b(d) sum_i w_i(z) (z_i - z),
     w_i ~ exp(-|z - z_i|^2 / (2 h^2)),
     a(d) = exp(-max(0, d - c_0)^2 / (2 c_r^2)),   b(d) = 1 - exp(-(d / c_f)^4 / 2)
 
@@ -45,10 +46,10 @@ c dt)) / dt``:
    closest velocity to ``f~`` along which the total ``V`` falls at ``c_c = 1.5 c``, closest in
    the metric ``N = I + b (I - f^ f^T)`` (``f^`` the unit flow):
    ``u_c = f~ - lam N^-1 g``, ``lam = max(0, g . f~ + c_c V) / (g . N^-1 g)`` (in ``xi``).
-   ``b`` is :data:`policies.clf.fit.ALONG_FLOW` where ``f~`` descends ``V`` but too slowly, so that the flow is sped up along
-   its own path rather than turned off it, and fades to 0 (the plain closest velocity) as
-   ``f~`` turns level or uphill or is slow against the speed the rate needs
-   (:mod:`policies.clf.kernel`). One block may climb its own ``W_b`` while the other descends
+   ``b`` is :data:`policies.clf.fit.ALONG_FLOW` where ``f~`` descends ``V`` but too slowly, so
+   that the flow is sped up along its own path rather than turned off it, and fades to 0 (the
+   plain closest velocity) as ``f~`` turns level or uphill or is slow against the speed the
+   rate needs (:mod:`policies.clf.kernel`). One block may climb its own ``W_b`` while the other descends
    faster, as a demonstration that moves away from the goal position while it turns toward
    the goal orientation does.
 3. Step. The first of ``u_j = (1 - l_j) u_c + l_j u_s``, ``l_j = 0, 1/2, 3/4, 7/8, 15/16``, whose
@@ -82,7 +83,8 @@ Stability and time argument
    ``V`` never rises, and no step can be smaller than the contraction's: nothing can stall the
    flow.
 4. Continuous time. ``g . u_c <= -c_c V`` (``N^-1`` is positive definite, so ``lam`` is
-   defined and the bound met with equality when it acts); ``g . u_s = -k_s (y_p . grad W_p + y_q . grad W_q)
+   defined and the bound met with equality when it acts);
+   ``g . u_s = -k_s (y_p . grad W_p + y_q . grad W_q)
    <= -2 k_s V <= -1.01 c V`` (``2 (1 - sqrt(1 - a)) >= a``); their convex combinations satisfy
    ``Vdot <= -c V`` too, and so does every velocity in the convex hull of nearby values (the
    Filippov solutions where the selection of step 3, the blend or the kernel's truncation

@@ -2,7 +2,8 @@
 version 4), and the construction of a fitted model from its learned state.
 
 Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``targets`` (M, 6),
-``pos_bounds`` (2, 3), ``rates`` (16,) (the guarantee's rates by level of ``V``), per block ``b`` in {pos, quat} the WSAQF ``P0_b`` (3, 3), ``P_b``
+``pos_bounds`` (2, 3), ``rates`` (N_LEVELS,) (the guarantee's rates by level of ``V``), per block
+``b`` in {pos, quat} the WSAQF ``P0_b`` (3, 3), ``P_b``
 (L, 3, 3), ``mu_b`` (L, 3); with a wide regression ``wide_samples`` (Mw, 6), ``wide_values``
 (Mw, 8) and ``spacing`` (M,) (-1 stands for no sample of another demo, +inf); with a prior its
 SE3LPVDS flow's arrays prefixed ``prior_`` (that model's own layout, checked as a stand-alone
@@ -279,7 +280,8 @@ def load_clf(cls, path):
         ext = float(np.linalg.norm(hi - lo))
         if not math.isclose(ext, scales.extent, rel_tol=1e-9):
             raise _Bad(
-                f"scales.extent: expected the diagonal of pos_bounds ({ext:.6g}), got {scales.extent:.6g}"
+                f"scales.extent: expected the diagonal of pos_bounds ({ext:.6g}), got "
+                f"{scales.extent:.6g}"
             )
         _check_scale_limits(scales)
         if np.abs(state["samples_"][:, 3:]).max() > scales.w * 0.5 * math.pi * (1 + 1e-9):

@@ -8,10 +8,10 @@ The kernel distance is ``|e - e_i|^2 + w^2 |x - x_i|^2`` (``e`` position, ``x`` 
 (demo units per rad) sets how much an orientation difference counts against a position one.
 ``w`` is :data:`ORIENTATION_PATHS` times the median over the demos of the ratio of each demo's
 position path length to its chart path length: a unit of progress along a demonstration then
-weighs alike in both blocks, whatever the task's mix of translation and rotation (a chart path shorter than
-:data:`MIN_CHART_PATH` counts as that long, so a demo whose orientation hardly moves gives a
-large ratio, not an infinite one); ``w`` is then clipped to :data:`ORIENTATION_RANGE` extents
-per rad.
+weighs alike in both blocks, whatever the task's mix of translation and rotation (a chart path
+shorter than :data:`MIN_CHART_PATH` counts as that long, so a demo whose orientation hardly
+moves gives a large ratio, not an infinite one); ``w`` is then clipped to
+:data:`ORIENTATION_RANGE` extents per rad.
 
 Wide bandwidth: leave-one-demo-out cross-validation
 ----------------------------------------------------
