@@ -49,9 +49,9 @@ c dt)) / dt``:
    ``b`` is :data:`policies.clf.fit.ALONG_FLOW` where ``f~`` descends ``V`` but too slowly, so
    that the flow is sped up along its own path rather than turned off it, and fades to 0 (the
    plain closest velocity) as ``f~`` turns level or uphill or is slow against the speed the
-   rate needs (:mod:`policies.clf.kernel`). One block may climb its own ``W_b`` while the other descends
-   faster, as a demonstration that moves away from the goal position while it turns toward
-   the goal orientation does.
+   rate needs (:mod:`policies.clf.kernel`). One block may climb its own ``W_b`` while the other
+   descends faster, as a demonstration that moves away from the goal position while it turns
+   toward the goal orientation does.
 3. Step. The first of ``u_j = (1 - l_j) u_c + l_j u_s``, ``l_j = 0, 1/2, 3/4, 7/8, 15/16``, whose
    explicit Euler step (:func:`se3ds_gym.integrate_pose` at ``dt``) gives
    ``V' <= V - (1 + 1e-6) c dt V``; if none does, ``u_s`` itself.
