@@ -37,6 +37,24 @@ def robotasks9_dir() -> Path:
     return ROBOTASKS9_DIR
 
 
+@pytest.fixture(scope="session")
+def ray_local():
+    """One local Ray instance for the test session: 2 CPUs, bound to the loopback address, no
+    dashboard."""
+    ray = pytest.importorskip("ray")
+    # Workers import this checkout and the test doubles, as the test process does.
+    pythonpath = os.pathsep.join([str(ROOT), str(ROOT / "tests"), os.environ.get("PYTHONPATH", "")])
+    ray.init(
+        num_cpus=2,
+        _node_ip_address="127.0.0.1",
+        include_dashboard=False,
+        logging_level="WARNING",
+        runtime_env={"env_vars": {"PYTHONPATH": pythonpath}},
+    )
+    yield ray
+    ray.shutdown()
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)

@@ -293,3 +293,73 @@ def _take(path: str) -> bool:
     except FileNotFoundError:
         return False
     return True
+
+
+def write_robotasks9(folder: Path, tasks=("alpha", "beta", "gamma"), *, seed: int = 0) -> Path:
+    """A RoboTasks9-format folder of synthetic tasks (cm): 3 demos of 60 samples each."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, task in enumerate(tasks):
+        demos = synthetic_demos(n_demos=3, n_samples=60, seed=seed + k)
+        arr = np.stack([np.concatenate([100 * d.pos, d.quat], axis=1) for d in demos])
+        np.save(folder / f"{task}.npy", arr)
+    return folder
+
+
+def _wait_for(condition, timeout_s: float = 120.0) -> bool:
+    """Poll ``condition()`` until it holds (True) or ``timeout_s`` passes (False)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+class DyingDS(LinearPoseDS):
+    """The process that fits the demos of ``task`` dies (SIGKILL) in ``fit``: a worker crash.
+
+    ``gate`` (a folder), when given: the crash happens only while ``<gate>/die`` exists, and
+    only once another unit is running, which then stays running until the dead process is
+    gone, so that a unit is running in another worker when this one dies, whatever the speed
+    of the machine. The first other fit to start is that witness: it creates
+    ``<gate>/started``, the dying fit waits for it, writes its pid to ``<gate>/dead.pid`` and
+    kills itself, and the witness waits until that process no longer exists (the parent
+    reaped it).
+    """
+
+    def __init__(self, *, task: str = "", gate: str = "", min_gain: float = 1e-3):
+        super().__init__(min_gain=min_gain)
+        self.task = task
+        self.gate = gate
+
+    def fit(self, demos):
+        gate = Path(self.gate) if self.gate else None
+        dying = demos[0].name.startswith(self.task) and (gate is None or (gate / "die").exists())
+        if dying:
+            if gate is not None:
+                _wait_for((gate / "started").exists)
+                pid_file = gate / "dead.pid"
+                pid_file.with_suffix(".tmp").write_text(str(os.getpid()))
+                pid_file.with_suffix(".tmp").replace(pid_file)
+            os.kill(os.getpid(), signal.SIGKILL)
+        if gate is not None and (gate / "die").exists() and _create(gate / "started"):
+            pid_file = gate / "dead.pid"
+            _wait_for(lambda: pid_file.exists() and _gone(int(pid_file.read_text())))
+        return super().fit(demos)
+
+
+def _create(path: Path) -> bool:
+    """Create ``path``; True if this call created it (one caller wins, across processes)."""
+    try:
+        os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return False
+    return True

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from eval_doubles import CountingDS, synthetic_demos
+from eval_doubles import CountingDS, synthetic_demos, write_robotasks9
 
 from se3ds_gym.evaluation import (
     EvaluationError,
@@ -44,7 +44,7 @@ from se3ds_gym.evaluation.units import EvalSettings, unit_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NODE = {"hidden_sizes": [16], "n_iter": 12, "window": 5, "batch_size": 8, "eval_every": 6}
-TIMING = ("fit_time_s", "elapsed_s")
+TIMING = ("fit_time_s", "elapsed_s", "runs", "unit_time_s", "unit_cpu_s")
 
 
 def _untimed(x):
@@ -74,32 +74,6 @@ def _assert_same_outputs(a: Path, b: Path, *, same_command: bool = True) -> None
     assert list(ta) == list(tb)
     for k in ta:
         assert ta[k].tobytes() == tb[k].tobytes(), k
-
-
-def write_robotasks9(folder: Path, tasks=("alpha", "beta", "gamma")) -> Path:
-    """A RoboTasks9-format folder of synthetic tasks (cm)."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for k, task in enumerate(tasks):
-        demos = synthetic_demos(n_demos=3, n_samples=60, seed=k)
-        arr = np.stack([np.concatenate([100 * d.pos, d.quat], axis=1) for d in demos])
-        np.save(folder / f"{task}.npy", arr)
-    return folder
-
-
-@pytest.fixture(scope="session")
-def ray_local():
-    """One local Ray instance for the test session (2 CPUs, no dashboard)."""
-    ray = pytest.importorskip("ray")
-    # Workers import this checkout, as the test process does.
-    pythonpath = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        logging_level="WARNING",
-        runtime_env={"env_vars": {"PYTHONPATH": pythonpath}},
-    )
-    yield ray
-    ray.shutdown()
 
 
 # ------------------------------------------------------------------ executors agree
@@ -402,9 +376,10 @@ def test_report_only_redraws_the_stored_run_without_fitting(tmp_path, capsys):
     assert main(["--report-only", str(out)]) == 0
     assert CountingDS.n_fits == n_fits
     after = json.loads((out / "results.json").read_text())
-    assert after["elapsed_s"] is None
     assert _untimed(after) == _untimed(before)  # fit times are the stored ones
     assert after["fits"] == before["fits"]
+    for k in ("elapsed_s", "runs", "unit_time_s", "unit_cpu_s"):  # and so are the run times
+        assert after[k] == before[k], k
     assert (out / "report.md").is_file() and any((out / "figures").glob("*.png"))
     capsys.readouterr()
     assert main(["--report-only", str(tmp_path / "nothing")]) == 2

@@ -5,7 +5,8 @@ and :func:`evaluate_heldout` for the leave-one-demo-out scenario, which refits p
 :func:`run_comparison` fits a set of policies on the same demos and evaluates them all, as
 independent units (:mod:`~se3ds_gym.evaluation.units`) that an executor runs in this process,
 in a local process pool or on a Ray cluster (:mod:`~se3ds_gym.evaluation.executors`), each
-stored in the output folder as it finishes (:class:`UnitStore`);
+stored in the output folder as it finishes (:class:`UnitStore`: a locked folder, every unit
+verified before it is used again);
 :func:`write_report` writes the tables and figures. The command line is ``se3ds-eval``
 (:mod:`se3ds_gym.evaluation.cli`). In simulation the ``perturbed`` scenario pushes the hand
 with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your own).
@@ -15,7 +16,9 @@ reproductions and the pushes live in private modules (``_scoring``, ``_offline``
 ``_heldout``, ``_pushes``).
 """
 
+from se3ds_gym.evaluation._files import StoredFileError
 from se3ds_gym.evaluation._heldout import evaluate_heldout
+from se3ds_gym.evaluation._lock import FolderInUseError
 from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
 from se3ds_gym.evaluation._pushes import CommandedPush, SimPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances, score_episode, task_attractor
@@ -35,6 +38,7 @@ from se3ds_gym.evaluation.executors import (
     PoolExecutor,
     RayExecutor,
     SerialExecutor,
+    WorkerDiedError,
     make_executor,
 )
 from se3ds_gym.evaluation.references import DataReference, data_references
@@ -85,6 +89,7 @@ __all__ = [
     "EpisodeResult",
     "EvaluationError",
     "FitResult",
+    "FolderInUseError",
     "PolicySpec",
     "PoolExecutor",
     "RayExecutor",
@@ -92,6 +97,7 @@ __all__ = [
     "ScenarioStart",
     "SerialExecutor",
     "SimPush",
+    "StoredFileError",
     "SummaryRow",
     "TaskScore",
     "TaskSource",
@@ -102,6 +108,7 @@ __all__ = [
     "UnitResult",
     "UnitStore",
     "UnknownNameError",
+    "WorkerDiedError",
     "WrenchPush",
     "check_env_ids",
     "check_modes",

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 from matplotlib.figure import Figure
+
+from se3ds_gym.evaluation._files import write_file
 
 #: Colour of the j-th policy (cycled).
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
@@ -18,7 +21,10 @@ def policy_colour(j: int) -> str:
 
 
 def save_png(fig: Figure, path) -> Path:
-    """Write ``fig`` to ``path`` as a PNG (100 dpi) and return the path."""
+    """Write ``fig`` to ``path`` as a PNG (100 dpi; a whole file or none, see
+    :func:`~se3ds_gym.evaluation._files.write_file`) and return the path."""
     path = Path(path)
-    fig.savefig(path, dpi=100)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=100, format="png")
+    write_file(path, buf.getvalue())
     return path

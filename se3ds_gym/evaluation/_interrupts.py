@@ -12,6 +12,10 @@ be recorded and the run would go on.
 :func:`watch_interrupts` counts the SIGINTs that arrive during a block without changing what
 they do (the handler in place is still called, so a ``KeyboardInterrupt`` is still raised), and
 :func:`caused_by_interrupt` recognises an exception raised because of a ``KeyboardInterrupt``.
+
+:func:`signals_as_interrupts` makes SIGTERM (``kill``, a batch system's stop) and SIGHUP (a
+closed terminal) stop a run as Ctrl-C does: they raise ``KeyboardInterrupt`` and are counted
+like a SIGINT, so the same clean-up runs (workers stopped, finished units kept).
 """
 
 from __future__ import annotations
@@ -21,9 +25,20 @@ import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = ["caused_by_interrupt", "watch_interrupts"]
+__all__ = [
+    "TERMINATING_SIGNALS",
+    "caused_by_interrupt",
+    "signals_as_interrupts",
+    "watch_interrupts",
+]
 
-#: SIGINTs received in this process while a watch was installed.
+#: Signals that :func:`signals_as_interrupts` turns into a ``KeyboardInterrupt``.
+TERMINATING_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+#: SIGINTs (and, under :func:`signals_as_interrupts`, SIGTERMs and SIGHUPs) received in this
+#: process while a watch was installed.
 _received = 0
 
 
@@ -78,3 +93,30 @@ def caused_by_interrupt(exc: BaseException) -> bool:
         seen.add(id(e))
         todo += [e.__cause__, e.__context__]
     return False
+
+
+@contextmanager
+def signals_as_interrupts() -> Iterator[Callable[[], int | None]]:
+    """In the block, SIGTERM and SIGHUP raise ``KeyboardInterrupt`` (in the main thread) and
+    count as interrupts for :func:`watch_interrupts`; yields ``received()``, the number of the
+    last of them that arrived (None if none did). A signal that is ignored (``nohup``'s SIGHUP)
+    stays ignored; outside the main thread it does nothing.
+    """
+    last: list[int] = []
+
+    def handler(signum, frame):
+        global _received
+        _received += 1
+        last.append(signum)
+        raise KeyboardInterrupt(f"received {signal.Signals(signum).name}")
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in TERMINATING_SIGNALS:
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup's SIGHUP stays ignored
+                previous[sig] = signal.signal(sig, handler)
+    try:
+        yield lambda: last[-1] if last else None
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -15,7 +15,14 @@ Examples::
     se3ds-eval --report-only results/robotasks9
 
 Every name, folder, env id, numeric option, policy parameter and the output folder are checked
-before the first fit; a bad one exits with status 2 and ``se3ds-eval: error: ...``.
+before the first fit; a bad one exits with status 2 and ``se3ds-eval: error: ...``. So does a
+run into an ``--out`` that another run is using, that holds a run (without ``--resume`` or
+``--overwrite``) or files se3ds-eval did not write where it writes.
+
+Exit status: 0 done; 1 some units raised or their stored files failed verification (the
+others are in the report); 2 bad input, a folder that is not free, a file that cannot be
+written; 128 + the signal when interrupted (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP: the finished
+units are stored, ``--resume`` continues).
 """
 
 from __future__ import annotations
@@ -23,11 +30,14 @@ from __future__ import annotations
 import argparse
 import math
 import shlex
+import signal
 import sys
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
-from se3ds_gym.evaluation._interrupts import watch_interrupts
+from se3ds_gym.evaluation._interrupts import signals_as_interrupts, watch_interrupts
+from se3ds_gym.evaluation._lock import hold_output_folder
 from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances
 from se3ds_gym.evaluation.compare import (
@@ -207,10 +217,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run stored in --out: run only the units not stored there yet",
+        help="continue the run stored in --out: run only the units not stored there yet (and "
+        "those whose stored files fail verification)",
+    )
+    run.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the run stored in --out (only files se3ds-eval wrote are deleted)",
     )
     out = p.add_argument_group("output")
-    out.add_argument("--out", metavar="DIR", help="output folder (created)")
+    out.add_argument(
+        "--out", metavar="DIR", help="output folder (created; must be empty for a new run)"
+    )
     out.add_argument(
         "--report-only",
         metavar="DIR",
@@ -258,8 +276,8 @@ def _check_cost_sizes(sizes, sources) -> None:
         )
 
 
-def _prepare(args):
-    """Every check that can fail, before any long work."""
+def _check_options(args) -> None:
+    """The checks that need nothing loaded (before the output folder is locked)."""
     if args.workers < 1:
         raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
     if args.threads < 1:
@@ -268,7 +286,15 @@ def _prepare(args):
         raise EvaluationError("nothing to evaluate: give --robotasks9 DIR and/or --env ID")
     if not args.out:
         raise EvaluationError("--out DIR is required")
+    if args.resume and args.overwrite:
+        raise EvaluationError(
+            "--resume continues the run stored in --out, --overwrite replaces it: give one"
+        )
     _check_values(args)
+
+
+def _prepare(args):
+    """Every check that can fail, before any long work."""
     specs = check_policies(args.policies, parse_param_overrides(args.param))
     scenarios = check_scenarios(args.scenarios)
     modes = check_modes(args.modes or (["offline", "sim"] if args.env else ["offline"]))
@@ -280,8 +306,6 @@ def _prepare(args):
     else:
         push = CommandedPush(0.3 if args.push_duration is None else args.push_duration)
     out = check_output_dir(args.out)
-    if args.resume:
-        UnitStore(out).load_manifest()  # a stored run to resume, before loading any data
     sources = []
     if args.robotasks9:
         sources += robotasks9_sources(
@@ -303,12 +327,30 @@ def _prepare(args):
     return specs, scenarios, modes, config, push, out, sources
 
 
-def _report(comparison, out, *, command, elapsed_s, t0) -> int:
-    paths = write_report(comparison, out, command=command, elapsed_s=elapsed_s)
+def _error(exc) -> int:
+    print(f"se3ds-eval: error: {exc}", file=sys.stderr)
+    return 2
+
+
+def _report(comparison, out, *, command, t0) -> int:
+    """Write the report (through the store, which records each file); the exit status."""
+    try:
+        paths = write_report(
+            comparison, out, command=command, writer=UnitStore(out).output_writer()
+        )
+    except OSError as exc:
+        where = f": {exc.filename}" if exc.filename else ""
+        return _error(
+            f"cannot write the report into {out} ({exc.strerror or exc}{where}); the units are "
+            f"stored: run se3ds-eval --report-only {out} once it can be written"
+        )
     print(format_summary_table(comparison.summary()))
     print(f"\nwrote {len(paths)} files to {out} ({time.perf_counter() - t0:.1f} s)")
     if comparison.failures:
-        print(f"se3ds-eval: {len(comparison.failures)} unit(s) did not finish:", file=sys.stderr)
+        print(
+            f"se3ds-eval: {len(comparison.failures)} unit(s) did not finish or could not be used:",
+            file=sys.stderr,
+        )
         for f in comparison.failures:
             print(f"  {f['unit']}: {f['error']}", file=sys.stderr)
         print(f"se3ds-eval: run them again with --resume --out {out}", file=sys.stderr)
@@ -318,20 +360,36 @@ def _report(comparison, out, *, command, elapsed_s, t0) -> int:
 
 def _report_only(folder) -> int:
     t0 = time.perf_counter()
-    try:
+    folder = Path(folder)
+    if not (folder / "units").exists() and not folder.is_dir():
+        return _error(f"no stored evaluation in {folder} (not found)")
+    with hold_output_folder(folder):
+        UnitStore(folder).check_folder(resume=True)
         comparison = load_comparison(folder)
         command = stored_command(folder)
-    except EvaluationError as exc:
-        print(f"se3ds-eval: error: {exc}", file=sys.stderr)
-        return 2
-    return _report(comparison, Path(folder), command=command, elapsed_s=None, t0=t0)
+        return _report(comparison, folder, command=command, t0=t0)
+
+
+def _interrupted(signum: int, out: Path | None, report_only: bool) -> int:
+    name = signal.Signals(signum).name
+    if report_only:
+        print(f"\nse3ds-eval: interrupted ({name}); run --report-only again", file=sys.stderr)
+    else:
+        print(
+            f"\nse3ds-eval: interrupted ({name}); the finished units are stored in "
+            f"{out / 'units'}; continue with the same arguments and --resume",
+            file=sys.stderr,
+        )
+    return 128 + signum
 
 
 def main(argv=None) -> int:
     """Run the eval script; returns the exit status.
 
-    0: done; 1: some units raised (the others are in the report); 2: bad input; 130:
-    interrupted (the finished units are stored; ``--resume`` continues).
+    0: done; 1: some units raised or could not be used (the others are in the report); 2: bad
+    input, an output folder that is in use or not free, a file that cannot be written;
+    128 + the signal when interrupted by Ctrl-C (130), SIGTERM (143) or SIGHUP (129) (the
+    finished units are stored; ``--resume`` continues).
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -342,19 +400,33 @@ def main(argv=None) -> int:
     if args.list_envs:
         print("\n".join(registered_env_ids()) or "(no se3ds-gym env registered)")
         return 0
-    if args.report_only:
-        return _report_only(args.report_only)
-    try:
-        specs, scenarios, modes, config, push, out, sources = _prepare(args)
-        executor = make_executor(args.workers, args.ray_address, threads_per_job=args.threads)
-    except (EvaluationError, ValueError) as exc:
-        print(f"se3ds-eval: error: {exc}", file=sys.stderr)
-        return 2
+    with signals_as_interrupts() as received:
+        try:
+            if args.report_only:
+                return _report_only(args.report_only)
+            return _run(args, argv)
+        except EvaluationError as exc:
+            return _error(exc)
+        except KeyboardInterrupt:
+            out = None if args.report_only else Path(args.out)
+            return _interrupted(received() or signal.SIGINT, out, bool(args.report_only))
+
+
+def _run(args, argv) -> int:
     command = "se3ds-eval " + shlex.join(sys.argv[1:] if argv is None else list(argv))
-    t0 = time.perf_counter()
-    try:
+    with ExitStack() as stack:
+        try:
+            _check_options(args)
+            # The folder first: a second run into it stops here, before loading anything.
+            out = stack.enter_context(hold_output_folder(args.out, command=command))
+            UnitStore(out).check_folder(resume=args.resume, overwrite=args.overwrite)
+            specs, scenarios, modes, config, push, out, sources = _prepare(args)
+            executor = make_executor(args.workers, args.ray_address, threads_per_job=args.threads)
+        except (EvaluationError, ValueError) as exc:
+            return _error(exc)
         # Ctrl-C while the report is written stops it too, and one that the code it landed in
         # dropped (a weakref callback does) is still an interrupt.
+        t0 = time.perf_counter()
         with watch_interrupts() as interrupted:
             try:
                 comparison = run_comparison(
@@ -374,22 +446,14 @@ def main(argv=None) -> int:
                     out_dir=out,
                     resume=args.resume,
                     command=command,
+                    overwrite=args.overwrite,
                 )
             except EvaluationError as exc:
-                print(f"se3ds-eval: error: {exc}", file=sys.stderr)
-                return 2
-            elapsed = time.perf_counter() - t0
-            status = _report(comparison, out, command=stored_command(out), elapsed_s=elapsed, t0=t0)
+                return _error(exc)
+            status = _report(comparison, out, command=stored_command(out), t0=t0)
             if interrupted():
                 raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        print(
-            f"\nse3ds-eval: interrupted; the finished units are stored in {out / 'units'}; "
-            f"continue with the same arguments and --resume",
-            file=sys.stderr,
-        )
-        return 130
-    return status
+        return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,13 +12,18 @@ units (:mod:`se3ds_gym.evaluation.units`), has an executor run them
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.evaluation._files import StoredFileError
 from se3ds_gym.evaluation._interrupts import watch_interrupts
+from se3ds_gym.evaluation._lock import hold_output_folder
 from se3ds_gym.evaluation._pushes import SimPush, WrenchPush, check_push
 from se3ds_gym.evaluation._scoring import Tolerances
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
@@ -27,7 +32,7 @@ from se3ds_gym.evaluation.progress import UnitProgress
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import MODES, Comparison
 from se3ds_gym.evaluation.scenarios import HELDOUT_SCENARIO, ScenarioConfig, check_scenarios
-from se3ds_gym.evaluation.unit_store import UnitStore, assemble_comparison
+from se3ds_gym.evaluation.unit_store import UnitStore, assemble_comparison, stored_units
 from se3ds_gym.evaluation.units import (
     EvalSettings,
     Unit,
@@ -223,7 +228,17 @@ def check_output_dir(path) -> Path:
 
 
 def _config(
-    sources, policies, scenarios, seeds, modes, config, tolerances, sim_demos, push, cost_sizes
+    sources,
+    policies,
+    scenarios,
+    seeds,
+    modes,
+    config,
+    tolerances,
+    sim_demos,
+    push,
+    cost_sizes,
+    threads,
 ) -> dict:
     return {
         "sources": [
@@ -241,7 +256,12 @@ def _config(
         "sim_demos": sim_demos,
         "push": None if "sim" not in modes else push.describe(),
         "cost_sizes": [int(n) for n in cost_sizes],
+        "threads": int(threads),
     }
+
+
+def _stderr(message: str) -> None:
+    print(f"se3ds-eval: {message}", file=sys.stderr, flush=True)
 
 
 def _failure_of(unit: Unit, out) -> UnitFailure | None:
@@ -270,6 +290,8 @@ def run_comparison(
     out_dir=None,
     resume: bool = False,
     command: str | None = None,
+    overwrite: bool = False,
+    log: Callable[[str], None] | None = None,
 ) -> Comparison:
     """Fit each policy on each task's demos and evaluate it in each mode and scenario.
 
@@ -306,20 +328,33 @@ def run_comparison(
         torch / numba / BLAS threads of each unit.
     out_dir : str or Path, optional
         Store every finished unit in ``out_dir / "units"`` as it completes
-        (:class:`UnitStore`); the comparison is then read back from there.
+        (:class:`UnitStore`); the comparison is then read back from there, every unit
+        verified. The folder is locked while the run uses it, and must be empty unless
+        ``resume`` or ``overwrite``.
     resume : bool
         With ``out_dir``: keep the units already stored there (the stored run must have the
-        same configuration) and run only the others.
+        same configuration, thread count and package version) and run only the others, and
+        those whose stored files fail verification (``log`` says which).
     command : str, optional
-        The command line, recorded with a new run.
+        The command line, recorded with the run.
+    overwrite : bool
+        With ``out_dir``: replace the run stored there; files se3ds-eval did not write are
+        kept, and the run is refused if one is where it writes.
+    log : callable, optional
+        ``log(message)`` for what the run does that the results do not show (a stored unit
+        run again); default: a line on stderr.
 
     Returns
     -------
     Comparison
-        ``failures`` lists the units that raised (the others are complete).
+        ``failures`` lists the units that raised, or whose stored files could not be used
+        (the others are complete); ``runs`` the wall time of every run of ``out_dir``.
 
     Raises
     ------
+    EvaluationError
+        Bad settings; ``out_dir`` in use by another run, not free for a new run, or not the
+        stored run; a file that cannot be written.
     KeyboardInterrupt
         Interrupted; the units finished so far are stored.
     """
@@ -339,8 +374,11 @@ def run_comparison(
     seeds = [int(s) for s in seeds]
     if not seeds or any(s < 0 for s in seeds):
         raise EvaluationError(f"seeds must be non-empty integers >= 0, got {seeds}")
-    if resume and out_dir is None:
-        raise EvaluationError("resume needs the output folder of the run (out_dir)")
+    if (resume or overwrite) and out_dir is None:
+        raise EvaluationError("resume and overwrite need the output folder of the run (out_dir)")
+    if resume and overwrite:
+        raise EvaluationError("resume continues the stored run, overwrite replaces it: not both")
+    log = _stderr if log is None else log
     settings = EvalSettings(
         scenarios=scenarios,
         modes=modes,
@@ -352,20 +390,50 @@ def run_comparison(
     )
     units = plan_units(sources, policies, seeds=seeds, settings=settings, cost_sizes=cost_sizes)
     run_config = _config(
-        sources, policies, scenarios, seeds, modes, config, tolerances, sim_demos, push, cost_sizes
+        sources,
+        policies,
+        scenarios,
+        seeds,
+        modes,
+        config,
+        tolerances,
+        sim_demos,
+        push,
+        cost_sizes,
+        threads,
     )
     demos = {s.name: list(s.demos) for s in sources}
-    store = None
-    if out_dir is not None:
-        store = UnitStore(out_dir)
-        store.start(
-            config=run_config,
-            keys=[u.key for u in units],
-            demos=demos,
-            command=command,
-            resume=resume,
-        )
-    todo = [u for u in units if store is None or not store.is_stored(u.key)]
+    with ExitStack() as stack:
+        store = None
+        if out_dir is not None:
+            stack.enter_context(hold_output_folder(out_dir, command=command))
+            store = UnitStore(out_dir)
+            store.start(
+                config=run_config,
+                keys=[u.key for u in units],
+                demos=demos,
+                command=command,
+                resume=resume,
+                overwrite=overwrite,
+            )
+        return _execute(units, demos, run_config, store, executor, progress, log)
+
+
+def _usable(store: UnitStore, unit: Unit, log) -> bool:
+    """Whether the stored unit passes every check (if not, says it runs again)."""
+    if not store.is_stored(unit.key):
+        return False
+    try:
+        store.load(unit.key)
+    except StoredFileError as exc:
+        log(f"stored unit {unit.key} is not used ({exc}); running it again")
+        return False
+    return True
+
+
+def _execute(units, demos, run_config, store, executor, progress, log) -> Comparison:
+    t0 = time.perf_counter()
+    todo = [u for u in units if store is None or not _usable(store, u, log)]
     # The most expensive units first, so that none of them starts last (results keep the
     # plan's order whatever the order of completion).
     todo.sort(key=lambda u: -u.spec.cost)
@@ -384,6 +452,7 @@ def run_comparison(
         if jobs
         else iter(())  # everything stored: no worker, no cluster to start
     )
+    n_run, complete = 0, False
     try:
         with watch_interrupts() as interrupted:
             for i, out in finished:
@@ -402,16 +471,31 @@ def run_comparison(
                     results[unit.key] = out
                     if store is not None:
                         store.save(out)
+                n_run += 1
                 bar.finished(str(unit.key), failed=failure is not None)
+        complete = True
     finally:
+        close = getattr(finished, "close", None)
+        if close is not None:
+            close()  # stops the workers now, not when the generator is collected
         bar.close()
-    if store is not None:
-        done = [store.load(u.key) for u in units if store.is_stored(u.key)]
-    else:
+        if store is not None:
+            try:
+                store.finish_run(
+                    wall_s=time.perf_counter() - t0, units_run=n_run, interrupted=not complete
+                )
+            except EvaluationError:
+                if complete:
+                    raise
+    if store is None:
         done = [results[u.key] for u in units if u.key in results]
+        return assemble_comparison(
+            done,
+            demos=demos,
+            config=run_config,
+            failures=[failures[u.key] for u in units if u.key in failures],
+        )
+    done, stored_failures = stored_units(store)
     return assemble_comparison(
-        done,
-        demos=demos,
-        config=run_config,
-        failures=[failures[u.key] for u in units if u.key in failures],
+        done, demos=demos, config=run_config, failures=stored_failures, runs=store.runs()
     )

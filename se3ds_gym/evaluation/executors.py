@@ -1,26 +1,47 @@
 """Where the units run: in this process, in a local process pool, or on a Ray cluster.
 
 An executor runs ``fn(*args)`` for every job and yields ``(index, result)`` as each finishes,
-in completion order. It schedules nothing itself: the standard library's
-:class:`concurrent.futures.ProcessPoolExecutor` or Ray do. Arguments wrapped in
-:class:`Shared` are the same object for many jobs (a task's demos); Ray stores them once in
-its object store, the other executors pass them along.
+in completion order. Arguments wrapped in :class:`Shared` are the same object for many jobs
+(a task's demos); Ray stores them once in its object store, the other executors pass them
+along.
 
-Why the local pool is a process pool and not a local Ray instance: it starts in well under a
-second with no daemon (a local Ray instance starts a GCS server and a raylet in seconds, and
-keeps them resident), and on one machine it gives the same results (``tests/test_eval_units``
-checks both). Workers are started with ``spawn``: forking a process that holds torch's and
-OpenMP's threads can deadlock.
+The local pool hands each job to an idle worker process itself (in submission order), so it
+knows which job each worker runs: a worker that dies (killed, out of memory) fails that job
+only, and a new worker takes the rest. However the run ends (done, an error, Ctrl-C, SIGTERM),
+its workers are stopped and reaped before :meth:`PoolExecutor.run` returns, and a worker whose
+driver dies (SIGKILL) exits by itself. Why a process pool and not a local Ray instance: it
+starts in well under a second with no daemon (a local Ray instance starts a GCS server and a
+raylet in seconds, and keeps them resident), and on one machine it gives the same results
+(``tests/test_eval_units`` checks both). Workers are started with ``spawn``: forking a process
+that holds torch's and OpenMP's threads can deadlock.
+
+A local Ray instance started here binds to the loopback address (127.0.0.1) with no dashboard:
+nothing it serves is reachable from the network.
 """
 
 from __future__ import annotations
 
+import os
+import signal
+import threading
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from typing import Protocol
 
 from se3ds_gym.evaluation.errors import EvaluationError
 
-__all__ = ["Executor", "PoolExecutor", "RayExecutor", "SerialExecutor", "Shared", "make_executor"]
+__all__ = [
+    "Executor",
+    "PoolExecutor",
+    "RayExecutor",
+    "SerialExecutor",
+    "Shared",
+    "WorkerDiedError",
+    "make_executor",
+]
+
+#: The address a local Ray instance started by this package binds to.
+RAY_LOCAL_ADDRESS = "127.0.0.1"
 
 
 class Shared:
@@ -80,8 +101,90 @@ class SerialExecutor:
         return list(self._current)
 
 
+class WorkerDiedError(RuntimeError):
+    """The worker process that ran a job ended before it returned (the job's result)."""
+
+
+def _exit_when_parent_dies() -> None:
+    import multiprocessing.connection
+
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(1)
+
+
+def _worker_main(conn) -> None:
+    """A pool worker: runs the jobs it receives until told to stop (None) or its driver ends."""
+    threading.Thread(target=_exit_when_parent_dies, daemon=True).start()
+    while True:
+        try:
+            job = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):
+            return
+        if job is None:
+            return
+        fn, args = job
+        try:
+            msg = ("ok", fn(*args))
+        except KeyboardInterrupt as exc:
+            msg = ("interrupted", str(exc))
+        except BaseException as exc:  # reported to the driver as the result
+            msg = ("error", exc)
+        try:
+            conn.send(msg)
+        except KeyboardInterrupt:
+            return
+        except Exception as exc:  # an unpicklable result
+            conn.send(("error", RuntimeError(f"the result could not be sent back: {exc!r}")))
+        if msg[0] == "interrupted":
+            return
+
+
+class _Worker:
+    """One worker process and the driver's end of its pipe."""
+
+    def __init__(self, ctx) -> None:
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_worker_main, args=(child,), daemon=True)
+        self.process.start()
+        child.close()
+        self.job: int | None = None
+
+    def death(self) -> tuple[str, bool]:
+        """How the worker ended, and whether by a signal that stops the whole run (SIGINT,
+        SIGTERM, SIGHUP: sent to the process group, by a terminal or ``kill``)."""
+        self.process.join(timeout=5)
+        code = self.process.exitcode
+        if code is not None and code < 0:
+            try:
+                sig = signal.Signals(-code)
+            except ValueError:
+                return f"killed by signal {-code}", False
+            return f"killed by {sig.name}", sig.name in ("SIGINT", "SIGTERM", "SIGHUP")
+        return f"exit status {code}", False
+
+    def stop(self, *, kill: bool) -> None:
+        if self.process.is_alive():
+            if kill:
+                self.process.terminate()
+            else:
+                try:
+                    self.conn.send(None)
+                except OSError:
+                    self.process.terminate()
+        self.process.join(timeout=10)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.conn.close()
+
+
 class PoolExecutor:
-    """``workers`` processes on this machine (:class:`concurrent.futures.ProcessPoolExecutor`).
+    """``workers`` processes on this machine, each running one job at a time.
+
+    A worker that dies during a job fails that job (its result is a :class:`WorkerDiedError`)
+    and is replaced; the other jobs run as if nothing happened.
 
     Parameters
     ----------
@@ -95,39 +198,76 @@ class PoolExecutor:
         if not (isinstance(workers, int) and workers >= 1):
             raise EvaluationError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers = workers
-        self._futures: dict = {}
+        self._busy: list[_Worker] = []
 
     def run(self, fn, jobs, *, on_change=None):
         import multiprocessing
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from multiprocessing.connection import wait
 
-        pool = ProcessPoolExecutor(
-            max_workers=min(self.workers, max(1, len(jobs))),
-            mp_context=multiprocessing.get_context("spawn"),
-        )
-        pending: set = set()
+        ctx = multiprocessing.get_context("spawn")
+        queue = deque(range(len(jobs)))
+        n = min(self.workers, max(1, len(jobs)))
+        workers: list[_Worker] = []
+        ok = False
         try:
-            self._futures = {pool.submit(fn, *_plain(a)): i for i, a in enumerate(jobs)}
-            pending = set(self._futures)
-            while pending:
-                done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            while queue or self._busy:
+                while queue and len(self._busy) < n:
+                    idle = [w for w in workers if w.job is None]
+                    w = idle[0] if idle else _Worker(ctx)
+                    if not idle:
+                        workers.append(w)
+                    i = queue.popleft()
+                    try:
+                        w.conn.send((fn, _plain(jobs[i])))
+                    except (BrokenPipeError, ConnectionResetError):
+                        # died before it took the job: the job runs on another worker
+                        queue.appendleft(i)
+                        workers.remove(w)
+                        w.stop(kill=True)
+                        continue
+                    w.job = i
+                    self._busy.append(w)
                 if on_change is not None:
                     on_change()
-                for f in sorted(done, key=self._futures.__getitem__):
-                    exc = f.exception()
-                    if isinstance(exc, KeyboardInterrupt):
-                        raise exc
-                    # A worker that died (BrokenProcessPool) fails its jobs, not the run.
-                    yield self._futures[f], (f.result() if exc is None else exc)
+                ready = set(
+                    wait(
+                        [w.conn for w in self._busy] + [w.process.sentinel for w in self._busy],
+                        timeout=1.0,
+                    )
+                )
+                finished = []
+                for w in list(self._busy):
+                    if w.conn in ready or w.process.sentinel in ready:
+                        try:
+                            kind, payload = w.conn.recv() if w.conn.poll() else (None, None)
+                        except (EOFError, OSError):
+                            kind, payload = None, None
+                        if kind is None:
+                            how, stops_run = w.death()
+                            workers.remove(w)
+                            w.conn.close()
+                            if stops_run:
+                                raise KeyboardInterrupt(f"a worker process was {how}")
+                            payload = WorkerDiedError(
+                                f"the worker process running this unit died ({how})"
+                            )
+                        elif kind == "interrupted":
+                            raise KeyboardInterrupt(payload)
+                        finished.append((w.job, payload))
+                        self._busy.remove(w)
+                        w.job = None
+                for i, out in sorted(finished, key=lambda x: x[0]):
+                    yield i, out
+            ok = True
         finally:
-            # On an interrupt or an error: drop the queued jobs, do not wait for running ones.
-            pool.shutdown(wait=not pending, cancel_futures=True)
-            self._futures = {}
+            # Done: each worker is told to stop; otherwise (an error, Ctrl-C, SIGTERM, the
+            # caller stopped iterating) they are terminated. Either way they are reaped.
+            for w in workers:
+                w.stop(kill=not ok)
+            self._busy = []
 
     def running(self) -> list[int]:
-        # The pool marks a job running when it queues it for a worker (one ahead): the
-        # ``workers`` oldest of those are the ones executing.
-        return sorted(i for f, i in self._futures.items() if f.running())[: self.workers]
+        return sorted(w.job for w in self._busy if w.job is not None)
 
 
 class RayExecutor:
@@ -144,14 +284,27 @@ class RayExecutor:
         CPUs of a local instance (``address="local"``); None lets Ray count them.
     cpus_per_job : int
         Ray CPU resources each job asks for (its thread count).
+    max_retries : int or None
+        How often Ray reruns a job whose worker died (None: Ray's default); then the job fails
+        with the error Ray gives, and the other jobs go on.
+
+    A local instance (``address`` None or ``"local"``) binds to 127.0.0.1, without dashboard.
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None, *, num_cpus: int | None = None, cpus_per_job=1):
+    def __init__(
+        self,
+        address: str | None,
+        *,
+        num_cpus: int | None = None,
+        cpus_per_job=1,
+        max_retries: int | None = None,
+    ):
         self.address = address
         self.num_cpus = num_cpus
         self.cpus_per_job = cpus_per_job
+        self.max_retries = max_retries
         self._refs: dict = {}
         self._slots = 1
 
@@ -166,10 +319,17 @@ class RayExecutor:
         kwargs = {"include_dashboard": False, "logging_level": logging.WARNING}
         if self.address in (None, "local"):
             kwargs["num_cpus"] = self.num_cpus
+            kwargs["_node_ip_address"] = RAY_LOCAL_ADDRESS
+        handlers = _python_handlers()
         try:
             ray.init(address=self.address, **kwargs)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise EvaluationError(f"cannot connect to Ray at {self.address!r}: {exc}") from None
+        finally:
+            # Ray's core worker installs its own C-level handlers (SIGTERM: log and abort);
+            # the Python ones in place (se3ds-eval's: stop the run like Ctrl-C) win again.
+            for sig, handler in handlers.items():
+                signal.signal(sig, handler)
         return True
 
     def run(self, fn, jobs, *, on_change=None):
@@ -178,7 +338,10 @@ class RayExecutor:
         owned = self._init()
         self._slots = max(1, int(ray.cluster_resources().get("CPU", 1) // self.cpus_per_job))
         try:
-            remote = ray.remote(fn).options(num_cpus=self.cpus_per_job)
+            options = {"num_cpus": self.cpus_per_job}
+            if self.max_retries is not None:
+                options["max_retries"] = self.max_retries
+            remote = ray.remote(fn).options(**options)
             stored: dict[int, object] = {}
 
             def ref(a):
@@ -214,6 +377,18 @@ class RayExecutor:
         # Ray does not say cheaply which tasks have started; it starts them roughly in
         # submission order, as many as the cluster has CPUs for.
         return sorted(self._refs.values())[: self._slots]
+
+
+def _python_handlers() -> dict:
+    """The Python-level handlers of SIGINT, SIGTERM and SIGHUP (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    out = {}
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None and callable(signal.getsignal(sig)):
+            out[sig] = signal.getsignal(sig)
+    return out
 
 
 def make_executor(

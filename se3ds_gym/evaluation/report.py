@@ -4,13 +4,15 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
+from se3ds_gym.evaluation._files import write_file, writing_with
 from se3ds_gym.evaluation._verdict import best_policy_sentence
 from se3ds_gym.evaluation.figures import write_figures
 from se3ds_gym.evaluation.references import DataReference, data_references
@@ -32,7 +34,7 @@ def _f(x, spec=".4g") -> str:
     if isinstance(x, float) and math.isnan(x):
         return "n/a"
     if isinstance(x, float) and math.isinf(x):
-        return "inf"
+        return "inf" if x > 0 else "-inf"
     return format(x, spec)
 
 
@@ -153,13 +155,38 @@ def _json_safe(x):
     return x
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    with path.open("w", newline="") as f:
-        if not rows:
-            return
+def _csv_bytes(rows: list[dict]) -> bytes:
+    f = io.StringIO(newline="")
+    if rows:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    return f.getvalue().encode()
+
+
+def _seconds(x) -> str:
+    return "unknown (killed)" if x is None else f"{x:.1f} s"
+
+
+def _time_lines(comparison: Comparison, elapsed_s: float | None) -> list[str]:
+    """The report's lines on time: the units' compute time and every run's wall time."""
+    lines = []
+    if comparison.unit_time_s is not None:
+        n = len([f for f in comparison.fits])
+        lines.append(
+            f"Units' compute time: {comparison.unit_time_s:.1f} s (the sum of the {n} units' "
+            f"wall-clock times, whichever run ran them; {comparison.unit_cpu_s:.1f} CPU s)."
+        )
+    if comparison.runs:
+        parts, k = [], 0
+        for r in comparison.runs:
+            name = "first run" if not r["resume"] else f"resume {(k := k + 1)}"
+            note = ", interrupted" if r.get("interrupted") else ""
+            parts.append(f"{name} {_seconds(r['wall_s'])} ({r['units_run']} units run{note})")
+        lines.append("Wall-clock time of each run: " + "; ".join(parts) + ".")
+    elif elapsed_s is not None:
+        lines.append(f"Wall-clock time: {elapsed_s:.1f} s")
+    return lines
 
 
 def write_report(
@@ -169,20 +196,41 @@ def write_report(
     command: str | None = None,
     elapsed_s: float | None = None,
     references: bool = True,
+    writer: Callable[[Path, bytes], None] | None = None,
 ) -> dict[str, Path]:
     """Write every output file of a comparison into ``out_dir`` (created if needed).
 
     Files: ``results.csv`` (one row per episode), ``results.json`` (configuration, fits, task
-    scores, the summary table, data references, the units that did not finish and every
-    episode; non-finite numbers as ``null``), ``report.md``, ``trajectories.npz`` (every
-    reproduction, keyed ``<policy>/<task>/<mode>/<scenario>/seed<s>/demo<i>/{t,pos,quat}``)
-    and ``figures/*.png``.
+    scores, the summary table, data references, the units that did not finish, the run
+    times and every episode; non-finite numbers as ``null``), ``report.md``,
+    ``trajectories.npz`` (every reproduction, keyed
+    ``<policy>/<task>/<mode>/<scenario>/seed<s>/demo<i>/{t,pos,quat}``) and
+    ``figures/*.png``. Each file is written whole to a temporary name in its folder and
+    renamed into place, so a full disk or a read-only folder leaves no truncated file.
+
+    Parameters
+    ----------
+    elapsed_s : float, optional
+        The wall-clock time of the run (s), reported when ``comparison.runs`` is empty (a
+        comparison that was not stored); ``comparison.runs`` has every run's.
+    writer : callable, optional
+        ``writer(path, data)`` writes each whole file (default: a temporary file and a rename;
+        :meth:`UnitStore.output_writer` also records it in the store).
 
     Returns
     -------
     dict of str to Path
+
+    Raises
+    ------
+    OSError
+        A file could not be written (the files written before it are complete).
     """
-    out = Path(out_dir)
+    with writing_with(writer):
+        return _write_report(comparison, Path(out_dir), command, elapsed_s, references)
+
+
+def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures"
     rows = comparison.summary()
@@ -199,11 +247,17 @@ def write_report(
         "report": out / "report.md",
         "trajectories": out / "trajectories.npz",
     }
-    _write_csv(paths["csv"], [e.row() for e in comparison.episodes])
+    write_file(paths["csv"], _csv_bytes([e.row() for e in comparison.episodes]))
+    runs = comparison.runs
     doc = {
         "config": comparison.config,
         "command": command,
-        "elapsed_s": elapsed_s,
+        "elapsed_s": (
+            sum(r["wall_s"] for r in runs if r["wall_s"] is not None) if runs else elapsed_s
+        ),
+        "runs": runs,
+        "unit_time_s": comparison.unit_time_s,
+        "unit_cpu_s": comparison.unit_cpu_s,
         "summary": [r.row() for r in rows],
         "task_scores": [s.row() for s in scores],
         "fits": [f.row() for f in comparison.fits],
@@ -211,14 +265,16 @@ def write_report(
         "failed_units": list(comparison.failures),
         "episodes": [e.row() for e in comparison.episodes],
     }
-    paths["json"].write_text(json.dumps(_json_safe(doc), indent=1))
+    write_file(paths["json"], json.dumps(_json_safe(doc), indent=1).encode())
     arrays = {}
     for e in comparison.episodes:
         key = f"{e.policy}/{e.task}/{e.mode}/{e.scenario}/seed{e.seed}/demo{e.demo}"
         arrays[f"{key}/t"] = e.trajectory.t
         arrays[f"{key}/pos"] = e.trajectory.pos
         arrays[f"{key}/quat"] = e.trajectory.quat
-    np.savez_compressed(paths["trajectories"], **arrays)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    write_file(paths["trajectories"], buf.getvalue())
     figures = write_figures(comparison, fig_dir)
     paths.update({f"figure: {k}": v for k, (v, _) in figures.items()})
 
@@ -226,8 +282,8 @@ def write_report(
     md = ["# se3ds-gym evaluation report", ""]
     if command:
         md += [f"Command: `{command}`", ""]
-    if elapsed_s is not None:
-        md += [f"Wall-clock time: {elapsed_s:.1f} s", ""]
+    for line in _time_lines(comparison, elapsed_s):
+        md += [line, ""]
     if comparison.failures:
         md += [
             f"**{len(comparison.failures)} unit(s) did not finish**; their tasks and policies "
@@ -370,5 +426,5 @@ def write_report(
     ]
     for title, (p, caption) in figures.items():
         md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", "", caption, ""]
-    paths["report"].write_text("\n".join(md))
+    write_file(paths["report"], "\n".join(md).encode())
     return paths

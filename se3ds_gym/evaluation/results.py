@@ -180,7 +180,9 @@ class TaskScore:
     samples of the reference demos; the angle errors and
     ``time_to_converge`` are medians (the authors' quaternion-error score);
     ``time_to_converge`` is the median over the converged episodes only, and
-    ``converged_fraction`` says how many did. ``success_rate`` is None offline.
+    ``converged_fraction`` says how many did. ``success_rate`` is None offline. ``n_diverged``
+    counts the episodes flagged ``diverged`` and those whose DTW is not finite (a trajectory
+    that left the finite numbers).
     """
 
     policy: str
@@ -229,7 +231,7 @@ def task_scores(episodes: Iterable[EpisodeResult]) -> list[TaskScore]:
                 mode=mode,
                 scenario=scenario,
                 n_episodes=len(eps),
-                n_diverged=sum(e.diverged for e in eps),
+                n_diverged=sum(bool(e.diverged) or not math.isfinite(e.dtw) for e in eps),
                 dtw=float(np.mean([e.dtw for e in eps])),
                 dtw_per_sample=float(np.mean([e.dtw / e.n_ref_samples for e in eps])),
                 n_ref_samples=float(np.mean([e.n_ref_samples for e in eps])),
@@ -367,7 +369,16 @@ class Comparison:
     config : dict
         JSON-serialisable description of the run (sources, policies, scenarios, seeds...).
     failures : list of dict
-        Units that did not finish: ``{"unit", "error", "traceback"}`` each.
+        Units that did not finish, or whose stored files could not be used: ``{"unit",
+        "error", "traceback"}`` each.
+    runs : list of dict
+        The runs that produced the units, first to last (a run, then each ``--resume``):
+        ``command``, ``resume``, ``started_utc``, ``wall_s`` (wall-clock time of the run, s;
+        None if it never finished), ``units_run``, ``interrupted``. Empty when not recorded.
+    unit_time_s : float or None
+        The units' compute time: the sum of their wall-clock times (s), whichever run ran them.
+    unit_cpu_s : float or None
+        The sum of the units' CPU times (s).
     """
 
     episodes: list[EpisodeResult] = field(default_factory=list)
@@ -375,6 +386,9 @@ class Comparison:
     demos: dict[str, list[Demonstration]] = field(default_factory=dict)
     config: dict = field(default_factory=dict)
     failures: list[dict] = field(default_factory=list)
+    runs: list[dict] = field(default_factory=list)
+    unit_time_s: float | None = None
+    unit_cpu_s: float | None = None
 
     def task_scores(self) -> list[TaskScore]:
         return task_scores(self.episodes)

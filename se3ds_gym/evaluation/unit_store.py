@@ -1,46 +1,75 @@
-"""The output folder's record of a comparison: its plan, its demos and every finished unit.
+"""The output folder's record of a comparison: its plan, its demos, every finished unit, and
+every file se3ds-eval wrote there.
 
-Layout of ``<out>/units/`` (JSON and ``.npz`` read with ``allow_pickle=False``: nothing in it
-runs code when it is loaded)::
+Layout (JSON and ``.npz`` read with ``allow_pickle=False``: nothing in it runs code when it
+is loaded)::
 
-    manifest.json          format, version, the run's configuration and command, the unit
-                           keys in result order, the demos' metadata and SHA-256
-    demos.npz              the demos every policy was fitted on: task<k>/demo<i>/{t,pos,quat}
-    <unit id>.npz          a finished unit's arrays: metrics (episodes x EPISODE_METRICS),
-                           e<j>/{t,pos,quat,gamma}
-    <unit id>.json         its fit and the episodes' other fields (written last: a unit is
-                           stored when its JSON is)
-    <unit id>.error.json   a unit that raised: the error and its traceback
+    <out>/units/manifest.json  format, version, package version, the run's configuration (with
+                               its SHA-256) and command, the unit keys in result order, the
+                               demos' metadata and SHA-256, the wall time of every run, and
+                               the SHA-256 of every file se3ds-eval wrote in <out>
+    <out>/units/demos.npz      the demos every policy was fitted on: task<k>/demo<i>/{t,pos,quat}
+    <out>/units/<unit id>.npz  a finished unit's arrays: metrics (episodes x EPISODE_METRICS),
+                               e<j>/{t,pos,quat,gamma}
+    <out>/units/<unit id>.json its run (configuration and demos SHA-256, threads, package
+                               version), its fit and the episodes' other fields
+    <out>/units/<unit id>.error.json   a unit that raised: the error and its traceback
+    <out>/results.csv, ...     the report (:func:`~se3ds_gym.evaluation.write_report`)
+    <out>/.se3ds-eval.lock     held while a run uses the folder (:mod:`._lock`)
 
-Every file is written to a temporary name in the same folder and moved into place with
-``os.replace``, so a crash leaves either the whole file or none.
+Every file is written to a temporary name in its folder and renamed into place, and its
+SHA-256 is recorded in the manifest before the rename: a file is the tool's when its content
+has a recorded hash. So a unit is stored once both its files are in place with their recorded
+content, and nothing else in the folder is ever deleted or replaced: ``overwrite`` deletes the
+recorded files of the earlier run only, a new run refuses a folder that holds anything, and no
+symbolic link in the folder is followed.
+
+A stored unit is used only after it is verified (:mod:`._store_checks`): its files' content
+hashes, its JSON schema and its arrays' declared sizes before they are read (as for model
+files), the run it belongs to, and the episodes it must hold.
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
 import json
 import os
-import uuid
-from collections.abc import Sequence
+import stat
+from collections.abc import Callable, Sequence
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
-from se3ds_gym.evaluation.errors import EvaluationError
-from se3ds_gym.evaluation.results import (
-    EPISODE_METRICS,
-    Comparison,
-    EpisodeResult,
-    FitResult,
-    Trajectory,
+from se3ds_gym.evaluation._files import (
+    StoredFileError,
+    atomic_write,
+    is_temp_name,
+    npz_bytes,
+    read_checked_npz,
+    read_regular_file,
+    sha256,
 )
+from se3ds_gym.evaluation._lock import LOCK_NAME
+from se3ds_gym.evaluation._store_checks import (
+    DemoShape,
+    canonical_json,
+    check_manifest,
+    check_unit,
+    demo_member_allowed,
+    demos_digest,
+    demos_from_arrays,
+    parse_json,
+    unit_member_allowed,
+)
+from se3ds_gym.evaluation.errors import EvaluationError
+from se3ds_gym.evaluation.results import EPISODE_METRICS, Comparison
 from se3ds_gym.evaluation.units import UnitFailure, UnitKey, UnitResult
 
 __all__ = [
+    "REPORT_FILES",
     "STORE_FORMAT",
+    "StoredFileError",
     "UnitStore",
     "assemble_comparison",
     "load_comparison",
@@ -48,48 +77,24 @@ __all__ = [
 ]
 
 #: ``format`` and ``version`` of ``manifest.json``.
-STORE_FORMAT = ("se3ds-eval-units", 2)
-
-_EPISODE_FIELDS = (
-    "policy",
-    "task",
-    "mode",
-    "scenario",
-    "seed",
-    "demo",
-    "pos_unit",
-    "n_ref_samples",
-    "diverged",
-    "success",
-    "perturb_step",
-    "n_clipped",
-    "start_attempt",
-)
+STORE_FORMAT = ("se3ds-eval-units", 3)
+#: The report's files in the output folder (its figures are in ``figures/``).
+REPORT_FILES = ("results.csv", "results.json", "report.md", "trajectories.npz")
+FIGURES = "figures"
+#: Largest JSON file the store reads (a unit's, the manifest), bytes.
+MAX_JSON_BYTES = 64 << 20
+#: Largest ``.npz`` file the store reads (a unit's arrays, the demos), bytes.
+MAX_NPZ_BYTES = 1 << 30
+#: Most arrays in a stored ``.npz``.
+MAX_MEMBERS = 1 << 16
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    # A temporary name in the same folder (os.replace is atomic within a file system); open()
-    # rather than mkstemp so that the file gets the umask's permissions, not 0600.
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
-    try:
-        with open(tmp, "xb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+def _now_utc() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
 
 
 def _json_bytes(doc) -> bytes:
     return json.dumps(doc, indent=1, allow_nan=False).encode()
-
-
-def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    return buf.getvalue()
 
 
 def _opt_int(x):
@@ -131,8 +136,30 @@ def _demos_meta(demos: dict[str, list[Demonstration]]) -> list[dict]:
     ]
 
 
+def _kind(st: os.stat_result) -> str:
+    if stat.S_ISLNK(st.st_mode):
+        return "a symbolic link"
+    if stat.S_ISDIR(st.st_mode):
+        return "a folder"
+    if stat.S_ISREG(st.st_mode):
+        return "a file"
+    return "not a regular file"
+
+
+def _lstat(path: Path) -> os.stat_result | None:
+    try:
+        return os.lstat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+
+
+def _listing(names: Sequence[str], limit: int = 6) -> str:
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
+
+
 class UnitStore:
-    """The ``units/`` folder of an output folder (see the module docstring for its layout).
+    """The record of a comparison in an output folder (see the module docstring for its layout).
 
     Parameters
     ----------
@@ -141,9 +168,229 @@ class UnitStore:
     """
 
     def __init__(self, out_dir) -> None:
-        self.folder = Path(out_dir) / "units"
+        self.out = Path(out_dir)
+        self.folder = self.out / "units"
         self.manifest_path = self.folder / "manifest.json"
         self.demos_path = self.folder / "demos.npz"
+        self._manifest: dict | None = None
+        self._shapes: dict[str, list[DemoShape]] | None = None
+
+    # ------------------------------------------------------------------ files and the record
+    def _rel(self, path) -> str:
+        """``path`` relative to the output folder (links not resolved), with ``/``."""
+        rel = Path(os.path.relpath(os.path.abspath(path), os.path.abspath(self.out)))
+        if rel.parts[:1] == ("..",) or rel.is_absolute():
+            raise EvaluationError(f"{path} is not inside the output folder {self.out}")
+        return rel.as_posix()
+
+    def _owned(self, rel: str, record: dict) -> bool:
+        """Whether the file at ``rel`` is a regular file whose content has a recorded hash."""
+        p = self.out / rel
+        st = _lstat(p)
+        if st is None or not stat.S_ISREG(st.st_mode) or rel not in record:
+            return False
+        try:
+            return sha256(read_regular_file(p, max_bytes=MAX_NPZ_BYTES)) in record[rel]
+        except StoredFileError:
+            return False
+
+    def _save_manifest(self) -> None:
+        self._write_raw(self.manifest_path, _json_bytes(self._manifest))
+
+    def _write_raw(self, path: Path, data: bytes) -> None:
+        try:
+            atomic_write(path, data)
+        except OSError as exc:
+            raise EvaluationError(
+                f"cannot write {path}: {exc.strerror or exc}; the units stored so far are kept "
+                f"(continue with --resume, or --report-only {self.out} once it can be written)"
+            ) from None
+
+    def _real_dir(self, path: Path, *, create: bool) -> None:
+        st = _lstat(path)
+        if st is None and create:
+            try:
+                path.mkdir()
+            except OSError as exc:
+                raise EvaluationError(f"cannot create {path}: {exc.strerror or exc}") from None
+            st = _lstat(path)
+        if st is None or not stat.S_ISDIR(st.st_mode):
+            what = "missing" if st is None else _kind(st)
+            raise EvaluationError(f"{path} is {what}, not a folder (a link is not followed)")
+
+    def _write(self, files: dict[Path, bytes]) -> None:
+        """Write whole files of the store or the report, recording their hashes first."""
+        record = self._manifest["files"]
+        digests = {}
+        for path, data in files.items():
+            rel = self._rel(path)
+            digests[rel] = sha256(data)
+            record[rel] = [*[h for h in record.get(rel, []) if h != digests[rel]], digests[rel]]
+        self._save_manifest()
+        for path, data in files.items():
+            self._write_raw(path, data)
+        for rel, digest in digests.items():
+            record[rel] = [digest]
+        self._save_manifest()
+
+    def _delete_owned(self, rel: str) -> bool:
+        """Delete the file at ``rel`` if it is the tool's, and forget it; True if it was
+        recorded."""
+        record = self._manifest["files"]
+        if self._owned(rel, record):
+            (self.out / rel).unlink()
+        return record.pop(rel, None) is not None
+
+    def output_writer(self) -> Callable[[Path, bytes], None]:
+        """The writer of the report's files (see :func:`~se3ds_gym.evaluation.write_report`):
+        records each, and refuses to replace a file se3ds-eval did not write."""
+        self.load_manifest()
+
+        def write(path: Path, data: bytes) -> None:
+            rel = self._rel(path)
+            folder = self.out
+            for part in rel.split("/")[:-1]:
+                folder = folder / part
+                self._real_dir(folder, create=True)
+            st = _lstat(self.out / rel)
+            if st is not None and not self._owned(rel, self._manifest["files"]):
+                raise EvaluationError(
+                    f"{self.out / rel}: not written by se3ds-eval (or changed since): it is not "
+                    "replaced; move it away, then run again"
+                )
+            self._write({self.out / rel: data})
+
+        return write
+
+    # ------------------------------------------------------------------ the folder
+    def _entries(self, folder: Path) -> list[str]:
+        try:
+            return sorted(os.listdir(folder))
+        except (FileNotFoundError, NotADirectoryError):
+            return []
+
+    def _foreign(self, record: dict, keys: Sequence[UnitKey] | None, report_only: bool):
+        """Entries se3ds-eval did not write at names where it writes (``report_only``: the
+        report's names only)."""
+        blockers = []
+        units_ok = True
+        for name in (*REPORT_FILES, FIGURES, "units"):
+            st = _lstat(self.out / name)
+            if st is None:
+                continue
+            if name in (FIGURES, "units"):
+                if not stat.S_ISDIR(st.st_mode):
+                    blockers.append(f"{name} ({_kind(st)})")
+                    units_ok = units_ok and name != "units"
+                elif name == FIGURES:
+                    # the figures' names depend on the run: any PNG there is in the way
+                    blockers += [
+                        f"{FIGURES}/{n}"
+                        for n in self._entries(self.out / FIGURES)
+                        if n.endswith(".png") and not self._owned(f"{FIGURES}/{n}", record)
+                    ]
+            elif not self._owned(name, record):
+                blockers.append(name)
+        if report_only or not units_ok:
+            return blockers
+        names = ["demos.npz"]
+        for k in keys or ():
+            names += [f"{k.id}.json", f"{k.id}.npz", f"{k.id}.error.json"]
+        blockers += [
+            f"units/{n}"
+            for n in names
+            if _lstat(self.folder / n) is not None and not self._owned(f"units/{n}", record)
+        ]
+        return blockers
+
+    def check_folder(
+        self, *, resume: bool, overwrite: bool = False, keys: Sequence[UnitKey] | None = None
+    ) -> None:
+        """Check that a run may write into the folder (``resume``: continue the stored run, or
+        rewrite its report); writes nothing.
+
+        A new run needs an empty folder, or ``overwrite``: then it may replace the files of the
+        earlier run, and no file se3ds-eval did not write may be where it writes. A resumed run
+        needs the stored run, and the report's files must be its own.
+
+        Raises
+        ------
+        EvaluationError
+            The message names what is in the way.
+        """
+        if resume:
+            manifest = self.load_manifest()
+            blockers = self._foreign(manifest["files"], keys, report_only=True)
+            if blockers:
+                raise EvaluationError(
+                    f"{self.out} holds files se3ds-eval did not write (or that changed since) "
+                    f"where it writes the report: {_listing(blockers)}; they are not replaced: "
+                    "move them away, then run again"
+                )
+            return
+        entries = [n for n in self._entries(self.out) if n != LOCK_NAME]
+        if not entries:
+            return
+        manifest, why = None, ""
+        units = _lstat(self.folder)
+        if units is not None and stat.S_ISDIR(units.st_mode) and _lstat(self.manifest_path):
+            try:
+                manifest = self.load_manifest()
+            except EvaluationError as exc:
+                why = str(exc)
+        if not overwrite:
+            if manifest is not None:
+                stored = sum(self.is_stored(k) for k in self.keys())
+                raise EvaluationError(
+                    f"{self.out} already holds a run ({stored} of {len(manifest['units'])} "
+                    f"units stored; {self.manifest_path}): continue it with --resume, replace "
+                    "it with --overwrite (files se3ds-eval did not write are kept), or choose "
+                    "another --out"
+                )
+            shown = []
+            for n in entries:
+                st = _lstat(self.out / n)
+                shown.append(n if st is None or stat.S_ISREG(st.st_mode) else f"{n} ({_kind(st)})")
+            raise EvaluationError(
+                f"{self.out} holds files se3ds-eval did not write: {_listing(shown)}; choose an "
+                "empty or new --out, or --overwrite to write beside them (they are kept)"
+            )
+        if why:
+            raise EvaluationError(
+                f"--overwrite: cannot tell which files in {self.out} se3ds-eval wrote, so none "
+                f"is replaced ({why}); choose another --out, or empty this one yourself"
+            )
+        record = {} if manifest is None else manifest["files"]
+        blockers = self._foreign(record, keys, report_only=False)
+        if blockers:
+            raise EvaluationError(
+                f"--overwrite would replace files se3ds-eval did not write (or that changed "
+                f"since) in {self.out}: {_listing(blockers)}; they are kept: move them away or "
+                "choose another --out"
+            )
+
+    def _clear_earlier_run(self) -> None:
+        """Delete the files of the run in the folder (--overwrite), and only those."""
+        units = _lstat(self.folder)
+        if units is None or not stat.S_ISDIR(units.st_mode) or not _lstat(self.manifest_path):
+            old = {"files": {}}
+        else:
+            old = self.load_manifest()
+        self._manifest = old
+        for rel in list(old["files"]):
+            self._delete_owned(rel)
+        for folder in (self.out, self.folder, self.out / FIGURES):
+            st = _lstat(folder)
+            if st is None or not stat.S_ISDIR(st.st_mode):
+                continue
+            for n in self._entries(folder):
+                if is_temp_name(n) and stat.S_ISREG(os.lstat(folder / n).st_mode):
+                    (folder / n).unlink()
+        try:
+            (self.out / FIGURES).rmdir()  # only if empty
+        except OSError:
+            pass
+        self._manifest = None
 
     # ------------------------------------------------------------------ the plan
     def start(
@@ -154,29 +401,46 @@ class UnitStore:
         demos: dict[str, list[Demonstration]],
         command: str | None,
         resume: bool,
+        overwrite: bool = False,
     ) -> None:
-        """Record a new run, or check that a resumed one is the stored run.
+        """Record a new run, or check that a resumed one is the stored run; either way record
+        this run's start (:meth:`finish_run` records its wall time).
 
-        A new run removes the units of an earlier run in the folder. A resumed run must have
-        the same configuration, units and demos as the stored one.
+        A new run needs an empty folder, or ``overwrite`` (see :meth:`check_folder`). A
+        resumed run must have the same configuration (thread count included), units, demos
+        and package version as the stored one.
 
         Raises
         ------
         EvaluationError
-            ``resume`` without a stored run, or with a different one (the message says what
-            differs).
+            The folder is not free for a new run; ``resume`` without a stored run, or with a
+            different one (the message says what differs).
         """
-        demos_bytes = _npz_bytes(_demos_arrays(demos))
+        from se3ds_gym import __version__
+
+        config = json.loads(json.dumps(config))
+        arrays, meta = _demos_arrays(demos), _demos_meta(demos)
         manifest = {
             "format": STORE_FORMAT[0],
             "version": STORE_FORMAT[1],
+            "package_version": __version__,
             "command": command,
-            "config": json.loads(json.dumps(config)),
+            "config": config,
+            "config_sha256": sha256(canonical_json(config)),
             "units": [k.to_json() for k in keys],
-            "demos": _demos_meta(demos),
-            "demos_sha256": hashlib.sha256(
-                b"".join(a.tobytes() for a in _demos_arrays(demos).values())
-            ).hexdigest(),
+            "demos": meta,
+            "demos_sha256": demos_digest(arrays, meta),
+            "files": {},
+            "runs": [],
+        }
+        self.check_folder(resume=resume, overwrite=overwrite, keys=keys)
+        run = {
+            "command": command,
+            "resume": resume,
+            "started_utc": _now_utc(),
+            "wall_s": None,
+            "units_run": 0,
+            "interrupted": False,
         }
         if resume:
             old = self.load_manifest()
@@ -184,6 +448,7 @@ class UnitStore:
                 ("config", "configuration"),
                 ("units", "units"),
                 ("demos_sha256", "demonstrations"),
+                ("package_version", "package version"),
             ):
                 if old[field] != manifest[field]:
                     diff = ""
@@ -194,63 +459,88 @@ class UnitStore:
                             if old["config"].get(k) != manifest["config"].get(k)
                         )
                         diff = f" (differs in: {', '.join(keys_)})"
+                    elif field == "package_version":
+                        diff = f" (se3ds-gym {old[field]}; this is {manifest[field]})"
                     raise EvaluationError(
                         f"--resume: {self.folder} holds a run with other {what}{diff}; give the "
-                        "same arguments as the stored run, or a new --out without --resume"
+                        "same arguments as the stored run (with the same se3ds-gym), or a new "
+                        "--out without --resume"
                     )
+            self.load_demos()
+            self._manifest["runs"].append(run)
+            self._save_manifest()
             return
-        self.folder.mkdir(parents=True, exist_ok=True)
-        for p in self.folder.iterdir():
-            if p.suffix in (".json", ".npz") and p.is_file():
-                p.unlink()
-        _atomic_write(self.demos_path, demos_bytes)
-        _atomic_write(self.manifest_path, _json_bytes(manifest))
+        if overwrite:
+            self._clear_earlier_run()
+        self._real_dir(self.out, create=False)
+        self._real_dir(self.folder, create=True)
+        self._manifest = manifest
+        manifest["runs"].append(run)
+        self._save_manifest()
+        self._write({self.demos_path: npz_bytes(arrays)})
+        self._shapes = {
+            task: [DemoShape(d.n_samples, d.pos_unit) for d in ds] for task, ds in demos.items()
+        }
+
+    def finish_run(self, *, wall_s: float, units_run: int, interrupted: bool = False) -> None:
+        """Record the wall time of the run :meth:`start` recorded (s), and its units run."""
+        self._manifest["runs"][-1].update(
+            wall_s=float(wall_s), units_run=int(units_run), interrupted=bool(interrupted)
+        )
+        self._save_manifest()
 
     def load_manifest(self) -> dict:
-        """The stored run's manifest (raises :class:`EvaluationError` if absent or foreign)."""
-        if not self.manifest_path.is_file():
+        """The stored run's manifest, checked (raises :class:`EvaluationError` if absent,
+        foreign or invalid)."""
+        if self._manifest is not None:
+            return self._manifest
+        st = _lstat(self.folder)
+        if st is not None and not stat.S_ISDIR(st.st_mode):
             raise EvaluationError(
-                f"no stored evaluation in {self.folder.parent} ({self.manifest_path} not found)"
+                f"no stored evaluation in {self.out} ({self.folder} is {_kind(st)}, not a "
+                "folder; a link is not followed)"
             )
-        try:
-            doc = json.loads(self.manifest_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise EvaluationError(f"{self.manifest_path}: not valid JSON ({exc})") from None
-        got = (doc.get("format"), doc.get("version"))
-        if got != STORE_FORMAT:
+        if st is None or _lstat(self.manifest_path) is None:
             raise EvaluationError(
-                f"{self.manifest_path}: expected format {STORE_FORMAT}, got {got}"
+                f"no stored evaluation in {self.out} ({self.manifest_path} not found)"
             )
+        data = read_regular_file(self.manifest_path, max_bytes=MAX_JSON_BYTES)
+        doc = check_manifest(self.manifest_path, parse_json(self.manifest_path, data), STORE_FORMAT)
+        self._manifest = doc
         return doc
 
     def keys(self) -> list[UnitKey]:
         """The stored run's units, in result order."""
         return [UnitKey.from_json(d) for d in self.load_manifest()["units"]]
 
+    def runs(self) -> list[dict]:
+        """The runs that wrote this store: command, start, wall time (s), units run."""
+        return [dict(r) for r in self.load_manifest()["runs"]]
+
     def load_demos(self) -> dict[str, list[Demonstration]]:
-        """The demos the stored run fitted on, by task (the arrays as they were)."""
-        meta = self.load_manifest()["demos"]
-        out = {}
-        with np.load(self.demos_path, allow_pickle=False) as z:
-            for k, task in enumerate(meta):
-                demos = []
-                for i, m in enumerate(task["demos"]):
-                    p = f"task{k}/demo{i}/"
-                    demos.append(
-                        Demonstration(
-                            t=z[p + "t"],
-                            pos=z[p + "pos"],
-                            quat=z[p + "quat"],
-                            twist=z[p + "twist"] if p + "twist" in z.files else None,
-                            pos_unit=m["pos_unit"],
-                            frame=m["frame"],
-                            name=m["name"],
-                            success=m["success"],
-                            corrections=tuple(m["corrections"]),
-                        )
-                    )
-                out[task["task"]] = demos
-        return out
+        """The demos the stored run fitted on, by task (the arrays as they were), checked
+        against the manifest's record and digest."""
+        manifest = self.load_manifest()
+        rel = self._rel(self.demos_path)
+        data = read_regular_file(self.demos_path, max_bytes=MAX_NPZ_BYTES)
+        if sha256(data) not in manifest["files"].get(rel, []):
+            raise StoredFileError(
+                f"{self.demos_path}: content differs from what was stored (SHA-256)"
+            )
+        meta = manifest["demos"]
+        arrays = read_checked_npz(
+            self.demos_path, data, max_members=MAX_MEMBERS, allowed=demo_member_allowed(meta)
+        )
+        if demos_digest(arrays, meta) != manifest["demos_sha256"]:
+            raise StoredFileError(
+                f"{self.demos_path}: does not hold the demos of the run (their SHA-256 is not "
+                "the manifest's demos_sha256)"
+            )
+        demos = demos_from_arrays(self.demos_path, arrays, meta)
+        self._shapes = {
+            task: [DemoShape(d.n_samples, d.pos_unit) for d in ds] for task, ds in demos.items()
+        }
+        return demos
 
     # ------------------------------------------------------------------ units
     def _paths(self, key: UnitKey) -> tuple[Path, Path, Path]:
@@ -258,12 +548,22 @@ class UnitStore:
         return base.with_suffix(".json"), base.with_suffix(".npz"), Path(f"{base}.error.json")
 
     def is_stored(self, key: UnitKey) -> bool:
-        """Whether ``key`` finished and was stored."""
-        js, npz, _ = self._paths(key)
-        return js.is_file() and npz.is_file()
+        """Whether ``key`` finished and was stored (its files recorded and in place; their
+        content is checked by :meth:`load`)."""
+        record = self.load_manifest()["files"]
+        return all(self._rel(p) in record and _lstat(p) is not None for p in self._paths(key)[:2])
+
+    def _run_info(self) -> dict:
+        m = self.load_manifest()
+        return {
+            "config_sha256": m["config_sha256"],
+            "demos_sha256": m["demos_sha256"],
+            "threads": m["config"]["threads"],
+            "package_version": m["package_version"],
+        }
 
     def save(self, result: UnitResult) -> None:
-        """Store a finished unit (arrays first, then the JSON that marks it stored)."""
+        """Store a finished unit (its hashes recorded, then its files written)."""
         js, npz, err = self._paths(result.key)
         arrays = {
             "metrics": np.array(
@@ -277,10 +577,10 @@ class UnitStore:
             arrays[f"e{j}/quat"] = e.trajectory.quat
             if e.gamma is not None:
                 arrays[f"e{j}/gamma"] = e.gamma
-        _atomic_write(npz, _npz_bytes(arrays))
         fit = result.fit
         doc = {
             "unit": result.key.to_json(),
+            "run": self._run_info(),
             "elapsed_s": float(result.elapsed_s),
             "cpu_s": float(result.cpu_s),
             "fit": {
@@ -311,8 +611,9 @@ class UnitStore:
                 for e in result.episodes
             ],
         }
-        _atomic_write(js, _json_bytes(doc))
-        err.unlink(missing_ok=True)
+        self._write({npz: npz_bytes(arrays), js: _json_bytes(doc)})
+        if self._delete_owned(self._rel(err)):
+            self._save_manifest()
 
     def save_failure(self, failure: UnitFailure) -> None:
         """Record a unit that raised (it counts as missing for ``--resume``)."""
@@ -322,46 +623,82 @@ class UnitStore:
             "error": failure.error,
             "traceback": failure.traceback,
         }
-        _atomic_write(err, _json_bytes(doc))
+        self._write({err: _json_bytes(doc)})
+
+    def _shape_table(self) -> dict[str, list[DemoShape]]:
+        if self._shapes is None:
+            self.load_demos()
+        return self._shapes
 
     def load(self, key: UnitKey) -> UnitResult:
-        """A stored unit, as it was produced."""
+        """A stored unit, as it was produced, after every check.
+
+        Raises
+        ------
+        StoredFileError
+            The unit is not stored, or its files are not what was stored for it (the message
+            names the file and the check that failed).
+        """
+        manifest = self.load_manifest()
         js, npz, _ = self._paths(key)
-        doc = json.loads(js.read_text())
-        if UnitKey.from_json(doc["unit"]) != key:
-            raise EvaluationError(f"{js}: holds unit {doc['unit']}, expected {key.to_json()}")
-        episodes = []
-        with np.load(npz, allow_pickle=False) as z:
-            metrics = z["metrics"]
-            for j, row in enumerate(doc["episodes"]):
-                p = f"e{j}/"
-                episodes.append(
-                    EpisodeResult(
-                        **{f: row[f] for f in _EPISODE_FIELDS},
-                        **{m: float(v) for m, v in zip(EPISODE_METRICS, metrics[j], strict=True)},
-                        trajectory=Trajectory(z[p + "t"], z[p + "pos"], z[p + "quat"]),
-                        gamma=z[p + "gamma"] if p + "gamma" in z.files else None,
-                    )
-                )
-        return UnitResult(
-            key, FitResult(**doc["fit"]), episodes, float(doc["elapsed_s"]), float(doc["cpu_s"])
+        files = {}
+        for p in (js, npz):
+            rel = self._rel(p)
+            if rel not in manifest["files"]:
+                raise StoredFileError(f"{p}: not stored")
+            cap = MAX_JSON_BYTES if p is js else MAX_NPZ_BYTES
+            files[p] = data = read_regular_file(p, max_bytes=cap)
+            if sha256(data) not in manifest["files"][rel]:
+                raise StoredFileError(f"{p}: content differs from what was stored (SHA-256)")
+        checks = {
+            "key": key,
+            "run": self._run_info(),
+            "config": manifest["config"],
+            "shapes": self._shape_table(),
+        }
+        doc = parse_json(js, files[js])
+        n_episodes = check_unit(doc, None, path=js, **checks)
+        arrays = read_checked_npz(
+            npz,
+            files[npz],
+            max_members=MAX_MEMBERS,
+            allowed=unit_member_allowed(n_episodes),
         )
+        return check_unit(doc, arrays, path=npz, **checks)
 
     def failures(self) -> list[UnitFailure]:
         """The recorded failures of units that are not stored, in result order."""
+        record = self.load_manifest()["files"]
         out = []
         for key in self.keys():
             _, _, err = self._paths(key)
-            if err.is_file() and not self.is_stored(key):
-                doc = json.loads(err.read_text())
-                out.append(UnitFailure(key, doc["error"], doc["traceback"]))
+            if self.is_stored(key) or not self._owned(self._rel(err), record):
+                continue
+            try:
+                doc = parse_json(err, read_regular_file(err, max_bytes=MAX_JSON_BYTES))
+                error, tb = doc["error"], doc["traceback"]
+                if doc["unit"] != key.to_json() or not (
+                    isinstance(error, str) and isinstance(tb, str)
+                ):
+                    continue
+            except (StoredFileError, KeyError, TypeError):
+                continue
+            out.append(UnitFailure(key, error, tb))
         return out
 
 
 def assemble_comparison(
-    results: Sequence[UnitResult], *, demos: dict, config: dict, failures: Sequence[UnitFailure]
+    results: Sequence[UnitResult],
+    *,
+    demos: dict,
+    config: dict,
+    failures: Sequence[UnitFailure],
+    runs: Sequence[dict] = (),
 ) -> Comparison:
-    """A :class:`Comparison` of unit results (given in result order)."""
+    """A :class:`Comparison` of unit results (given in result order).
+
+    ``runs``: the runs that produced them (their wall times), as the store records them.
+    """
     return Comparison(
         episodes=[e for r in results for e in r.episodes],
         fits=[r.fit for r in results],
@@ -370,37 +707,55 @@ def assemble_comparison(
         failures=[
             {"unit": str(f.key), "error": f.error, "traceback": f.traceback} for f in failures
         ],
+        runs=[dict(r) for r in runs],
+        unit_time_s=float(sum(r.elapsed_s for r in results)),
+        unit_cpu_s=float(sum(r.cpu_s for r in results)),
     )
+
+
+def stored_units(store: UnitStore) -> tuple[list[UnitResult], list[UnitFailure]]:
+    """The store's units that pass every check, and a failure for each of the others (not
+    run, raised, or stored but not usable), in result order."""
+    failed = {f.key: f for f in store.failures()}
+    results, failures = [], []
+    for key in store.keys():
+        if store.is_stored(key):
+            try:
+                results.append(store.load(key))
+            except StoredFileError as exc:
+                failures.append(UnitFailure(key, f"stored unit not used: {exc}", ""))
+        else:
+            failures.append(
+                failed.get(key) or UnitFailure(key, "not run (interrupted; use --resume)", "")
+            )
+    return results, failures
 
 
 def load_comparison(out_dir) -> Comparison:
     """The comparison stored in an output folder's ``units/`` (no fit, no rollout).
 
-    Units that are not stored (they raised, or the run was interrupted before them) are listed
-    in ``Comparison.failures``.
+    Units that are not stored (they raised, or the run was interrupted before them) or whose
+    stored files fail a check are listed in ``Comparison.failures``; the message of the latter
+    starts with "stored unit not used" and names the check.
 
     Raises
     ------
     EvaluationError
-        No stored run in ``out_dir``.
+        No stored run in ``out_dir``, or a manifest or demos file that fails a check.
     """
     store = UnitStore(out_dir)
     manifest = store.load_manifest()
-    keys = store.keys()
-    failed = {f.key: f for f in store.failures()}
-    results, failures = [], []
-    for key in keys:
-        if store.is_stored(key):
-            results.append(store.load(key))
-        else:
-            failures.append(
-                failed.get(key) or UnitFailure(key, "not run (interrupted; use --resume)", "")
-            )
+    demos = store.load_demos()
+    results, failures = stored_units(store)
     return assemble_comparison(
-        results, demos=store.load_demos(), config=manifest["config"], failures=failures
+        results,
+        demos=demos,
+        config=manifest["config"],
+        failures=failures,
+        runs=manifest["runs"],
     )
 
 
 def stored_command(out_dir) -> str | None:
-    """The command line of the run stored in ``out_dir``."""
+    """The command line of the run stored in ``out_dir`` (its first run's)."""
     return UnitStore(out_dir).load_manifest().get("command")

@@ -54,6 +54,8 @@ __all__ = [
     "UnitFailure",
     "UnitKey",
     "UnitResult",
+    "episode_plan",
+    "plan_keys",
     "plan_units",
     "run_unit",
     "unit_seed",
@@ -236,22 +238,63 @@ def plan_units(
         import gymnasium as gym
 
         env_spec = {s.name: gym.spec(s.env_id) for s in sources if s.env_id}
+    spec_of = {spec.name: spec for spec in policies}
+    keys = plan_keys([s.name for s in sources], list(spec_of), seeds, cost_sizes)
     units = [
-        Unit(UnitKey(src.name, spec.name, int(seed)), spec, env_spec.get(src.name), settings)
-        for src in sources
-        for spec in policies
-        for seed in seeds
-    ]
-    units += [
-        Unit(UnitKey(sources[0].name, spec.name, int(seeds[0]), int(n)), spec, None, settings)
-        for n in cost_sizes
-        for spec in policies
+        Unit(
+            k,
+            spec_of[k.policy],
+            None if k.sweep_samples is not None else env_spec.get(k.task),
+            settings,
+        )
+        for k in keys
     ]
     ids = [u.key.id for u in units]
     if len(set(ids)) != len(ids):
         dup = sorted({i for i in ids if ids.count(i) > 1})
         raise EvaluationError(f"task or policy names collide in unit file names: {dup}")
     return units
+
+
+def plan_keys(
+    tasks: Sequence[str],
+    policies: Sequence[str],
+    seeds: Sequence[int],
+    cost_sizes: Sequence[int] = (),
+) -> list[UnitKey]:
+    """The keys of a comparison's units, in the order of its results (see :func:`plan_units`)."""
+    keys = [UnitKey(t, p, int(s)) for t in tasks for p in policies for s in seeds]
+    keys += [UnitKey(tasks[0], p, int(seeds[0]), int(n)) for n in cost_sizes for p in policies]
+    return keys
+
+
+def episode_plan(
+    key: UnitKey,
+    *,
+    scenarios: Sequence[str],
+    modes: Sequence[str],
+    n_demos: int,
+    sim_demos: int | None,
+    simulated: bool,
+) -> list[tuple[str, str, int, int]]:
+    """``(mode, scenario, seed, demo)`` of the episodes the unit produces, in their order.
+
+    What :func:`run_unit` returns for ``key`` in a run of these settings on a task of
+    ``n_demos`` demos (``simulated``: the task has an env and ``sim`` is a mode); the unit
+    store checks a stored unit against it. A sweep unit has none.
+    """
+    if key.sweep_samples is not None:
+        return []
+    fitted = [sc for sc in scenarios if sc != HELDOUT_SCENARIO]
+    out = []
+    if "offline" in modes:
+        out += [("offline", sc, key.seed, i) for sc in fitted for i in range(n_demos)]
+        if HELDOUT_SCENARIO in scenarios:
+            out += [("offline", HELDOUT_SCENARIO, key.seed, i) for i in range(n_demos)]
+    if "sim" in modes and simulated:
+        k = n_demos if sim_demos is None else min(sim_demos, n_demos)
+        out += [("sim", sc, key.seed, i) for sc in fitted for i in range(k)]
+    return out
 
 
 @contextmanager
@@ -308,6 +351,7 @@ _WARMED: set[str] = set()
 
 
 def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[EpisodeResult]]:
+    # The episodes come in the order episode_plan lists: keep the two in step.
     key, s = unit.key, unit.settings
     spec = _seeded(unit.spec, key.seed)
     sweep = key.sweep_samples is not None
