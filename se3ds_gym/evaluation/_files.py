@@ -41,6 +41,7 @@ __all__ = [
     "is_temp_name",
     "read_checked_npz",
     "read_regular_file",
+    "regular_file_sha256",
     "sha256",
     "write_file",
     "writing_with",
@@ -112,6 +113,21 @@ def writing_with(writer: Callable[[Path, bytes], None] | None) -> Iterator[None]
         yield
     finally:
         _writer.reset(token)
+
+
+def regular_file_sha256(path) -> str | None:
+    """SHA-256 (hex) of ``path`` if it is a regular file (not read through a link), else None."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return None
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+            return None
+        h = hashlib.sha256()
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def read_regular_file(path, *, max_bytes: int) -> bytes:

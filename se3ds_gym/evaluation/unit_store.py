@@ -48,6 +48,7 @@ from se3ds_gym.evaluation._files import (
     npz_bytes,
     read_checked_npz,
     read_regular_file,
+    regular_file_sha256,
     sha256,
 )
 from se3ds_gym.evaluation._lock import LOCK_NAME
@@ -185,14 +186,7 @@ class UnitStore:
 
     def _owned(self, rel: str, record: dict) -> bool:
         """Whether the file at ``rel`` is a regular file whose content has a recorded hash."""
-        p = self.out / rel
-        st = _lstat(p)
-        if st is None or not stat.S_ISREG(st.st_mode) or rel not in record:
-            return False
-        try:
-            return sha256(read_regular_file(p, max_bytes=MAX_NPZ_BYTES)) in record[rel]
-        except StoredFileError:
-            return False
+        return rel in record and regular_file_sha256(self.out / rel) in record[rel]
 
     def _save_manifest(self) -> None:
         self._write_raw(self.manifest_path, _json_bytes(self._manifest))
@@ -219,7 +213,11 @@ class UnitStore:
             raise EvaluationError(f"{path} is {what}, not a folder (a link is not followed)")
 
     def _write(self, files: dict[Path, bytes]) -> None:
-        """Write whole files of the store or the report, recording their hashes first."""
+        """Write whole files of the store or the report, recording their hashes first.
+
+        The manifest on disk lists a file's old and new hash until the next save (a crash in
+        between leaves either content, and both are the tool's); in memory only the new one.
+        """
         record = self._manifest["files"]
         digests = {}
         for path, data in files.items():
@@ -231,7 +229,11 @@ class UnitStore:
             self._write_raw(path, data)
         for rel, digest in digests.items():
             record[rel] = [digest]
-        self._save_manifest()
+
+    def flush(self) -> None:
+        """Save the record as it is in memory (each written file with its one hash)."""
+        if self._manifest is not None:
+            self._save_manifest()
 
     def _delete_owned(self, rel: str) -> bool:
         """Delete the file at ``rel`` if it is the tool's, and forget it; True if it was
@@ -472,7 +474,8 @@ class UnitStore:
             return
         if overwrite:
             self._clear_earlier_run()
-        self._real_dir(self.out, create=False)
+        if not self.out.is_dir():  # --out itself may be a link the user made; nothing in it is
+            raise EvaluationError(f"output folder {self.out} is not a folder")
         self._real_dir(self.folder, create=True)
         self._manifest = manifest
         manifest["runs"].append(run)
