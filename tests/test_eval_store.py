@@ -128,6 +128,15 @@ def test_a_symlinked_units_folder_is_never_followed(data, tmp_path, capsys):
     assert _snapshot(elsewhere) == mine
 
 
+def test_an_out_folder_that_is_a_link_is_used(data, tmp_path):
+    real = tmp_path / "real"
+    real.mkdir()
+    (tmp_path / "link").symlink_to(real, target_is_directory=True)
+    assert main(_argv(data, tmp_path / "link")) == 0
+    assert (real / "units" / f"{UNIT}.json").is_file()
+    assert main(["--report-only", str(tmp_path / "link")]) == 0
+
+
 def test_units_being_a_file_is_a_clear_error(data, tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()
@@ -226,6 +235,30 @@ def test_a_second_run_into_a_folder_in_use_exits_2_at_once(data, tmp_path, capsy
     assert (out / "results.csv").read_bytes() == (solo / "results.csv").read_bytes()
 
 
+def test_a_run_refused_by_the_lock_loads_nothing_heavy(tmp_path):
+    """Refused before it imports the comparison, scipy, matplotlib, numba or torch: at once
+    (``benchmarks/bench_eval_store.py`` measures how long that takes)."""
+    from se3ds_gym.evaluation._lock import hold_output_folder
+
+    code = (
+        "import sys\n"
+        "from se3ds_gym.evaluation.cli import main\n"
+        f"status = main(['--robotasks9', 'nowhere', '--out', {str(tmp_path / 'busy')!r}])\n"
+        "heavy = ('scipy.signal', 'matplotlib', 'numba', 'torch', 'se3ds_gym.evaluation.compare')\n"
+        "print(status, [m for m in heavy if m in sys.modules])\n"
+    )
+    with hold_output_folder(tmp_path / "busy"):
+        r = subprocess.run(
+            [sys.executable, "-c", code],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            timeout=120,
+        )
+    assert r.stdout.split("\n")[0] == "2 []", (r.stdout, r.stderr)
+    assert "in use" in r.stderr and f"pid {os.getpid()}" in r.stderr
+
+
 def test_a_stale_lock_of_a_dead_process_is_taken_over(data, tmp_path):
     out = tmp_path / "o"
     out.mkdir()
@@ -235,7 +268,7 @@ def test_a_stale_lock_of_a_dead_process_is_taken_over(data, tmp_path):
 
 
 def test_the_lock_is_released_on_every_exit(data, run, tmp_path, monkeypatch):
-    import se3ds_gym.evaluation.cli as cli
+    import se3ds_gym.evaluation.report as report
 
     assert main(_argv(data, run)) == 2  # refused
     assert not (run / LOCK).exists()
@@ -245,7 +278,7 @@ def test_the_lock_is_released_on_every_exit(data, run, tmp_path, monkeypatch):
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "write_report", interrupted)
+    monkeypatch.setattr(report, "write_report", interrupted)
     assert main(_argv(data, run, "--resume")) == 130
     assert not (run / LOCK).exists()
 

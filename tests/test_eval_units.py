@@ -310,7 +310,7 @@ def test_a_ctrl_c_turned_into_an_error_stops_the_run_and_resume_completes(
 def test_a_ctrl_c_while_the_report_is_written_stops_with_130(
     dropped, tmp_path, monkeypatch, capsys
 ):
-    import se3ds_gym.evaluation.cli as cli
+    import se3ds_gym.evaluation.report as report
 
     data = write_robotasks9(tmp_path / "data", tasks=("alpha",))
     out = tmp_path / "o"
@@ -318,7 +318,7 @@ def test_a_ctrl_c_while_the_report_is_written_stops_with_130(
         "--robotasks9", str(data), "--policies", "eval_doubles:LinearPoseDS",
         "--scenarios", "initial", "--out", str(out), "--no-progress",
     ]  # fmt: skip
-    write_report = cli.write_report
+    write_report = report.write_report
 
     def interrupted(*args, **kwargs):
         try:
@@ -328,14 +328,14 @@ def test_a_ctrl_c_while_the_report_is_written_stops_with_130(
                 raise
         return write_report(*args, **kwargs)
 
-    monkeypatch.setattr(cli, "write_report", interrupted)
+    monkeypatch.setattr(report, "write_report", interrupted)
     try:
         status = main(argv)
     except KeyboardInterrupt:  # not let through: it would stop the test session
         pytest.fail("the KeyboardInterrupt came out of se3ds-eval")
     assert status == 130
     assert "--resume" in capsys.readouterr().err
-    monkeypatch.setattr(cli, "write_report", write_report)
+    monkeypatch.setattr(report, "write_report", write_report)
     assert main([*argv, "--resume"]) == 0
     assert (out / "report.md").is_file()
 

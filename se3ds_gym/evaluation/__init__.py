@@ -13,131 +13,121 @@ with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your ow
 
 Everything public is importable from here; the scoring, the offline and simulated
 reproductions and the pushes live in private modules (``_scoring``, ``_offline``, ``_sim``,
-``_heldout``, ``_pushes``).
+``_heldout``, ``_pushes``). A name's module is imported when the name is first used (PEP 562),
+so that importing the package, or starting ``se3ds-eval``, does not load scipy, matplotlib
+or numba: the command line takes its output folder's lock before it loads them. A new public
+name is one entry in ``_EXPORTS``.
 """
 
-from se3ds_gym.evaluation._files import StoredFileError
-from se3ds_gym.evaluation._heldout import evaluate_heldout
-from se3ds_gym.evaluation._lock import FolderInUseError
-from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
-from se3ds_gym.evaluation._pushes import CommandedPush, SimPush, WrenchPush
-from se3ds_gym.evaluation._scoring import Tolerances, score_episode, task_attractor
-from se3ds_gym.evaluation._sim import evaluate_sim, run_sim_episode
-from se3ds_gym.evaluation.compare import (
-    TaskSource,
-    check_env_ids,
-    check_modes,
-    check_output_dir,
-    env_sources,
-    registered_env_ids,
-    robotasks9_sources,
-    run_comparison,
-)
-from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
-from se3ds_gym.evaluation.executors import (
-    PoolExecutor,
-    RayExecutor,
-    SerialExecutor,
-    WorkerDiedError,
-    make_executor,
-)
-from se3ds_gym.evaluation.references import DataReference, data_references
-from se3ds_gym.evaluation.registry import (
-    POLICY_REGISTRY,
-    PolicySpec,
-    check_policies,
-    parse_param_overrides,
-    register_policy,
-    resolve_policy,
-)
-from se3ds_gym.evaluation.report import format_summary_table, write_report
-from se3ds_gym.evaluation.results import (
-    EPISODE_METRICS,
-    MODES,
-    Comparison,
-    EpisodeResult,
-    FitResult,
-    SummaryRow,
-    TaskScore,
-    Trajectory,
-    summarize,
-    task_scores,
-)
-from se3ds_gym.evaluation.scenarios import (
-    FITTED_SCENARIOS,
-    HELDOUT_SCENARIO,
-    SCENARIOS,
-    ScenarioConfig,
-    ScenarioStart,
-    check_scenarios,
-    scenario_start,
-    spatial_extent,
-)
-from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison
-from se3ds_gym.evaluation.units import UnitFailure, UnitKey, UnitResult, plan_units, run_unit
+from importlib import import_module
 
-__all__ = [
-    "EPISODE_METRICS",
-    "FITTED_SCENARIOS",
-    "HELDOUT_SCENARIO",
-    "MODES",
-    "POLICY_REGISTRY",
-    "SCENARIOS",
-    "CommandedPush",
-    "Comparison",
-    "DataReference",
-    "EpisodeResult",
-    "EvaluationError",
-    "FitResult",
-    "FolderInUseError",
-    "PolicySpec",
-    "PoolExecutor",
-    "RayExecutor",
-    "ScenarioConfig",
-    "ScenarioStart",
-    "SerialExecutor",
-    "SimPush",
-    "StoredFileError",
-    "SummaryRow",
-    "TaskScore",
-    "TaskSource",
-    "Tolerances",
-    "Trajectory",
-    "UnitFailure",
-    "UnitKey",
-    "UnitResult",
-    "UnitStore",
-    "UnknownNameError",
-    "WorkerDiedError",
-    "WrenchPush",
-    "check_env_ids",
-    "check_modes",
-    "check_output_dir",
-    "check_policies",
-    "check_scenarios",
-    "data_references",
-    "env_sources",
-    "evaluate_heldout",
-    "evaluate_offline",
-    "evaluate_sim",
-    "fit_policy",
-    "format_summary_table",
-    "load_comparison",
-    "make_executor",
-    "parse_param_overrides",
-    "plan_units",
-    "register_policy",
-    "registered_env_ids",
-    "resolve_policy",
-    "robotasks9_sources",
-    "run_comparison",
-    "run_sim_episode",
-    "run_unit",
-    "scenario_start",
-    "score_episode",
-    "spatial_extent",
-    "summarize",
-    "task_attractor",
-    "task_scores",
-    "write_report",
-]
+#: Each public name, by the module that defines it.
+_EXPORTS = {
+    "_files": ("StoredFileError",),
+    "_heldout": ("evaluate_heldout",),
+    "_lock": ("FolderInUseError",),
+    "_offline": (
+        "evaluate_offline",
+        "fit_policy",
+    ),
+    "_pushes": (
+        "CommandedPush",
+        "SimPush",
+        "WrenchPush",
+    ),
+    "_scoring": (
+        "Tolerances",
+        "score_episode",
+        "task_attractor",
+    ),
+    "_sim": (
+        "evaluate_sim",
+        "run_sim_episode",
+    ),
+    "compare": (
+        "TaskSource",
+        "check_env_ids",
+        "check_modes",
+        "check_output_dir",
+        "env_sources",
+        "registered_env_ids",
+        "robotasks9_sources",
+        "run_comparison",
+    ),
+    "errors": (
+        "EvaluationError",
+        "UnknownNameError",
+    ),
+    "executors": (
+        "PoolExecutor",
+        "RayExecutor",
+        "SerialExecutor",
+        "WorkerDiedError",
+        "make_executor",
+    ),
+    "references": (
+        "DataReference",
+        "data_references",
+    ),
+    "registry": (
+        "POLICY_REGISTRY",
+        "PolicySpec",
+        "check_policies",
+        "parse_param_overrides",
+        "register_policy",
+        "resolve_policy",
+    ),
+    "report": (
+        "format_summary_table",
+        "write_report",
+    ),
+    "results": (
+        "EPISODE_METRICS",
+        "MODES",
+        "Comparison",
+        "EpisodeResult",
+        "FitResult",
+        "SummaryRow",
+        "TaskScore",
+        "Trajectory",
+        "summarize",
+        "task_scores",
+    ),
+    "scenarios": (
+        "FITTED_SCENARIOS",
+        "HELDOUT_SCENARIO",
+        "SCENARIOS",
+        "ScenarioConfig",
+        "ScenarioStart",
+        "check_scenarios",
+        "scenario_start",
+        "spatial_extent",
+    ),
+    "unit_store": (
+        "UnitStore",
+        "load_comparison",
+    ),
+    "units": (
+        "UnitFailure",
+        "UnitKey",
+        "UnitResult",
+        "plan_units",
+        "run_unit",
+    ),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_MODULE_OF)
+
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # the next lookup does not come here
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

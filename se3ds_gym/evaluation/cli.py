@@ -36,18 +36,12 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 
+# Only light modules here: a run takes its output folder's lock before it imports the
+# comparison, the scoring (scipy) and the report (matplotlib), so that a second run into a
+# folder in use is refused at once.
 from se3ds_gym.evaluation._interrupts import signals_as_interrupts, watch_interrupts
 from se3ds_gym.evaluation._lock import hold_output_folder
 from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
-from se3ds_gym.evaluation._scoring import Tolerances
-from se3ds_gym.evaluation.compare import (
-    check_modes,
-    check_output_dir,
-    env_sources,
-    registered_env_ids,
-    robotasks9_sources,
-    run_comparison,
-)
 from se3ds_gym.evaluation.errors import EvaluationError
 from se3ds_gym.evaluation.executors import make_executor
 from se3ds_gym.evaluation.registry import (
@@ -55,7 +49,6 @@ from se3ds_gym.evaluation.registry import (
     check_policies,
     parse_param_overrides,
 )
-from se3ds_gym.evaluation.report import format_summary_table, write_report
 from se3ds_gym.evaluation.scenarios import (
     FITTED_SCENARIOS,
     HELDOUT_SCENARIO,
@@ -63,7 +56,6 @@ from se3ds_gym.evaluation.scenarios import (
     ScenarioConfig,
     check_scenarios,
 )
-from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison, stored_command
 
 __all__ = ["build_parser", "main"]
 
@@ -295,6 +287,13 @@ def _check_options(args) -> None:
 
 def _prepare(args):
     """Every check that can fail, before any long work."""
+    from se3ds_gym.evaluation.compare import (
+        check_modes,
+        check_output_dir,
+        env_sources,
+        robotasks9_sources,
+    )
+
     specs = check_policies(args.policies, parse_param_overrides(args.param))
     scenarios = check_scenarios(args.scenarios)
     modes = check_modes(args.modes or (["offline", "sim"] if args.env else ["offline"]))
@@ -334,10 +333,13 @@ def _error(exc) -> int:
 
 def _report(comparison, out, *, command, t0) -> int:
     """Write the report (through the store, which records each file); the exit status."""
+    from se3ds_gym.evaluation.report import format_summary_table, write_report
+    from se3ds_gym.evaluation.unit_store import UnitStore
+
+    store = UnitStore(out)
     try:
-        paths = write_report(
-            comparison, out, command=command, writer=UnitStore(out).output_writer()
-        )
+        paths = write_report(comparison, out, command=command, writer=store.output_writer())
+        store.flush()
     except OSError as exc:
         where = f": {exc.filename}" if exc.filename else ""
         return _error(
@@ -361,9 +363,11 @@ def _report(comparison, out, *, command, t0) -> int:
 def _report_only(folder) -> int:
     t0 = time.perf_counter()
     folder = Path(folder)
-    if not (folder / "units").exists() and not folder.is_dir():
-        return _error(f"no stored evaluation in {folder} (not found)")
+    if not folder.is_dir():  # not created by the lock: there is nothing to report
+        return _error(f"no stored evaluation in {folder} (no such folder)")
     with hold_output_folder(folder):
+        from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison, stored_command
+
         UnitStore(folder).check_folder(resume=True)
         comparison = load_comparison(folder)
         command = stored_command(folder)
@@ -372,8 +376,9 @@ def _report_only(folder) -> int:
 
 def _interrupted(signum: int, out: Path | None, report_only: bool) -> int:
     name = signal.Signals(signum).name
-    if report_only:
-        print(f"\nse3ds-eval: interrupted ({name}); run --report-only again", file=sys.stderr)
+    if report_only or out is None:
+        again = "run --report-only again" if report_only else "nothing was run"
+        print(f"\nse3ds-eval: interrupted ({name}); {again}", file=sys.stderr)
     else:
         print(
             f"\nse3ds-eval: interrupted ({name}); the finished units are stored in "
@@ -398,6 +403,8 @@ def main(argv=None) -> int:
             print(f"{name:18s} {spec.target:28s} {spec.description}")
         return 0
     if args.list_envs:
+        from se3ds_gym.evaluation.compare import registered_env_ids
+
         print("\n".join(registered_env_ids()) or "(no se3ds-gym env registered)")
         return 0
     with signals_as_interrupts() as received:
@@ -408,7 +415,7 @@ def main(argv=None) -> int:
         except EvaluationError as exc:
             return _error(exc)
         except KeyboardInterrupt:
-            out = None if args.report_only else Path(args.out)
+            out = None if args.report_only or not args.out else Path(args.out)
             return _interrupted(received() or signal.SIGINT, out, bool(args.report_only))
 
 
@@ -419,6 +426,10 @@ def _run(args, argv) -> int:
             _check_options(args)
             # The folder first: a second run into it stops here, before loading anything.
             out = stack.enter_context(hold_output_folder(args.out, command=command))
+            from se3ds_gym.evaluation._scoring import Tolerances
+            from se3ds_gym.evaluation.compare import run_comparison
+            from se3ds_gym.evaluation.unit_store import UnitStore, stored_command
+
             UnitStore(out).check_folder(resume=args.resume, overwrite=args.overwrite)
             specs, scenarios, modes, config, push, out, sources = _prepare(args)
             executor = make_executor(args.workers, args.ray_address, threads_per_job=args.threads)
