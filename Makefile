@@ -15,6 +15,9 @@ RESULTS ?= results
 WORKERS ?= 2
 RAY_ADDRESS ?=
 PARALLEL := --workers $(WORKERS) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
+# Extra se3ds-eval flags, e.g. `make eval EVAL_FLAGS=--overwrite` (the output folder holds a run)
+# or EVAL_FLAGS=--resume.
+EVAL_FLAGS ?=
 ROBOTASKS9 ?= ../shared/data/robotasks9
 
 .PHONY: install test lint eval eval-robotasks9 bench clean
@@ -38,12 +41,12 @@ MAIN_ENVS := --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
 	--env se3ds_gym/BookShelving-v0 --env se3ds_gym/PlateMoving-v0
 eval: install
 	$(VENV)/bin/se3ds-eval $(MAIN_ENVS) --policies se3-lpvds,clf-se3ds,node \
-		--param node.n_iter=500 --out $(RESULTS)/main $(PARALLEL)
+		--param node.n_iter=500 --out $(RESULTS)/main $(PARALLEL) $(EVAL_FLAGS)
 
 # The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
 eval-robotasks9: install
 	$(VENV)/bin/se3ds-eval --robotasks9 $(ROBOTASKS9) --policies se3-lpvds,clf-se3ds,decoupled-se3ds,node \
-		--cost-sizes 300,1000,3000,9000 --out $(RESULTS)/robotasks9 $(PARALLEL)
+		--cost-sizes 300,1000,3000,9000 --out $(RESULTS)/robotasks9 $(PARALLEL) $(EVAL_FLAGS)
 
 lint: install
 	$(VENV)/bin/ruff check .

@@ -48,7 +48,12 @@ def main() -> None:
     rows = []
     for k in (int(w) for w in args.workers.split(",")):
         t0 = time.perf_counter()
-        ray.init(num_cpus=k, include_dashboard=False, logging_level=logging.WARNING)
+        ray.init(
+            num_cpus=k,
+            _node_ip_address="127.0.0.1",
+            include_dashboard=False,
+            logging_level=logging.WARNING,
+        )
         startup = time.perf_counter() - t0
         ex = RayExecutor(None, cpus_per_job=1)
         # Warm-up: the worker processes start (a long-lived cluster has them running).
