@@ -137,6 +137,20 @@ def test_an_out_folder_that_is_a_link_is_used(data, tmp_path):
     assert main(["--report-only", str(tmp_path / "link")]) == 0
 
 
+def test_overwrite_deletes_nothing_through_a_link_even_if_recorded(data, run, tmp_path, capsys):
+    """A forged record of a file behind a link in the folder: the file is not deleted."""
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "photo.png").write_bytes(b"precious")
+    (run / "album").symlink_to(elsewhere, target_is_directory=True)
+    doc = _manifest(run)
+    doc["files"]["album/photo.png"] = [hashlib.sha256(b"precious").hexdigest()]
+    _write_manifest(run, doc)
+    assert main(_argv(data, run, "--overwrite")) == 0
+    assert (elsewhere / "photo.png").read_bytes() == b"precious"
+    assert (run / "album").is_symlink()
+
+
 def test_units_being_a_file_is_a_clear_error(data, tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()

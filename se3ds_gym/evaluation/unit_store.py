@@ -184,9 +184,25 @@ class UnitStore:
             raise EvaluationError(f"{path} is not inside the output folder {self.out}")
         return rel.as_posix()
 
+    def _inside(self, rel: str) -> bool:
+        """Whether every folder on the way from the output folder to ``rel`` is a real folder
+        (so that nothing reached through ``rel`` is outside it)."""
+        folder = self.out
+        for part in rel.split("/")[:-1]:
+            folder = folder / part
+            st = _lstat(folder)
+            if st is None or not stat.S_ISDIR(st.st_mode):
+                return False
+        return True
+
     def _owned(self, rel: str, record: dict) -> bool:
-        """Whether the file at ``rel`` is a regular file whose content has a recorded hash."""
-        return rel in record and regular_file_sha256(self.out / rel) in record[rel]
+        """Whether the file at ``rel`` is a regular file inside the output folder whose content
+        has a recorded hash."""
+        return (
+            rel in record
+            and self._inside(rel)
+            and regular_file_sha256(self.out / rel) in record[rel]
+        )
 
     def _save_manifest(self) -> None:
         self._write_raw(self.manifest_path, _json_bytes(self._manifest))
