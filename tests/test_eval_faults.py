@@ -143,6 +143,21 @@ def test_sigterm_and_sighup_stop_the_run_like_ctrl_c(sig, workers, group, tmp_pa
 
 
 @pytest.mark.slow
+def test_workers_of_a_killed_driver_exit_by_themselves(tmp_path):
+    """SIGKILL cannot be handled: the driver dies at once, and its workers notice and exit."""
+    proc, argv, _, gate = _gated_run(tmp_path, "--workers", "2")
+    _wait_until(Path(f"{gate}.waiting").exists, proc, "a unit waits on the gate")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    deadline = time.monotonic() + 60
+    while not _session_gone(proc.pid):  # the gate still exists: only the watchdog ends them
+        assert time.monotonic() < deadline, "workers outlived their driver"
+        time.sleep(0.05)
+    gate.unlink()
+    assert main([*argv, "--resume"]) == 0  # the dead run's lock was no obstacle
+
+
+@pytest.mark.slow
 def test_sigterm_on_the_ray_path_stops_its_local_instance(tmp_path):
     pytest.importorskip("ray")
     proc, _, out, gate = _gated_run(tmp_path, "--ray-address", "local", "--workers", "2")

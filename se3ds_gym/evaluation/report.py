@@ -286,7 +286,8 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
         md += [line, ""]
     if comparison.failures:
         md += [
-            f"**{len(comparison.failures)} unit(s) did not finish**; their tasks and policies "
+            f"**{len(comparison.failures)} unit(s) did not finish or could not be used**; their "
+            "tasks and policies "
             "are missing from the tables below (`se3ds-eval --resume` runs them again):",
             "",
         ]
