@@ -39,6 +39,7 @@ __all__ = [
     "StoredFileError",
     "atomic_write",
     "is_temp_name",
+    "npz_bytes",
     "read_checked_npz",
     "read_regular_file",
     "regular_file_sha256",

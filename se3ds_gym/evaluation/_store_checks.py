@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,9 +38,11 @@ __all__ = [
     "canonical_json",
     "check_manifest",
     "check_unit",
+    "demo_member_allowed",
     "demos_digest",
     "demos_from_arrays",
     "parse_json",
+    "unit_member_allowed",
 ]
 
 #: The scalar fields of an episode stored in a unit's JSON (the metrics are in its ``.npz``).
@@ -301,7 +303,7 @@ def demos_digest(arrays: Mapping[str, np.ndarray], meta) -> str:
     return h.hexdigest()
 
 
-def demo_member_allowed(meta) -> callable:
+def demo_member_allowed(meta) -> Callable[[str], bool]:
     """``allowed(name)`` for the members of ``demos.npz`` under the manifest's ``demos``."""
     counts = [len(task["demos"]) for task in meta]
 

@@ -32,7 +32,6 @@ files), the run it belongs to, and the episodes it must hold.
 from __future__ import annotations
 
 import json
-import os
 import stat
 from collections.abc import Callable, Sequence
 from datetime import datetime, timezone
@@ -43,13 +42,20 @@ import numpy as np
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.evaluation._files import (
     StoredFileError,
-    atomic_write,
-    is_temp_name,
     npz_bytes,
     read_checked_npz,
     read_regular_file,
-    regular_file_sha256,
     sha256,
+)
+from se3ds_gym.evaluation._folder import (
+    REPORT_FILES,
+    OwnedFiles,
+    entries,
+    kind,
+    listing,
+    lstat,
+    real_dir,
+    write_raw,
 )
 from se3ds_gym.evaluation._lock import LOCK_NAME
 from se3ds_gym.evaluation._store_checks import (
@@ -79,9 +85,6 @@ __all__ = [
 
 #: ``format`` and ``version`` of ``manifest.json``.
 STORE_FORMAT = ("se3ds-eval-units", 3)
-#: The report's files in the output folder (its figures are in ``figures/``).
-REPORT_FILES = ("results.csv", "results.json", "report.md", "trajectories.npz")
-FIGURES = "figures"
 #: Largest JSON file the store reads (a unit's, the manifest), bytes.
 MAX_JSON_BYTES = 64 << 20
 #: Largest ``.npz`` file the store reads (a unit's arrays, the demos), bytes.
@@ -137,28 +140,6 @@ def _demos_meta(demos: dict[str, list[Demonstration]]) -> list[dict]:
     ]
 
 
-def _kind(st: os.stat_result) -> str:
-    if stat.S_ISLNK(st.st_mode):
-        return "a symbolic link"
-    if stat.S_ISDIR(st.st_mode):
-        return "a folder"
-    if stat.S_ISREG(st.st_mode):
-        return "a file"
-    return "not a regular file"
-
-
-def _lstat(path: Path) -> os.stat_result | None:
-    try:
-        return os.lstat(path)
-    except (FileNotFoundError, NotADirectoryError):
-        return None
-
-
-def _listing(names: Sequence[str], limit: int = 6) -> str:
-    more = f" and {len(names) - limit} more" if len(names) > limit else ""
-    return ", ".join(names[:limit]) + more
-
-
 class UnitStore:
     """The record of a comparison in an output folder (see the module docstring for its layout).
 
@@ -176,150 +157,37 @@ class UnitStore:
         self._manifest: dict | None = None
         self._shapes: dict[str, list[DemoShape]] | None = None
 
-    # ------------------------------------------------------------------ files and the record
-    def _rel(self, path) -> str:
-        """``path`` relative to the output folder (links not resolved), with ``/``."""
-        rel = Path(os.path.relpath(os.path.abspath(path), os.path.abspath(self.out)))
-        if rel.parts[:1] == ("..",) or rel.is_absolute():
-            raise EvaluationError(f"{path} is not inside the output folder {self.out}")
-        return rel.as_posix()
-
-    def _inside(self, rel: str) -> bool:
-        """Whether every folder on the way from the output folder to ``rel`` is a real folder
-        (so that nothing reached through ``rel`` is outside it)."""
-        folder = self.out
-        for part in rel.split("/")[:-1]:
-            folder = folder / part
-            st = _lstat(folder)
-            if st is None or not stat.S_ISDIR(st.st_mode):
-                return False
-        return True
-
-    def _owned(self, rel: str, record: dict) -> bool:
-        """Whether the file at ``rel`` is a regular file inside the output folder whose content
-        has a recorded hash."""
-        return (
-            rel in record
-            and self._inside(rel)
-            and regular_file_sha256(self.out / rel) in record[rel]
-        )
-
+    # ------------------------------------------------------------------ the folder
     def _save_manifest(self) -> None:
-        self._write_raw(self.manifest_path, _json_bytes(self._manifest))
+        write_raw(self.manifest_path, _json_bytes(self._manifest), self.out)
 
-    def _write_raw(self, path: Path, data: bytes) -> None:
-        try:
-            atomic_write(path, data)
-        except OSError as exc:
-            raise EvaluationError(
-                f"cannot write {path}: {exc.strerror or exc}; the units stored so far are kept "
-                f"(continue with --resume, or --report-only {self.out} once it can be written)"
-            ) from None
+    def _rel(self, path) -> str:
+        return OwnedFiles(self.out, {}, lambda: None).rel(path)
 
-    def _real_dir(self, path: Path, *, create: bool) -> None:
-        st = _lstat(path)
-        if st is None and create:
-            try:
-                path.mkdir()
-            except OSError as exc:
-                raise EvaluationError(f"cannot create {path}: {exc.strerror or exc}") from None
-            st = _lstat(path)
-        if st is None or not stat.S_ISDIR(st.st_mode):
-            what = "missing" if st is None else _kind(st)
-            raise EvaluationError(f"{path} is {what}, not a folder (a link is not followed)")
-
-    def _write(self, files: dict[Path, bytes]) -> None:
-        """Write whole files of the store or the report, recording their hashes first.
-
-        The manifest on disk lists a file's old and new hash until the next save (a crash in
-        between leaves either content, and both are the tool's); in memory only the new one.
-        """
-        record = self._manifest["files"]
-        digests = {}
-        for path, data in files.items():
-            rel = self._rel(path)
-            digests[rel] = sha256(data)
-            record[rel] = [*[h for h in record.get(rel, []) if h != digests[rel]], digests[rel]]
-        self._save_manifest()
-        for path, data in files.items():
-            self._write_raw(path, data)
-        for rel, digest in digests.items():
-            record[rel] = [digest]
+    @property
+    def _files(self) -> OwnedFiles:
+        """The files the stored run wrote (its record is the manifest's)."""
+        return OwnedFiles(self.out, self.load_manifest()["files"], self._save_manifest)
 
     def flush(self) -> None:
         """Save the record as it is in memory (each written file with its one hash)."""
         if self._manifest is not None:
             self._save_manifest()
 
-    def _delete_owned(self, rel: str) -> bool:
-        """Delete the file at ``rel`` if it is the tool's, and forget it; True if it was
-        recorded."""
-        record = self._manifest["files"]
-        if self._owned(rel, record):
-            (self.out / rel).unlink()
-        return record.pop(rel, None) is not None
-
     def output_writer(self) -> Callable[[Path, bytes], None]:
         """The writer of the report's files (see :func:`~se3ds_gym.evaluation.write_report`):
         records each, and refuses to replace a file se3ds-eval did not write."""
-        self.load_manifest()
+        return self._files.writer()
 
-        def write(path: Path, data: bytes) -> None:
-            rel = self._rel(path)
-            folder = self.out
-            for part in rel.split("/")[:-1]:
-                folder = folder / part
-                self._real_dir(folder, create=True)
-            st = _lstat(self.out / rel)
-            if st is not None and not self._owned(rel, self._manifest["files"]):
-                raise EvaluationError(
-                    f"{self.out / rel}: not written by se3ds-eval (or changed since): it is not "
-                    "replaced; move it away, then run again"
-                )
-            self._write({self.out / rel: data})
-
-        return write
-
-    # ------------------------------------------------------------------ the folder
-    def _entries(self, folder: Path) -> list[str]:
-        try:
-            return sorted(os.listdir(folder))
-        except (FileNotFoundError, NotADirectoryError):
-            return []
-
-    def _foreign(self, record: dict, keys: Sequence[UnitKey] | None, report_only: bool):
-        """Entries se3ds-eval did not write at names where it writes (``report_only``: the
-        report's names only)."""
-        blockers = []
-        units_ok = True
-        for name in (*REPORT_FILES, FIGURES, "units"):
-            st = _lstat(self.out / name)
-            if st is None:
-                continue
-            if name in (FIGURES, "units"):
-                if not stat.S_ISDIR(st.st_mode):
-                    blockers.append(f"{name} ({_kind(st)})")
-                    units_ok = units_ok and name != "units"
-                elif name == FIGURES:
-                    # the figures' names depend on the run: any PNG there is in the way
-                    blockers += [
-                        f"{FIGURES}/{n}"
-                        for n in self._entries(self.out / FIGURES)
-                        if n.endswith(".png") and not self._owned(f"{FIGURES}/{n}", record)
-                    ]
-            elif not self._owned(name, record):
-                blockers.append(name)
-        if report_only or not units_ok:
-            return blockers
+    def _unit_files(self, keys: Sequence[UnitKey] | None) -> list[str]:
         names = ["demos.npz"]
         for k in keys or ():
             names += [f"{k.id}.json", f"{k.id}.npz", f"{k.id}.error.json"]
-        blockers += [
-            f"units/{n}"
-            for n in names
-            if _lstat(self.folder / n) is not None and not self._owned(f"units/{n}", record)
-        ]
-        return blockers
+        return names
+
+    def _has_manifest(self) -> bool:
+        units = lstat(self.folder)
+        return units is not None and stat.S_ISDIR(units.st_mode) and bool(lstat(self.manifest_path))
 
     def check_folder(
         self, *, resume: bool, overwrite: bool = False, keys: Sequence[UnitKey] | None = None
@@ -337,21 +205,19 @@ class UnitStore:
             The message names what is in the way.
         """
         if resume:
-            manifest = self.load_manifest()
-            blockers = self._foreign(manifest["files"], keys, report_only=True)
+            blockers = self._files.in_the_way([], report_only=True)
             if blockers:
                 raise EvaluationError(
                     f"{self.out} holds files se3ds-eval did not write (or that changed since) "
-                    f"where it writes the report: {_listing(blockers)}; they are not replaced: "
+                    f"where it writes the report: {listing(blockers)}; they are not replaced: "
                     "move them away, then run again"
                 )
             return
-        entries = [n for n in self._entries(self.out) if n != LOCK_NAME]
-        if not entries:
+        names = [n for n in entries(self.out) if n != LOCK_NAME]
+        if not names:
             return
         manifest, why = None, ""
-        units = _lstat(self.folder)
-        if units is not None and stat.S_ISDIR(units.st_mode) and _lstat(self.manifest_path):
+        if self._has_manifest():
             try:
                 manifest = self.load_manifest()
             except EvaluationError as exc:
@@ -366,11 +232,11 @@ class UnitStore:
                     "another --out"
                 )
             shown = []
-            for n in entries:
-                st = _lstat(self.out / n)
-                shown.append(n if st is None or stat.S_ISREG(st.st_mode) else f"{n} ({_kind(st)})")
+            for n in names:
+                st = lstat(self.out / n)
+                shown.append(n if st is None or stat.S_ISREG(st.st_mode) else f"{n} ({kind(st)})")
             raise EvaluationError(
-                f"{self.out} holds files se3ds-eval did not write: {_listing(shown)}; choose an "
+                f"{self.out} holds files se3ds-eval did not write: {listing(shown)}; choose an "
                 "empty or new --out, or --overwrite to write beside them (they are kept)"
             )
         if why:
@@ -379,35 +245,20 @@ class UnitStore:
                 f"is replaced ({why}); choose another --out, or empty this one yourself"
             )
         record = {} if manifest is None else manifest["files"]
-        blockers = self._foreign(record, keys, report_only=False)
+        blockers = OwnedFiles(self.out, record, lambda: None).in_the_way(
+            self._unit_files(keys), report_only=False
+        )
         if blockers:
             raise EvaluationError(
                 f"--overwrite would replace files se3ds-eval did not write (or that changed "
-                f"since) in {self.out}: {_listing(blockers)}; they are kept: move them away or "
+                f"since) in {self.out}: {listing(blockers)}; they are kept: move them away or "
                 "choose another --out"
             )
 
     def _clear_earlier_run(self) -> None:
         """Delete the files of the run in the folder (--overwrite), and only those."""
-        units = _lstat(self.folder)
-        if units is None or not stat.S_ISDIR(units.st_mode) or not _lstat(self.manifest_path):
-            old = {"files": {}}
-        else:
-            old = self.load_manifest()
-        self._manifest = old
-        for rel in list(old["files"]):
-            self._delete_owned(rel)
-        for folder in (self.out, self.folder, self.out / FIGURES):
-            st = _lstat(folder)
-            if st is None or not stat.S_ISDIR(st.st_mode):
-                continue
-            for n in self._entries(folder):
-                if is_temp_name(n) and stat.S_ISREG(os.lstat(folder / n).st_mode):
-                    (folder / n).unlink()
-        try:
-            (self.out / FIGURES).rmdir()  # only if empty
-        except OSError:
-            pass
+        record = self.load_manifest()["files"] if self._has_manifest() else {}
+        OwnedFiles(self.out, record, lambda: None).clear()
         self._manifest = None
 
     # ------------------------------------------------------------------ the plan
@@ -492,11 +343,11 @@ class UnitStore:
             self._clear_earlier_run()
         if not self.out.is_dir():  # --out itself may be a link the user made; nothing in it is
             raise EvaluationError(f"output folder {self.out} is not a folder")
-        self._real_dir(self.folder, create=True)
+        real_dir(self.folder, create=True)
         self._manifest = manifest
         manifest["runs"].append(run)
         self._save_manifest()
-        self._write({self.demos_path: npz_bytes(arrays)})
+        self._files.write({self.demos_path: npz_bytes(arrays)})
         self._shapes = {
             task: [DemoShape(d.n_samples, d.pos_unit) for d in ds] for task, ds in demos.items()
         }
@@ -513,13 +364,13 @@ class UnitStore:
         foreign or invalid)."""
         if self._manifest is not None:
             return self._manifest
-        st = _lstat(self.folder)
+        st = lstat(self.folder)
         if st is not None and not stat.S_ISDIR(st.st_mode):
             raise EvaluationError(
-                f"no stored evaluation in {self.out} ({self.folder} is {_kind(st)}, not a "
+                f"no stored evaluation in {self.out} ({self.folder} is {kind(st)}, not a "
                 "folder; a link is not followed)"
             )
-        if st is None or _lstat(self.manifest_path) is None:
+        if st is None or lstat(self.manifest_path) is None:
             raise EvaluationError(
                 f"no stored evaluation in {self.out} ({self.manifest_path} not found)"
             )
@@ -570,7 +421,7 @@ class UnitStore:
         """Whether ``key`` finished and was stored (its files recorded and in place; their
         content is checked by :meth:`load`)."""
         record = self.load_manifest()["files"]
-        return all(self._rel(p) in record and _lstat(p) is not None for p in self._paths(key)[:2])
+        return all(self._rel(p) in record and lstat(p) is not None for p in self._paths(key)[:2])
 
     def _run_info(self) -> dict:
         m = self.load_manifest()
@@ -630,8 +481,9 @@ class UnitStore:
                 for e in result.episodes
             ],
         }
-        self._write({npz: npz_bytes(arrays), js: _json_bytes(doc)})
-        if self._delete_owned(self._rel(err)):
+        files = self._files
+        files.write({npz: npz_bytes(arrays), js: _json_bytes(doc)})
+        if files.delete(self._rel(err)):
             self._save_manifest()
 
     def save_failure(self, failure: UnitFailure) -> None:
@@ -642,7 +494,7 @@ class UnitStore:
             "error": failure.error,
             "traceback": failure.traceback,
         }
-        self._write({err: _json_bytes(doc)})
+        self._files.write({err: _json_bytes(doc)})
 
     def _shape_table(self) -> dict[str, list[DemoShape]]:
         if self._shapes is None:
@@ -687,11 +539,11 @@ class UnitStore:
 
     def failures(self) -> list[UnitFailure]:
         """The recorded failures of units that are not stored, in result order."""
-        record = self.load_manifest()["files"]
+        files = self._files
         out = []
         for key in self.keys():
             _, _, err = self._paths(key)
-            if self.is_stored(key) or not self._owned(self._rel(err), record):
+            if self.is_stored(key) or not files.owned(self._rel(err)):
                 continue
             try:
                 doc = parse_json(err, read_regular_file(err, max_bytes=MAX_JSON_BYTES))
