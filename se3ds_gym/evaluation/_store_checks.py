@@ -104,10 +104,12 @@ def _nonneg_number(x, what: str) -> float:
     return float(x)
 
 
-def _keys(d, expected: Sequence[str], what: str, optional: Sequence[str] = ()) -> dict:
+def _keys(d, expected: Sequence[str], what: str, *, others: bool = False) -> dict:
+    """``d`` must be a JSON object with the ``expected`` keys (and, unless ``others``, no
+    other)."""
     _want(isinstance(d, dict), f"{what}: expected a JSON object, got {type(d).__name__}")
     missing = [k for k in expected if k not in d]
-    extra = [k for k in d if k not in expected and k not in optional]
+    extra = [] if others else [k for k in d if k not in expected]
     _want(not missing, f"{what}: missing {', '.join(missing)}")
     _want(not extra, f"{what}: unexpected {', '.join(map(str, extra))}")
     return d
@@ -148,6 +150,7 @@ def _check_key(d, what: str) -> UnitKey:
 
 
 def _check_config(c: dict) -> None:
+    # The entries the checks of a unit use; others may come (its SHA-256 guards them all).
     _keys(
         c,
         (
@@ -156,24 +159,22 @@ def _check_config(c: dict) -> None:
             "scenarios",
             "seeds",
             "modes",
-            "scenario_config",
-            "tolerances",
             "sim_demos",
-            "push",
             "cost_sizes",
             "threads",
         ),
         "config",
+        others=True,
     )
     _want(isinstance(c["sources"], list) and c["sources"], "config: no sources")
     for j, s in enumerate(c["sources"]):
-        _keys(s, ("task", "env_id", "origin", "n_demos"), f"config: source {j}")
+        _keys(s, ("task", "env_id", "n_demos"), f"config: source {j}", others=True)
         _want(isinstance(s["task"], str), f"config: source {j}: bad task")
         _want(s["env_id"] is None or isinstance(s["env_id"], str), f"config: source {j}: env_id")
         _want(_is_int(s["n_demos"]) and s["n_demos"] >= 1, f"config: source {j}: n_demos")
     _want(isinstance(c["policies"], list) and c["policies"], "config: no policies")
     for j, p in enumerate(c["policies"]):
-        _keys(p, ("name", "target", "params"), f"config: policy {j}")
+        _keys(p, ("name",), f"config: policy {j}", others=True)
         _want(isinstance(p["name"], str), f"config: policy {j}: bad name")
     bad = [s for s in _str_list(c["scenarios"], "config: scenarios") if s not in SCENARIOS]
     _want(not bad, f"config: unknown scenario(s) {bad}")
