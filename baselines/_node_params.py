@@ -11,6 +11,8 @@ from se3ds_gym.preparation import check_align_attractor, check_smoothing_window
 
 __all__ = [
     "NODE_PRESETS",
+    "ORI_SCALE_MAX",
+    "ORI_SCALE_MIN",
     "ORI_STD_MIN",
     "POS_SCALE_FLOOR",
     "POS_SCALE_MIN_M",
@@ -28,6 +30,10 @@ POS_SCALE_MIN_M = 1e-3
 #: ``ori_scale="auto"``: the log-map coordinates' RMS is floored at this value in rad (a half
 #: rotation angle: 0.01 rad is 1.15 degrees of rotation).
 ORI_STD_MIN = 0.01
+#: Range of a numeric ``ori_scale`` (1/rad): the state's orientation part stays in a range
+#: where the MLP's values are finite.
+ORI_SCALE_MIN = 1e-6
+ORI_SCALE_MAX = 1e6
 
 #: Hyperparameter presets (``NODEPolicy.from_preset``). ``"default"`` is the signature's
 #: defaults (sized for a CPU); ``"paper"`` is the configuration the baseline's authors ran.
@@ -104,8 +110,14 @@ def checked_params(policy) -> dict:
         v = getattr(policy, name)
         if not is_pos(v):
             raise ValueError(f"{name}: expected a finite number > 0, got {v!r}")
-    if not (policy.ori_scale == "auto" or is_pos(policy.ori_scale)):
-        raise ValueError(f'ori_scale: expected "auto" or a number > 0, got {policy.ori_scale!r}')
+    if not (
+        (isinstance(policy.ori_scale, str) and policy.ori_scale == "auto")
+        or (is_pos(policy.ori_scale) and ORI_SCALE_MIN <= policy.ori_scale <= ORI_SCALE_MAX)
+    ):
+        raise ValueError(
+            f'ori_scale: expected "auto" or a number in [{ORI_SCALE_MIN:g}, {ORI_SCALE_MAX:g}], '
+            f"got {policy.ori_scale!r}"
+        )
     if policy.max_time_s is not None and not is_pos(policy.max_time_s):
         raise ValueError(f"max_time_s: expected a number > 0 or None, got {policy.max_time_s!r}")
     if policy.n_threads is not None and not (is_int(policy.n_threads) and policy.n_threads >= 1):

@@ -31,7 +31,14 @@ from baselines._node_torch import VectorField, train_vector_field
 from se3ds_gym.errors import NotFittedError
 from se3ds_gym.validation import check_array, check_demos, check_motion, check_pose_batch
 
-__all__ = ["NODE_PRESETS", "NODEPolicy"]
+__all__ = ["NODE_PRESETS", "PREDICT_CHUNK_BYTES", "NODEPolicy"]
+
+#: Scratch memory of one chunk of :meth:`NODEPolicy.predict`, bytes: a batch is evaluated in
+#: chunks of rows whose MLP activations fit in it, so that its memory does not grow with the
+#: batch beyond the inputs and outputs.
+PREDICT_CHUNK_BYTES = 16 << 20
+#: Chunks are a multiple of this many rows (a BLAS computes every row of such blocks alike).
+_CHUNK_ALIGN = 64
 
 
 class NODEPolicy(BaseEstimator):
@@ -77,7 +84,7 @@ class NODEPolicy(BaseEstimator):
         "auto" divides the log-map coordinates by their RMS over the demos (one factor for the
         three axes, floored at 0.01 rad; not centred, so the goal orientation stays at 0): the
         authors' isotropic scaling with the factor taken from the data instead of fixed. A
-        number ``c`` is the factor itself (1/rad; the authors used 100).
+        number ``c`` in [1e-6, 1e6] is the factor itself (1/rad; the authors used 100).
     eval_every : int
         Iterations between evaluations of the all-demo loss that selects the kept weights.
     select : {"demos", "windows"}
@@ -324,6 +331,26 @@ class NODEPolicy(BaseEstimator):
                 z = act_numpy(self.activation, z)
         return z
 
+    def _chunk_rows(self) -> int:
+        """Rows per chunk of :meth:`predict`: the activations of the widest layer and their
+        temporaries (about 4 arrays) in :data:`PREDICT_CHUNK_BYTES`."""
+        width = max(w.shape[0] for w, _ in self.weights_) + 16  # + the pose and state columns
+        rows = PREDICT_CHUNK_BYTES // (4 * 8 * width)
+        return max(_CHUNK_ALIGN, rows // _CHUNK_ALIGN * _CHUNK_ALIGN)
+
+    def _twist(self, p: np.ndarray, q: np.ndarray, tau: np.ndarray | None):
+        """World-frame twist ``(v (B, 3), omega (B, 3))`` at validated poses."""
+        x = state_from_pose(p, q, **self._norm())
+        xdot = self._state_velocity(x, tau)
+        return twist_from_state_velocity(
+            x,
+            xdot,
+            pos_scale=self.pos_scale_,
+            quat_att=self.quat_att_,
+            ori_mean=self.ori_mean_,
+            ori_std=self.ori_std_,
+        )
+
     def predict(self, pos, quat, t=None):
         """World-frame twist of the policy at one pose or a batch of poses.
 
@@ -344,6 +371,14 @@ class NODEPolicy(BaseEstimator):
             World-frame linear velocity, ``pos_unit_`` per s.
         ang_vel : ndarray, shape (3,) or (B, 3)
             World-frame angular velocity, rad/s.
+
+        Notes
+        -----
+        A batch is evaluated in chunks of rows (a multiple of 64) sized to
+        :data:`PREDICT_CHUNK_BYTES`, so the memory beyond the inputs and outputs does not grow
+        with the batch. The rows are computed as in one call on the whole batch; the BLAS may
+        round a row differently in the last bit where it splits a matrix product between
+        threads, as it does between two whole batches of different sizes.
         """
         self._check_fitted()
         p, q, single = check_pose_batch(pos, quat)
@@ -361,16 +396,14 @@ class NODEPolicy(BaseEstimator):
             tau = tt / self.time_scale_
         elif t is not None:
             raise ValueError("t: only used by a NODEPolicy fitted with time_input=True")
-        x = state_from_pose(p, q, **self._norm())
-        xdot = self._state_velocity(x, tau)
-        v, w = twist_from_state_velocity(
-            x,
-            xdot,
-            pos_scale=self.pos_scale_,
-            quat_att=self.quat_att_,
-            ori_mean=self.ori_mean_,
-            ori_std=self.ori_std_,
-        )
+        n, rows = p.shape[0], self._chunk_rows()
+        if n <= rows:
+            v, w = self._twist(p, q, tau)
+        else:  # in chunks: the activations of a whole batch would take ~ n * width * 32 bytes
+            v, w = np.empty((n, 3)), np.empty((n, 3))
+            for s in range(0, n, rows):
+                e = min(s + rows, n)
+                v[s:e], w[s:e] = self._twist(p[s:e], q[s:e], None if tau is None else tau[s:e])
         return (v[0], w[0]) if single else (v, w)
 
     # ------------------------------------------------------------------ persistence

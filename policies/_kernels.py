@@ -19,6 +19,8 @@ from se3ds_gym.validation import QUAT_NORM_TOL, check_pose_batch
 __all__ = ["checked_poses", "evaluate", "fast_states"]
 
 _PARALLEL_MIN_BATCH = 2048
+#: States per kernel call of :func:`evaluate` (its scratch is ``2 K`` doubles per state).
+CHUNK_STATES = 1 << 16
 
 
 @numba.njit(cache=True, inline="always")
@@ -389,6 +391,11 @@ def fast_states(pos, quat, tol: float):
 def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: bool = False):
     """Twist (and optionally gamma) of a fitted model at a batch of states.
 
+    The batch is evaluated in chunks of :data:`CHUNK_STATES` states, so that the kernel's
+    scratch (``2 K`` doubles per state) does not grow with the batch; every state is computed
+    by the same compiled loop as in one call on the whole batch (the serial one below
+    ``_PARALLEL_MIN_BATCH`` states, the parallel one above), so the results are identical.
+
     Parameters
     ----------
     arrays : dict
@@ -411,14 +418,21 @@ def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: boo
     lin = np.empty((b, 3))
     ang = np.empty((b, 3))
     gam = np.empty((b, k) if want_gamma else (1, k))
-    logs = np.empty((b, 2 * k))
+    logs = np.empty((min(b, CHUNK_STATES), 2 * k))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
-    fn(
-        pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
+    model = (
+        arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
         arrays["precision"], arrays["log_norm"], arrays["a_pos"], arrays["p_att"],
         arrays["a_quat"], arrays["q_att"], arrays["basis_att"], arrays["r_att"],
-        arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam, want_gamma, logs,
+        arrays["p_pos"], arrays["p_quat"], arrays["floor"],
     )  # fmt: skip
+    if b <= CHUNK_STATES:
+        fn(pos, quat, *model, lin, ang, gam, want_gamma, logs)
+    else:
+        for s in range(0, b, CHUNK_STATES):
+            e = min(s + CHUNK_STATES, b)
+            g = gam[s:e] if want_gamma else gam
+            fn(pos[s:e], quat[s:e], *model, lin[s:e], ang[s:e], g, want_gamma, logs)
     return lin, ang, (gam if want_gamma else None)
 
 

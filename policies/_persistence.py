@@ -1,18 +1,26 @@
 """Model files of the mixture-gated LPV systems: one table of learned state drives save and load.
 
-:data:`LEARNED_ARRAYS` lists every learned array (its name in the file, its shape in the model's
-dimensions ``k`` (components) and ``d`` (gating dimension, 3 per modelled block), the block that
-has it, and where it lives on the estimator); :data:`LEARNED_META` lists the learned scalars
-and small dicts kept in the header. :meth:`ModelFileMixin.save` writes exactly these,
-:meth:`ModelFileMixin.load` checks each array's shape against the table
-(:func:`se3ds_gym.model_file.check_model_arrays`), restores exactly these and re-checks that
-they describe a valid, stable model (:mod:`policies._validity`). The layout is
-file version 1 (unchanged since the first release).
+:data:`LEARNED_ARRAYS` lists every learned array: its row of the file's schema
+(:class:`se3ds_gym.model_schema.Member`: name, shape in the model's dimensions ``k``
+(components) and ``d`` (gating dimension, 3 per modelled block), value range, constraints),
+the block that has it and where it lives on the estimator. :data:`LEARNED_META` lists the
+learned header fields the same way (:class:`se3ds_gym.model_schema.Field` rows with the
+estimator attribute and the JSON encoding). The header's ``params`` are the hyperparameters,
+checked by the estimator's own ``check_params``.
+
+:meth:`ModelFileMixin.save` writes exactly these; :meth:`ModelFileMixin.load` checks the file
+against the kind's schema (:meth:`ModelFileMixin.file_schema`) before anything is built, then
+restores exactly these and re-checks that they describe a stable model
+(:mod:`policies._validity`), that ``n_params`` is the model's count, and that the model's
+twist is finite on its demos' box scaled by 100
+(:func:`se3ds_gym.model_schema.check_finite_predictions`). The layout is file version 1
+(unchanged since the first release).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import functools
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,22 +29,55 @@ import numpy as np
 from policies._mixture import Mixture
 from policies._validity import check_loaded_model
 from se3ds_gym.errors import ModelFileError
-from se3ds_gym.model_file import (
-    ArraySpec,
-    check_model_arrays,
-    expected_shapes,
-    load_model_file,
-    save_model_file,
+from se3ds_gym.model_file import load_model_file, save_model_file
+from se3ds_gym.model_schema import (
+    DURATION,
+    POS_UNIT,
+    POSITION,
+    Bool,
+    CheckedFile,
+    Choice,
+    Field,
+    Int,
+    MapOf,
+    Member,
+    Ordered,
+    PositiveDefinite,
+    Real,
+    Rule,
+    Schema,
+    SumsTo,
+    Text,
+    UnitNorm,
+    Validated,
+    check_finite_predictions,
 )
 
-__all__ = ["FILE_VERSION", "LEARNED_ARRAYS", "LEARNED_META", "LearnedArray", "ModelFileMixin"]
+__all__ = [
+    "FILE_VERSION",
+    "LEARNED_ARRAYS",
+    "LEARNED_META",
+    "LearnedArray",
+    "LearnedField",
+    "ModelFileMixin",
+]
 
 FILE_VERSION = 1
+#: Most mixture components a file may declare (the clustering sees at most 1000 samples).
+MAX_COMPONENTS = 1024
+#: Largest absolute entry of a stored covariance ((demo unit)^2 and rad^2).
+COVARIANCE_LIMIT = 1e18
+#: Largest absolute entry of a stored system matrix, 1/s.
+RATE_LIMIT = 1e9
+#: Largest absolute entry of a stored Lyapunov matrix (the fit's have eigenvalues in
+#: [1, 100]).
+LYAPUNOV_LIMIT = 1e6
 
 
 @dataclass(frozen=True)
-class LearnedArray(ArraySpec):
-    """A learned array: its file layout (:class:`se3ds_gym.model_file.ArraySpec`) and its place.
+class LearnedArray(Member):
+    """A learned array: its row of the file's schema (:class:`se3ds_gym.model_schema.Member`)
+    and its place.
 
     Attributes
     ----------
@@ -54,6 +95,17 @@ class LearnedArray(ArraySpec):
     absent: Callable[[int], np.ndarray] | None = None
 
 
+@dataclass(frozen=True)
+class LearnedField(Field):
+    """A learned header field: its row of the file's schema
+    (:class:`se3ds_gym.model_schema.Field`), the estimator attribute that holds it, and its
+    JSON encoding and decoding (of the checked value)."""
+
+    attr: str = ""
+    encode: Callable = lambda v: v
+    decode: Callable = lambda v: v
+
+
 def _no_means(k):
     return np.zeros((k, 0))
 
@@ -66,37 +118,88 @@ def _no_lyapunov(k):
     return np.eye(3)
 
 
-LEARNED_ARRAYS: tuple[LearnedArray, ...] = (
-    LearnedArray("weights", ("k",), owner="mixture"),
-    LearnedArray("covariances", ("k", "d", "d"), owner="mixture"),
-    LearnedArray("attractor_pos", (3,)),
-    LearnedArray("attractor_quat", (4,)),
-    LearnedArray("pos_bounds", (2, 3)),
-    LearnedArray("means_pos", ("k", 3), "position", "mixture", _no_means),
-    LearnedArray("A_pos", ("k", 3, 3), "position", absent=_no_systems),
-    LearnedArray("P_pos", (3, 3), "position", absent=_no_lyapunov),
-    LearnedArray("means_quat", ("k", 4), "orientation", "mixture", _no_means),
-    LearnedArray("A_quat", ("k", 3, 3), "orientation", absent=_no_systems),
-    LearnedArray("P_quat", (3, 3), "orientation", absent=_no_lyapunov),
-)
+_COVARIANCE = Real(ge=-COVARIANCE_LIMIT, le=COVARIANCE_LIMIT)
+_RATE = Real(ge=-RATE_LIMIT, le=RATE_LIMIT)
+_LYAPUNOV = Real(ge=-LYAPUNOV_LIMIT, le=LYAPUNOV_LIMIT)
+_SPD = (PositiveDefinite(),)
 
-#: Header entries: name -> (estimator attribute, to JSON, from JSON).
-LEARNED_META: dict[str, tuple[str, Callable, Callable]] = {
-    "n_components": ("n_components_", int, int),
-    "background": ("background_", bool, bool),
-    "n_params": ("n_params_", int, int),
-    "time_scale": ("time_scale_", float, float),
-    "dt": ("dt_", float, float),
-    "pos_unit": ("pos_unit_", str, str),
-    "frame": ("frame_", str, str),
-    "solver_status": ("solver_status_", dict, dict),
-    "bic": (
-        "bic_",
-        lambda b: {str(k): v for k, v in b.items()},
-        lambda b: {int(k): float(v) for k, v in b.items()},
+LEARNED_ARRAYS: tuple[LearnedArray, ...] = (
+    LearnedArray("weights", ("k",), Real(gt=0.0, le=1.0), (SumsTo(1.0),), owner="mixture"),
+    LearnedArray("covariances", ("k", "d", "d"), _COVARIANCE, _SPD, owner="mixture"),
+    LearnedArray("attractor_pos", (3,), POSITION),
+    LearnedArray("attractor_quat", (4,), Real(), (UnitNorm(),)),
+    LearnedArray("pos_bounds", (2, 3), POSITION, (Ordered(),)),
+    LearnedArray("means_pos", ("k", 3), POSITION, block="position", owner="mixture",
+                 absent=_no_means),
+    LearnedArray("A_pos", ("k", 3, 3), _RATE, block="position", absent=_no_systems),
+    LearnedArray("P_pos", (3, 3), _LYAPUNOV, _SPD, block="position", absent=_no_lyapunov),
+    LearnedArray("means_quat", ("k", 4), Real(), (UnitNorm(),), block="orientation",
+                 owner="mixture", absent=_no_means),
+    LearnedArray("A_quat", ("k", 3, 3), _RATE, block="orientation", absent=_no_systems),
+    LearnedArray("P_quat", (3, 3), _LYAPUNOV, _SPD, block="orientation", absent=_no_lyapunov),
+)  # fmt: skip
+
+#: Learned header fields (after ``params``, the hyperparameters).
+LEARNED_META: tuple[LearnedField, ...] = (
+    LearnedField("n_components", Int(ge=1, le=MAX_COMPONENTS), dim="k", attr="n_components_",
+                 encode=int),
+    LearnedField("background", Bool(), attr="background_", encode=bool),
+    LearnedField("n_params", Int(ge=0), attr="n_params_", encode=int),
+    LearnedField("time_scale", DURATION, attr="time_scale_", encode=float),
+    LearnedField("dt", DURATION, attr="dt_", encode=float),
+    LearnedField("pos_unit", POS_UNIT, attr="pos_unit_", encode=str),
+    LearnedField("frame", Text(), attr="frame_", encode=str),
+    LearnedField("solver_status", MapOf(Text(), max_len=16), attr="solver_status_", encode=dict),
+    LearnedField(
+        "bic",
+        MapOf(Real(), key=Text(max_len=6, pattern="[0-9]+"), max_len=MAX_COMPONENTS),
+        attr="bic_",
+        encode=lambda b: {str(k): float(v) for k, v in b.items()},
+        decode=lambda b: {int(k): v for k, v in b.items()},
     ),
-    "training_mse": ("training_mse_", dict, dict),
-}
+    LearnedField(
+        "training_mse",
+        MapOf(Real(ge=0.0), key=Choice(("position", "orientation")), max_len=2),
+        attr="training_mse_",
+        encode=dict,
+    ),
+)  # fmt: skip
+
+
+def _dt_within_time_scale(c: CheckedFile) -> str | None:
+    if c.meta["dt"] <= c.meta["time_scale"]:
+        return None
+    return (
+        f"{c.field_label('dt')} = {c.meta['dt']:.6g} s must be <= "
+        f"{c.field_label('time_scale')} = {c.meta['time_scale']:.6g} s (the median demo step "
+        "is shorter than the mean demo duration)"
+    )
+
+
+def _hyperparameters(cls) -> Validated:
+    """The header's ``params``: keyword arguments of ``cls`` that pass its ``check_params``."""
+
+    def check(params):
+        if not isinstance(params, dict):
+            raise TypeError(f"expected a JSON object, got {type(params).__name__}")
+        params = dict(params)
+        if "convergence_horizon" in cls().get_params() and "convergence_horizon" not in params:
+            # written before the horizon floor existed: the model it was fitted as
+            params["convergence_horizon"] = None
+        cls(**params).check_params()
+        return params
+
+    return Validated(check, f"valid {cls.__name__} hyperparameters")
+
+
+@functools.cache
+def _schema(cls) -> Schema:
+    return Schema(
+        members=cls._learned_arrays(),
+        fields=(Field("params", _hyperparameters(cls)), *LEARNED_META),
+        dims={"d": 3 * len(cls._blocks())},
+        rules=(Rule(_dt_within_time_scale),),
+    )
 
 
 class ModelFileMixin:
@@ -129,6 +232,12 @@ class ModelFileMixin:
             if s.owner == "model" and s.absent is not None
         }
 
+    @classmethod
+    def file_schema(cls) -> Schema:
+        """The schema of this kind's model file (:mod:`se3ds_gym.model_schema`): the rows of
+        :data:`LEARNED_ARRAYS` the model has, ``params`` and :data:`LEARNED_META`."""
+        return _schema(cls)
+
     def _arrays(self) -> dict[str, np.ndarray]:
         out = {}
         for s in self._learned_arrays():
@@ -145,8 +254,8 @@ class ModelFileMixin:
                 for k, v in self.get_params().items()
             }
         }
-        for key, (attr, encode, _) in LEARNED_META.items():
-            meta[key] = encode(getattr(self, attr))
+        for f in LEARNED_META:
+            meta[f.name] = f.encode(getattr(self, f.attr))
         return meta
 
     def save(self, path) -> Path:
@@ -190,35 +299,69 @@ class ModelFileMixin:
         FileNotFoundError
             No such file.
         se3ds_gym.ModelFileError
-            Not a model file, another model kind, an unsupported version, arrays of the wrong
-            shape, or a model that is not valid and certified stable
-            (:func:`policies._validity.check_loaded_model` names the check).
+            Not a model file, another model kind, an unsupported version, a member or header
+            field outside the kind's schema (:meth:`file_schema`; the message names it and the
+            bound), a model that is not certified stable
+            (:func:`policies._validity.check_loaded_model` names the check), or one whose twist
+            is not finite on its demos' box scaled by 100.
         """
         arrays, meta, _ = load_model_file(
             path,
             kind=cls.__name__,
             versions=(FILE_VERSION,),
-            members={s.name for s in cls._learned_arrays()},
+            members=cls.file_schema().member_names(),
         )
-        return cls._from_arrays(arrays, meta, path)
+        return cls.from_arrays(arrays, meta, path)
+
+    @classmethod
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], meta, path, *, prefix: str = "", field: str = ""
+    ):
+        """The model of a file's arrays and header meta, checked like a stand-alone file.
+
+        Parameters
+        ----------
+        arrays : mapping of str to ndarray
+            The file's members; this model's are ``arrays[prefix + name]`` (a parent file's
+            other members are left to the parent).
+        meta : dict
+            This model's header meta (in a parent file: its entry of the parent's meta).
+        path : str or Path
+            The file, for messages.
+        prefix, field : str
+            The members' name prefix (e.g. ``"prior_"``) and the dotted place of ``meta`` in
+            the file's header (e.g. ``"prior"``), for messages (``'prior_A_pos'``,
+            ``'prior.time_scale'``).
+
+        Raises
+        ------
+        se3ds_gym.ModelFileError
+            As :meth:`load`.
+        """
+        checked = cls.file_schema().check(arrays, meta, path, prefix=prefix, field=field)
+        return cls.from_checked(checked)
 
     @classmethod
     def _from_arrays(cls, arrays: dict, meta: dict, path):
+        """:meth:`from_arrays` without a prefix (the earlier private name)."""
+        return cls.from_arrays(arrays, meta, path)
+
+    @classmethod
+    def from_checked(cls, checked: CheckedFile):
+        """The model of a file (or component) that passed :meth:`file_schema`, after the
+        checks on the built model (stability certificate, ``n_params``, a finite twist on the
+        demos' box scaled by 100).
+
+        Raises
+        ------
+        se3ds_gym.ModelFileError
+        """
+        path, arrays, meta = checked.path, checked.arrays, checked.meta
         try:
-            k = int(meta["n_components"])
-            params = dict(meta["params"])
-            if "convergence_horizon" in cls().get_params() and "convergence_horizon" not in params:
-                # written before the horizon floor existed: the model it was fitted as
-                params["convergence_horizon"] = None
-            specs = cls._learned_arrays()
-            dims = {"k": k, "d": 3 * len(cls._blocks())}
-            check_model_arrays(path, arrays, expected_shapes(specs, dims))
-            model = cls(**params)
-            values = {s.name: arrays[s.name].astype(np.float64) for s in specs}
+            model = cls(**meta["params"])
+            k = checked.dims["k"]
+            values = {s.name: arrays[s.name].astype(np.float64) for s in cls._learned_arrays()}
             values.update(cls._absent_arrays(k))
-            weights = values["weights"]
-            if not np.isclose(np.sum(weights), 1.0) or np.any(weights <= 0):
-                raise ModelFileError(f"{path}: mixture weights must be positive and sum to one")
             mixture = {}
             for s in LEARNED_ARRAYS:
                 if s.owner == "mixture":
@@ -226,14 +369,21 @@ class ModelFileMixin:
                 else:
                     setattr(model, s.name + "_", values[s.name])
             model.mixture_ = Mixture(**mixture)
-            for key, (attr, _, decode) in LEARNED_META.items():
-                setattr(model, attr, decode(meta[key]))
-            check_loaded_model(model, path)
+            for f in LEARNED_META:
+                setattr(model, f.attr, f.decode(meta[f.name]))
+            check_loaded_model(model, path, prefix=checked.prefix)
+            count = model._count_params()
+            if count != model.n_params_:
+                raise ModelFileError(
+                    f"{path}: {checked.field_label('n_params')} = {model.n_params_} is not the "
+                    f"model's parameter count ({count})"
+                )
             model._build_kernel()
         except ModelFileError:
             raise
-        except (KeyError, TypeError, ValueError, np.linalg.LinAlgError) as exc:
+        except (KeyError, TypeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise ModelFileError(
                 f"{path}: inconsistent {cls.__name__} model file ({exc})"
             ) from None
+        check_finite_predictions(model.predict, model.pos_bounds_, path, what=checked.where())
         return model

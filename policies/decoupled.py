@@ -11,11 +11,35 @@ from sklearn.base import BaseEstimator, clone
 from policies._persistence import FILE_VERSION
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
-from se3ds_gym.errors import ModelFileError, NotFittedError
+from se3ds_gym.errors import NotFittedError
 from se3ds_gym.model_file import load_model_file, save_model_file
+from se3ds_gym.model_schema import CheckedFile, Component, Rule, Schema
 from se3ds_gym.validation import check_demos
 
 __all__ = ["DecoupledSE3DS"]
+
+
+def _same_demos(c: CheckedFile) -> str | None:
+    """Both models were fitted on demos of one unit and frame."""
+    pm, qm = c.parts["position"].meta, c.parts["orientation"].meta
+    for name in ("pos_unit", "frame"):
+        if pm[name] != qm[name]:
+            return (
+                f"header fields 'position.{name}' = {pm[name]!r} and 'orientation.{name}' = "
+                f"{qm[name]!r} differ (both models are fitted on the same demos)"
+            )
+    return None
+
+
+#: The file: an LPVDS file under ``position/`` (header ``position``) and a QuaternionDS file
+#: under ``orientation/`` (header ``orientation``).
+_SCHEMA = Schema(
+    components=(
+        Component("position/", "position", LPVDS.file_schema()),
+        Component("orientation/", "orientation", QuaternionDS.file_schema()),
+    ),
+    rules=(Rule(_same_demos),),
+)
 
 
 class DecoupledSE3DS(BaseEstimator):
@@ -143,26 +167,25 @@ class DecoupledSE3DS(BaseEstimator):
         )
 
     @classmethod
+    def file_schema(cls) -> Schema:
+        """The schema of this kind's model file (:mod:`se3ds_gym.model_schema`): the
+        :class:`LPVDS` file's members prefixed ``position/`` with its header under
+        ``position``, the :class:`QuaternionDS` file's under ``orientation/`` and
+        ``orientation``."""
+        return _SCHEMA
+
+    @classmethod
     def load(cls, path):
-        """Read a file written by :meth:`save` (raises ``ModelFileError`` when it is not one)."""
-        members = {
-            f"{name}/{s.name}"
-            for name, sub in (("position", LPVDS), ("orientation", QuaternionDS))
-            for s in sub._learned_arrays()
-        }
+        """Read a file written by :meth:`save`; each model is checked like a stand-alone file
+        (raises ``ModelFileError`` naming the member or header field otherwise)."""
         arrays, meta, _ = load_model_file(
-            path, kind="DecoupledSE3DS", versions=(FILE_VERSION,), members=members
+            path, kind="DecoupledSE3DS", versions=(FILE_VERSION,), members=_SCHEMA.member_names()
         )
-        models = {}
-        for name, sub in (("position", LPVDS), ("orientation", QuaternionDS)):
-            if name not in meta or not isinstance(meta[name], dict):
-                raise ModelFileError(f"{path}: no {name} model in the file")
-            part = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")}
-            models[name] = sub._from_arrays(part, meta[name], path)
-        model = cls(
-            position_model=clone(models["position"]), orientation_model=clone(models["orientation"])
-        )
-        model.position_model_ = models["position"]
-        model.orientation_model_ = models["orientation"]
+        checked = _SCHEMA.check(arrays, meta, path)
+        pm = LPVDS.from_checked(checked.parts["position"])
+        qm = QuaternionDS.from_checked(checked.parts["orientation"])
+        model = cls(position_model=clone(pm), orientation_model=clone(qm))
+        model.position_model_ = pm
+        model.orientation_model_ = qm
         model._finish()
         return model

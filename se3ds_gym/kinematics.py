@@ -20,6 +20,7 @@ from se3ds_gym.quaternion import (
     quat_multiply,
     rotvec_from_quat,
 )
+from se3ds_gym.validation import real_array
 
 __all__ = [
     "angular_velocity_body",
@@ -44,7 +45,7 @@ def angular_velocity_world(q0, q1, dt):
     ndarray, shape (..., 3)
         ``rotvec(q1 * conj(q0)) / dt``: the shorter rotation, so ``q1`` and ``-q1`` agree.
     """
-    dt = np.asarray(dt, dtype=np.float64)
+    dt = real_array(dt, "dt")
     return rotvec_from_quat(quat_multiply(q1, quat_conjugate(q0))) / dt[..., None]
 
 
@@ -53,15 +54,15 @@ def angular_velocity_body(q0, q1, dt):
 
     ``rotvec(conj(q0) * q1) / dt``, expressed in the frame of ``q0``.
     """
-    dt = np.asarray(dt, dtype=np.float64)
+    dt = real_array(dt, "dt")
     return rotvec_from_quat(quat_multiply(quat_conjugate(q0), q1)) / dt[..., None]
 
 
 def integrate_quat_world(quat, ang_vel_world, dt):
     """Advance orientations (..., 4) wxyz by a world-frame angular velocity (..., 3) rad/s for
     ``dt`` s: ``exp(omega dt) * q``, renormalised."""
-    dt = np.asarray(dt, dtype=np.float64)
-    dq = quat_from_rotvec(np.asarray(ang_vel_world, dtype=np.float64) * dt[..., None])
+    dt = real_array(dt, "dt")
+    dq = quat_from_rotvec(real_array(ang_vel_world, "ang_vel_world") * dt[..., None])
     out = quat_multiply(dq, quat)
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
@@ -89,6 +90,6 @@ def integrate_pose(pos, quat, lin_vel, ang_vel_world, dt):
     quat_next : ndarray, shape (..., 4)
         ``exp(ang_vel_world dt) * quat``.
     """
-    dt = np.asarray(dt, dtype=np.float64)
-    pos_next = np.asarray(pos, dtype=np.float64) + np.asarray(lin_vel) * dt[..., None]
+    dt = real_array(dt, "dt")
+    pos_next = real_array(pos, "pos") + real_array(lin_vel, "lin_vel") * dt[..., None]
     return pos_next, integrate_quat_world(quat, ang_vel_world, dt)

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from se3ds_gym.validation import real_array
+
 __all__ = [
     "matrix_from_quat",
     "quat_canonical",
@@ -41,8 +43,8 @@ def quat_multiply(q1, q2):
     ndarray, shape (..., 4)
         Rotation ``q2`` followed by ``q1`` when both act on vectors in the same frame.
     """
-    q1 = np.asarray(q1, dtype=np.float64)
-    q2 = np.asarray(q2, dtype=np.float64)
+    q1 = real_array(q1, "q1")
+    q2 = real_array(q2, "q2")
     w1, x1, y1, z1 = np.moveaxis(q1, -1, 0)
     w2, x2, y2, z2 = np.moveaxis(q2, -1, 0)
     return np.stack(
@@ -58,13 +60,13 @@ def quat_multiply(q1, q2):
 
 def quat_conjugate(q):
     """Conjugate ``(w, -x, -y, -z)``; the inverse rotation for a unit quaternion."""
-    q = np.asarray(q, dtype=np.float64)
+    q = real_array(q, "q")
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def quat_normalize(q):
     """Divide by the norm. Raises ``ValueError`` for a zero quaternion."""
-    q = np.asarray(q, dtype=np.float64)
+    q = real_array(q, "q")
     n = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(n == 0.0):
         raise ValueError("quat_normalize: got a zero quaternion, which is not a rotation")
@@ -74,7 +76,7 @@ def quat_normalize(q):
 def quat_canonical(q):
     """The representative with ``w >= 0`` (ties at ``w == 0`` broken by the first nonzero of
     x, y, z being positive), so that ``q`` and ``-q`` map to the same array."""
-    q = np.asarray(q, dtype=np.float64)
+    q = real_array(q, "q")
     w, x, y, z = np.moveaxis(q, -1, 0)
     key = np.where(w != 0, w, np.where(x != 0, x, np.where(y != 0, y, z)))
     return np.where((key < 0)[..., None], -q, q)
@@ -97,7 +99,7 @@ def quat_make_continuous(q, axis: int = -2):
     n_flips : int
         Number of sign changes that were removed (summed over batch dimensions).
     """
-    q = np.moveaxis(np.asarray(q, dtype=np.float64), axis, -2)
+    q = np.moveaxis(real_array(q, "q"), axis, -2)
     if q.shape[-2] < 2:
         return np.moveaxis(q.copy(), -2, axis), 0
     dots = np.sum(q[..., 1:, :] * q[..., :-1, :], axis=-1)
@@ -110,13 +112,13 @@ def quat_make_continuous(q, axis: int = -2):
 
 def quat_wxyz_from_xyzw(q_xyzw):
     """Reorder x, y, z, w (scipy, robosuite, MuJoCo's ``mju`` helpers excepted) to w, x, y, z."""
-    q = np.asarray(q_xyzw, dtype=np.float64)
+    q = real_array(q_xyzw, "q_xyzw")
     return q[..., [3, 0, 1, 2]]
 
 
 def quat_xyzw_from_wxyz(q_wxyz):
     """Reorder w, x, y, z to x, y, z, w (scipy, robosuite)."""
-    q = np.asarray(q_wxyz, dtype=np.float64)
+    q = real_array(q_wxyz, "q_wxyz")
     return q[..., [1, 2, 3, 0]]
 
 
@@ -125,7 +127,7 @@ def matrix_from_quat(q):
 
     ``v_world = R v_body``.
     """
-    q = np.asarray(q, dtype=np.float64)
+    q = real_array(q, "q")
     w, x, y, z = np.moveaxis(q, -1, 0)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
@@ -147,7 +149,7 @@ def quat_from_matrix(R):
     Uses the largest of the four diagonal combinations (Shepperd's method) for accuracy at every
     angle, including rotations by pi.
     """
-    R = np.asarray(R, dtype=np.float64)
+    R = real_array(R, "R")
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     tr = m00 + m11 + m22
     cands = np.stack([tr, m00, m11, m22], axis=-1)
@@ -181,7 +183,7 @@ def quat_from_rotvec(rotvec):
 
     Exact and finite at zero angle (uses ``sin(a/2)/a`` through ``np.sinc``).
     """
-    r = np.asarray(rotvec, dtype=np.float64)
+    r = real_array(rotvec, "rotvec")
     angle = np.linalg.norm(r, axis=-1, keepdims=True)
     # sin(angle/2)/angle = 0.5 * sinc(angle / (2 pi)) with numpy's normalised sinc.
     k = 0.5 * np.sinc(angle / (2.0 * np.pi))
@@ -213,6 +215,6 @@ def rotvec_from_quat(q):
 
 def rotation_angle(q):
     """Rotation angle (...,) in rad, in [0, pi], of unit quaternions wxyz (sign-invariant)."""
-    q = np.asarray(q, dtype=np.float64)
+    q = real_array(q, "q")
     s = np.linalg.norm(q[..., 1:], axis=-1)
     return 2.0 * np.arctan2(s, np.abs(q[..., 0]))

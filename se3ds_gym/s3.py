@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from se3ds_gym.quaternion import quat_multiply
+from se3ds_gym.validation import real_array
 
 __all__ = [
     "FrechetMeanResult",
@@ -48,8 +49,8 @@ def _dot(a, b):
 
 def s3_distance(p, q):
     """Geodesic distance (...,) in [0, pi] between points of S^3 (``arccos(p . q)``)."""
-    p = np.asarray(p, dtype=np.float64)
-    q = np.asarray(q, dtype=np.float64)
+    p = real_array(p, "p")
+    q = real_array(q, "q")
     c = _dot(p, q)
     s = np.linalg.norm(q - c * p, axis=-1, keepdims=True)
     return np.arctan2(s, c)[..., 0]
@@ -68,7 +69,7 @@ def s3_tangent_basis(p):
         ``B`` with ``B^T B = I`` and ``B^T p = 0``. Coordinates ``B^T log_p(q)`` equal half the
         body-frame rotation vector of ``conj(p) * q`` (for ``p . q >= 0``).
     """
-    p = np.asarray(p, dtype=np.float64)
+    p = real_array(p, "p")
     cols = quat_multiply(p[..., None, :], _BASIS_PURE)  # (..., 3, 4)
     return np.swapaxes(cols, -1, -2)
 
@@ -79,8 +80,8 @@ def s3_log(p, q):
     ``|log_p(q)| = s3_distance(p, q)`` and ``log_p(q) . p = 0``. Exactly zero for ``q == p``;
     finite for antipodal points (see the module docstring).
     """
-    p = np.asarray(p, dtype=np.float64)
-    q = np.asarray(q, dtype=np.float64)
+    p = real_array(p, "p")
+    q = real_array(q, "q")
     p, q = np.broadcast_arrays(p, q)
     c = _dot(p, q)
     u = q - c * p
@@ -106,8 +107,8 @@ def s3_exp(p, v):
     Exact at ``v = 0`` (``np.sinc`` is used for ``sin|v| / |v|``). The result is renormalised
     to remove rounding drift.
     """
-    p = np.asarray(p, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
+    p = real_array(p, "p")
+    v = real_array(v, "v")
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     out = p * np.cos(n) + v * np.sinc(n / np.pi)
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
@@ -119,9 +120,9 @@ def s3_parallel_transport(p, q, v):
     Preserves inner products between transported tangent vectors; identity when ``q == p``.
     Antipodal ``p, q`` use the same fallback geodesic as :func:`s3_log`.
     """
-    p = np.asarray(p, dtype=np.float64)
-    q = np.asarray(q, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
+    p = real_array(p, "p")
+    q = real_array(q, "q")
+    v = real_array(v, "v")
     lg = s3_log(p, q)
     d = np.linalg.norm(lg, axis=-1, keepdims=True)
     tiny = d < 1e-15
@@ -131,7 +132,7 @@ def s3_parallel_transport(p, q, v):
 
 def s3_interpolate(p, q, s):
     """Geodesic interpolation ``exp_p(s log_p(q))`` (slerp); ``s`` broadcasts as (..., 1)."""
-    s = np.asarray(s, dtype=np.float64)
+    s = real_array(s, "s")
     return s3_exp(p, s[..., None] * s3_log(p, q))
 
 
@@ -178,13 +179,13 @@ def s3_frechet_mean(
     init : array_like, shape (4,), optional
         Starting point.
     """
-    q = np.asarray(q, dtype=np.float64)
+    q = real_array(q, "q")
     if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] == 0:
         raise ValueError(f"s3_frechet_mean: expected q of shape (N, 4) with N >= 1, got {q.shape}")
     if weights is None:
         w = np.full(q.shape[0], 1.0 / q.shape[0])
     else:
-        w = np.asarray(weights, dtype=np.float64)
+        w = real_array(weights, "weights")
         if w.shape != (q.shape[0],) or np.any(w < 0) or not np.isfinite(w).all() or w.sum() <= 0:
             raise ValueError(
                 f"s3_frechet_mean: weights must be ({q.shape[0]},), finite, >= 0, not all zero"
@@ -195,7 +196,7 @@ def s3_frechet_mean(
         n = np.linalg.norm(m)
         mu = m / n if n > 1e-9 else q[0] / np.linalg.norm(q[0])
     else:
-        mu = np.asarray(init, dtype=np.float64)
+        mu = real_array(init, "init")
         mu = mu / np.linalg.norm(mu)
     step_norm = np.inf
     for it in range(1, max_iter + 1):

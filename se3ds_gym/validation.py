@@ -24,6 +24,7 @@ __all__ = [
     "check_motion",
     "check_pose_batch",
     "check_quat_wxyz",
+    "real_array",
 ]
 
 #: Largest deviation of a quaternion's norm from 1 that is renormalised instead of rejected.
@@ -32,6 +33,56 @@ QUAT_NORM_TOL = 1e-3
 MIN_MOTION_M = 1e-4
 #: ... and whose orientation stays within this angle of its start (rad) does not move.
 MIN_ROTATION_RAD = 1e-3
+
+
+#: Array dtype kinds that are not real numbers, by what numpy would silently do with them as
+#: float64 (read True as 1.0, drop imaginary parts, parse "1.5" or b"1.5", call float()).
+_NOT_REAL = {
+    "b": "booleans",
+    "c": "complex numbers",
+    "U": "strings",
+    "S": "bytes",
+    "O": "Python objects (an object array)",
+    "V": "raw or structured records",
+    "M": "datetimes",
+    "m": "timedeltas",
+}
+
+
+def _not_real(x) -> str | None:
+    """What ``x`` holds if it is not an array (or array-like) of real numbers, else None."""
+    if isinstance(x, bytes | bytearray | memoryview):
+        return "bytes"
+    kind = getattr(getattr(x, "dtype", None), "kind", None)
+    if kind is None and isinstance(x, list | tuple | complex | bool | str | np.generic):
+        try:
+            kind = np.asarray(x).dtype.kind
+        except (TypeError, ValueError):
+            kind = None  # ragged: refused by the float conversion
+    return _NOT_REAL.get(kind) if isinstance(kind, str) else None
+
+
+def real_array(x, name: str) -> np.ndarray:
+    """``x`` as a float64 array (no copy when it is one), refusing what is not real numbers.
+
+    The conversion of the math functions (:mod:`se3ds_gym.quaternion`, :mod:`se3ds_gym.s3`,
+    :mod:`se3ds_gym.kinematics`): no shape or finiteness check (see :func:`check_array`).
+
+    Raises
+    ------
+    ValueError
+        Booleans, complex numbers, strings, bytes, object arrays, records, datetimes, or
+        anything numpy cannot read as float64.
+    """
+    if type(x) is np.ndarray and x.dtype == np.float64:
+        return x
+    what = _not_real(x)
+    if what is not None:
+        raise ValueError(f"{name}: expected a numeric array of real numbers, got {what}")
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected a numeric array, got {type(x).__name__}") from exc
 
 
 def check_array(x, name: str, shape: tuple[int | None, ...], *, allow_batch: bool = False):
@@ -52,22 +103,10 @@ def check_array(x, name: str, shape: tuple[int | None, ...], *, allow_batch: boo
     Raises
     ------
     ValueError
-        Wrong shape, non-numeric (strings, booleans, complex numbers), NaN or inf.
+        Wrong shape, not real numbers (booleans, complex numbers, strings, bytes, object
+        arrays, records, datetimes), NaN or inf.
     """
-    kind = getattr(getattr(x, "dtype", None), "kind", None)
-    if kind is None and isinstance(x, list | tuple | complex | bool | str | bytes | np.generic):
-        try:
-            kind = np.asarray(x).dtype.kind
-        except (TypeError, ValueError):
-            kind = None  # ragged: refused below
-    what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "strings"}.get(kind)
-    if what is not None:
-        # numpy would read True as 1.0, drop imaginary parts and parse "1.5"
-        raise ValueError(f"{name}: expected a numeric array of real numbers, got {what}")
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected a numeric array, got {type(x).__name__}") from exc
+    arr = real_array(x, name)
     want = "(..., " + ", ".join("N" if s is None else str(s) for s in shape) + ")"
     if not allow_batch:
         want = want.replace("..., ", "")

@@ -54,19 +54,19 @@ def _arr(path, name):
 LPV_CASES = {
     "negative-covariances": (
         lambda f: {"arrays": {"covariances": -_arr(f, "covariances")}},
-        r"covariances\[0\] is not positive definite \(Cholesky failed\)",
+        r"member 'covariances'\[0\] is not positive definite \(Cholesky failed\)",
     ),
     "asymmetric-covariance": (
         lambda f: {"arrays": {"covariances": _arr(f, "covariances") + np.triu(np.ones(6), 1)}},
-        r"covariances\[0\] is not symmetric",
+        r"member 'covariances'\[0\] is not symmetric",
     ),
     "zero-attractor": (
         lambda f: {"arrays": {"attractor_quat": np.zeros(4)}},
-        r"attractor_quat must be unit quaternions .* norm of 0",
+        r"member 'attractor_quat' must hold unit quaternions .* norm of 0$",
     ),
     "long-attractor": (
         lambda f: {"arrays": {"attractor_quat": 2.0 * _arr(f, "attractor_quat")}},
-        r"attractor_quat must be unit quaternions .* norm of 2",
+        r"member 'attractor_quat' must hold unit quaternions .* norm of 2$",
     ),
     "unstable-A": (
         lambda f: {"arrays": {"A_pos": np.tile(5.0 * np.eye(3), (len(_arr(f, "weights")), 1, 1))}},
@@ -79,27 +79,28 @@ LPV_CASES = {
     ),
     "indefinite-P": (
         lambda f: {"arrays": {"P_pos": np.diag([1.0, 1.0, -1.0])}},
-        r"P_pos is not positive definite",
+        r"member 'P_pos' is not positive definite",
     ),
     "nan-dt": (
         lambda f: {"meta": {"dt": float("nan")}},
-        r"dt must be a finite number > 0, got nan",
+        r"header field 'dt' must be a finite number in \[1e-09, 1e\+09\], got nan",
     ),
     "negative-time-scale": (
         lambda f: {"meta": {"time_scale": -2.0}},
-        r"time_scale must be a finite number > 0, got -2",
+        r"header field 'time_scale' must be a finite number in \[1e-09, 1e\+09\], got -2",
     ),
     "unknown-unit": (
         lambda f: {"meta": {"pos_unit": "furlong"}},
-        r"pos_unit must be one of \['cm', 'm', 'mm'\], got 'furlong'",
+        r"header field 'pos_unit' must be one of \['cm', 'm', 'mm'\], got 'furlong'",
     ),
     "bad-hyperparameter": (
         lambda f: {"params": {"stability_margin": -1.0}},
-        r"invalid hyperparameters \(stability_margin: expected a number > 0",
+        r"header field 'params' is not valid SE3LPVDS hyperparameters \(stability_margin: "
+        r"expected a number > 0",
     ),
     "unordered-bounds": (
         lambda f: {"arrays": {"pos_bounds": _arr(f, "pos_bounds")[::-1].copy()}},
-        r"pos_bounds must hold the lower corner first",
+        r"member 'pos_bounds' must hold the lower corner first \(row 0 <= row 1\)",
     ),
     "extra-member": (
         lambda f: {"arrays": {"evil": np.zeros(3)}},
@@ -131,13 +132,25 @@ def test_decoupled_files_are_checked_per_model(demos, tmp_path):
 NODE_CASES = {
     "zero-pos-scale": (
         {"arrays": {"pos_scale": np.array([1.0, 0.0, 1.0])}},
-        r"pos_scale must be finite and > 0 on every axis",
+        r"member 'pos_scale' holds 0.0 at \[1\], expected a finite number in \[1e-06, 1e\+09\]",
     ),
-    "negative-ori-std": ({"arrays": {"ori_std": -np.ones(3)}}, r"ori_std must be finite and > 0"),
-    "zero-attractor": ({"arrays": {"quat_att": np.zeros(4)}}, r"quat_att must be a unit"),
-    "zero-time-scale": ({"meta": {"time_scale": 0.0}}, r"time_scale must be a finite number > 0"),
-    "unknown-unit": ({"meta": {"pos_unit": "inch"}}, r"pos_unit must be one of"),
-    "extra-member": ({"arrays": {"W9": np.zeros((2, 2))}}, r"unexpected array\(s\) \['W9'\]"),
+    "negative-ori-std": (
+        {"arrays": {"ori_std": -np.ones(3)}},
+        r"member 'ori_std' holds -1.0 at \[0\], expected a finite number in",
+    ),
+    "zero-attractor": (
+        {"arrays": {"quat_att": np.zeros(4)}},
+        r"member 'quat_att' must hold unit quaternions",
+    ),
+    "zero-time-scale": (
+        {"meta": {"time_scale": 0.0}},
+        r"header field 'time_scale' must be a finite number in \[1e-09, 1e\+09\], got 0.0",
+    ),
+    "unknown-unit": (
+        {"meta": {"pos_unit": "inch"}},
+        r"header field 'pos_unit' must be one of \['cm', 'm', 'mm'\], got 'inch'",
+    ),
+    "extra-member": ({"arrays": {"W9": np.zeros((2, 2))}}, r"unexpected member 'W9'"),
     "foreign-member": ({"arrays": {"x": np.zeros(2)}}, r"unexpected member 'x'"),
 }
 

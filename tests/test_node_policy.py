@@ -283,13 +283,13 @@ def test_load_rejects_bad_files(fitted, tmp_path):
     with pytest.raises(ModelFileError, match="version 99 is not supported"):
         NODEPolicy.load(bad)
     bad = _rewrite(good, tmp_path / "drop.npz", drop="W1")
-    with pytest.raises(ModelFileError, match="missing array 'W1'"):
+    with pytest.raises(ModelFileError, match=r"missing array 'W1' \(expected shape \(s2, s1\) = "):
         NODEPolicy.load(bad)
     bad = _rewrite(good, tmp_path / "shape.npz", replace={"W0": np.zeros((32, 5), np.float32)})
-    with pytest.raises(ModelFileError, match="array 'W0' has shape"):
+    with pytest.raises(ModelFileError, match=r"'W0' has shape \(32, 5\), expected shape \(s1, s0"):
         NODEPolicy.load(bad)
     bad = _rewrite(good, tmp_path / "nan.npz", replace={"b0": np.full(32, np.nan, np.float32)})
-    with pytest.raises(ModelFileError, match="non-finite"):
+    with pytest.raises(ModelFileError, match=r"member 'b0' holds nan at \[0\], expected a finite"):
         NODEPolicy.load(bad)
 
     def wreck(h):
@@ -303,7 +303,7 @@ def test_load_rejects_bad_files(fitted, tmp_path):
         del h["meta"]["time_scale"]
 
     bad = _rewrite(good, tmp_path / "meta.npz", header=no_meta)
-    with pytest.raises(ModelFileError, match="bad NODEPolicy metadata"):
+    with pytest.raises(ModelFileError, match="header field 'time_scale' is missing"):
         NODEPolicy.load(bad)
     with zipfile.ZipFile(good) as z:  # the file holds numeric arrays only
         assert all(n.endswith(".npy") for n in z.namelist())
@@ -367,8 +367,9 @@ def test_short_demos_shorten_the_window(demos):
         ({"n_iter": 2.5}, "n_iter: expected an int >= 0"),
         ({"lr": 0.0}, "lr: expected a finite number > 0"),
         ({"rtol": float("nan")}, "rtol: expected a finite number > 0"),
-        ({"ori_scale": "big"}, 'ori_scale: expected "auto" or a number > 0'),
-        ({"ori_scale": -1.0}, 'ori_scale: expected "auto" or a number > 0'),
+        ({"ori_scale": "big"}, r'ori_scale: expected "auto" or a number in \[1e-06, 1e\+06\]'),
+        ({"ori_scale": -1.0}, r'ori_scale: expected "auto" or a number in \[1e-06, 1e\+06\]'),
+        ({"ori_scale": 1e300}, r"ori_scale: .* got 1e\+300"),
         ({"eval_every": 0}, "eval_every: expected an int >= 1"),
         ({"select": "minibatch"}, 'Invalid select "minibatch". Must be one of'),
         ({"max_time_s": 0}, "max_time_s: expected a number > 0 or None"),

@@ -184,14 +184,14 @@ def test_loading_checks_kind_version_and_content(fitted, tmp_path):
         SE3LPVDS.load(write("missing.npz", missing, header))
     nan = dict(data)
     nan["P_quat"] = np.full((3, 3), np.nan)
-    with pytest.raises(ModelFileError, match="non-finite"):
+    with pytest.raises(ModelFileError, match=r"member 'P_quat' holds nan at \[0, 0\], expected a"):
         SE3LPVDS.load(write("nan.npz", nan, header))
     weights = dict(data)
     weights["weights"] = -weights["weights"]
-    with pytest.raises(ModelFileError, match="weights must be positive"):
+    with pytest.raises(ModelFileError, match=r"'weights' holds -[0-9.e-]+ at \[0\], .* \(0, 1\]"):
         SE3LPVDS.load(write("weights.npz", weights, header))
     no_meta = {**header, "meta": {}}
-    with pytest.raises(ModelFileError, match="inconsistent SE3LPVDS model file"):
+    with pytest.raises(ModelFileError, match="header field 'params' is missing"):
         SE3LPVDS.load(write("meta.npz", data, no_meta))
 
 
