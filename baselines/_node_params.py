@@ -122,6 +122,10 @@ def checked_params(policy) -> dict:
         raise ValueError(f"max_time_s: expected a number > 0 or None, got {policy.max_time_s!r}")
     if policy.n_threads is not None and not (is_int(policy.n_threads) and policy.n_threads >= 1):
         raise ValueError(f"n_threads: expected an int >= 1 or None, got {policy.n_threads!r}")
+    for name in ("time_input", "progress"):
+        v = getattr(policy, name)
+        if not isinstance(v, bool | np.bool_):
+            raise ValueError(f"{name}: expected a bool, got {v!r}")
     params = policy.get_params()
     params["hidden_sizes"] = tuple(int(h) for h in hs)
     params["time_input"] = bool(policy.time_input)

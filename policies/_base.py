@@ -41,7 +41,7 @@ from policies._chart import chart, chart_velocity
 from policies._horizon import check_horizon, floor_constants
 from policies._mixture import candidate_components, fit_mixture
 from policies._persistence import ModelFileMixin
-from policies._sdp import learn_lyapunov, solve_linear_systems_joint
+from policies._sdp import MAX_MARGIN_STEP, learn_lyapunov, solve_linear_systems_joint
 from se3ds_gym.errors import NotFittedError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
@@ -56,10 +56,6 @@ MAX_CONDITION = 100.0
 #: Subsample sizes that keep the clustering and the P program independent of N.
 MAX_CLUSTER_SAMPLES = 1000
 MAX_LYAPUNOV_SAMPLES = 500
-#: ``stability_margin`` must stay below this times ``T / dt``: for a decay rate ``r``, one
-#: explicit Euler step of ``h`` keeps ``|I + h B| <= 1 - r h / 2`` only while ``r h < 4 / 3``
-#: (see :mod:`policies._sdp`).
-MAX_MARGIN_STEP = 4.0 / 3.0
 #: Rate (in 1 / mean demo duration) of the background component's fixed systems
 #: ``A = -rate I``: far-away states return within a few demo durations.
 BACKGROUND_MARGIN = 1.0

@@ -49,6 +49,7 @@ import numbers
 import numpy as np
 
 __all__ = [
+    "MAX_HORIZON",
     "MAX_STEP_RATE",
     "POS_TOL_FRACTION",
     "QUAT_TOL",
@@ -62,10 +63,13 @@ QUAT_TOL = 0.01
 #: Largest relative decay of ``V`` per demo step the floor may ask for below ``V_s``
 #: (``k dt / sqrt(V_s)``): an explicit Euler step then still decreases ``V``.
 MAX_STEP_RATE = 0.5
+#: Longest ``convergence_horizon``, in mean demo durations (a longer one asks for no floor).
+MAX_HORIZON = 1e6
 
 
 def check_horizon(value):
-    """``convergence_horizon``: None, or a finite number > 0 (in mean demo durations)."""
+    """``convergence_horizon``: None, or a number in (0, :data:`MAX_HORIZON`] (in mean demo
+    durations)."""
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -73,10 +77,10 @@ def check_horizon(value):
             f"convergence_horizon: expected None or a number > 0 (mean demo durations), "
             f"got {value!r}"
         )
-    if not (math.isfinite(float(value)) and float(value) > 0):
+    if not (math.isfinite(float(value)) and 0 < float(value) <= MAX_HORIZON):
         raise ValueError(
-            f"convergence_horizon: expected None or a finite number > 0 (mean demo durations), "
-            f"got {value!r}"
+            f"convergence_horizon: expected None or a number in (0, {MAX_HORIZON:g}] (mean "
+            f"demo durations), got {value!r}"
         )
     return float(value)
 

@@ -371,14 +371,17 @@ class ModelFileMixin:
             model.mixture_ = Mixture(**mixture)
             for f in LEARNED_META:
                 setattr(model, f.attr, f.decode(meta[f.name]))
-            check_loaded_model(model, path, prefix=checked.prefix)
+            check_loaded_model(model, checked)
             count = model._count_params()
             if count != model.n_params_:
                 raise ModelFileError(
                     f"{path}: {checked.field_label('n_params')} = {model.n_params_} is not the "
                     f"model's parameter count ({count})"
                 )
-            model._build_kernel()
+            try:
+                model._build_kernel()
+            except ValueError as exc:  # the horizon floor cannot be built at this dt
+                raise ModelFileError(f"{path}: {checked.field_label('params')}: {exc}") from None
         except ModelFileError:
             raise
         except (KeyError, TypeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:

@@ -55,6 +55,7 @@ import numpy as np
 from se3ds_gym.errors import SolverError
 
 __all__ = [
+    "MAX_MARGIN_STEP",
     "LinearSystems",
     "learn_lyapunov",
     "moments",
@@ -62,6 +63,10 @@ __all__ = [
     "solve_linear_systems_joint",
     "solve_linear_systems_per_sample",
 ]
+
+#: ``stability_margin`` must stay below this times ``T / dt``: for a decay rate ``r``, one
+#: explicit Euler step of ``h`` keeps ``|I + h B| <= 1 - r h / 2`` only while ``r h < 4 / 3``.
+MAX_MARGIN_STEP = 4.0 / 3.0
 
 _OK = ("optimal",)
 _MAX_STEP_ROUNDS = 4

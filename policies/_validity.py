@@ -4,34 +4,46 @@ A model file is not trusted. Its schema (:meth:`policies._persistence.ModelFileM
 checks every value on its own (ranges, unit quaternions, symmetric positive definite covariances
 and ``P``, an ordered box, weights summing to one, the hyperparameters); :func:`check_loaded_model`
 then re-checks on the loaded systems what ``fit`` certified, and refuses the file
-(:class:`se3ds_gym.ModelFileError` naming the member) otherwise: per modelled block, the
-stability certificate holds for every component, ``A_k^T P + P A_k + r P < 0`` with
-``r = stability_margin / T`` (half the margin the fit imposes, the tolerance of the fit's own
-certificate, see :mod:`policies._sdp`), and one explicit Euler step of ``dt`` decreases ``V``
-(``|I + dt B_k|_2 < 1``).
+(:class:`se3ds_gym.ModelFileError` naming the member or field) otherwise:
+
+- ``stability_margin`` is below ``4/3 T / dt``, as ``fit`` requires;
+- per modelled block, the stability certificate holds for every component,
+  ``A_k^T P + P A_k + r P < 0`` with ``r = stability_margin / T`` (half the margin the fit
+  imposes, the tolerance of the fit's own certificate, see :mod:`policies._sdp`), and one
+  explicit Euler step of ``dt`` decreases ``V`` (``|I + dt B_k|_2 < 1``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from policies._sdp import _step_norms
+from policies._sdp import MAX_MARGIN_STEP, _step_norms
 from se3ds_gym.errors import ModelFileError
+from se3ds_gym.model_schema import CheckedFile
 
 __all__ = ["check_loaded_model"]
 
 
-def check_loaded_model(model, path, *, prefix: str = "") -> None:
-    """Refuse a loaded :class:`policies._base.GatedLPVDS` whose systems are not certified
-    stable (``prefix``: the members' name prefix in the file, for messages).
+def check_loaded_model(model, checked: CheckedFile) -> None:
+    """Refuse a :class:`policies._base.GatedLPVDS` loaded from ``checked`` (the file or
+    component it was built from, for the path and the names) whose systems are not certified
+    stable.
 
     Raises
     ------
     se3ds_gym.ModelFileError
         The first component that fails, by member name.
     """
+    path = checked.path
     margin = model.check_params()["stability_margin"]
     step = model.dt_ / model.time_scale_
+    if not margin < MAX_MARGIN_STEP / step:  # as the fit refuses it
+        raise ModelFileError(
+            f"{path}: the hyperparameter stability_margin = {margin:g} in "
+            f"{checked.field_label('params')} must be < {MAX_MARGIN_STEP:.4g} T / dt = "
+            f"{MAX_MARGIN_STEP / step:.4g} (T: {checked.field_label('time_scale')}, dt: "
+            f"{checked.field_label('dt')}), the fastest decay one explicit Euler step can follow"
+        )
     for block, suffix in (("position", "pos"), ("orientation", "quat")):
         if block not in model._blocks():
             continue
@@ -39,7 +51,7 @@ def check_loaded_model(model, path, *, prefix: str = "") -> None:
         # time in units of T, as the fit certifies it
         a_n = getattr(model, f"A_{suffix}_") * model.time_scale_
         sym = np.swapaxes(a_n, 1, 2) @ p + p @ a_n
-        name = f"{prefix}A_{suffix}"
+        name = checked.prefix + f"A_{suffix}"
         for k, s in enumerate(sym):
             worst = float(np.linalg.eigvalsh(s + margin * p).max())
             if not worst < 0.0:

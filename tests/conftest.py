@@ -87,3 +87,18 @@ def book_env(env_cache):
 @pytest.fixture(scope="module")
 def plate_env(env_cache):
     return env_cache("se3ds_gym/PlateMoving-v0")
+
+
+# ---------------------------------------------------------------- model files
+@pytest.fixture(scope="session")
+def model_files(tmp_path_factory) -> dict[str, Path]:
+    """A saved small fitted model of every kind of ``model_kinds.KINDS``, by name."""
+    import warnings
+
+    from model_kinds import KINDS, fitting_demos
+
+    folder = tmp_path_factory.mktemp("model_files")
+    demos = fitting_demos()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return {name: kind.fit(demos).save(folder / name) for name, kind in KINDS.items()}

@@ -3,7 +3,10 @@ refused with one of the package's own errors, never another exception, and never
 than a bounded amount of memory.
 
 Mutations: structural edits (shapes, dtypes, attributes, links, external storage, members and
-header fields), then byte-level damage (truncation, byte flips). The ``fuzz`` profile fixes the
+header fields; for model files also extreme values in one element of any member and in any
+existing header entry), then byte-level damage (truncation, byte flips). A model file that
+loads must predict finite twists far beyond its demos; one that does not is refused with a
+ModelFileError. The ``fuzz`` profile fixes the
 number of examples and derandomizes them, so the test is the same on every run.
 """
 
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import shutil
 import tracemalloc
 import warnings
@@ -22,8 +26,15 @@ import pytest
 from eval_doubles import synthetic_demos
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from model_kinds import KINDS, check_finite_everywhere, field_paths, set_field
 
-from se3ds_gym import Demonstration, SE3DSError, load_demos_hdf5, save_demos_hdf5
+from se3ds_gym import (
+    Demonstration,
+    ModelFileError,
+    SE3DSError,
+    load_demos_hdf5,
+    save_demos_hdf5,
+)
 from se3ds_gym.model_file import load_model_file
 
 settings.register_profile(
@@ -188,26 +199,19 @@ def test_mutated_demo_files(demo_file, edits, damage):
 
 
 # ------------------------------------------------------------------------------ model files
-@pytest.fixture(scope="module")
-def model_files(tmp_path_factory):
-    from baselines import NODEPolicy
-    from policies import SE3LPVDS, DecoupledSE3DS
-
-    d = tmp_path_factory.mktemp("fuzz_models")
-    demos = synthetic_demos(2, 30)
-    lpv = SE3LPVDS(n_components=2).fit(demos)
-    dec = DecoupledSE3DS().fit(demos)
-    node = NODEPolicy((8,), n_iter=3, eval_every=1, progress=False).fit(demos)
-    return {
-        SE3LPVDS: lpv.save(d / "lpv"),
-        DecoupledSE3DS: dec.save(d / "dec"),
-        NODEPolicy: node.save(d / "node"),
-    }
+# Every kind of model_kinds.KINDS, from the session's ``model_files`` (a small fitted model of
+# each): a new kind is fuzzed by adding it there.
 
 
 def _members(path) -> dict[str, np.ndarray]:
     with np.load(path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
+
+
+#: The extreme values of the mutations: huge, tiny, signed zeros, non-finite, fractional counts.
+extremes = st.sampled_from(
+    [1e300, -1e300, 1e308, 5e-324, -5e-324, 0.0, -0.0, -1.0, 2.5, np.inf, -np.inf, np.nan, 10**20]
+)
 
 
 json_values = st.recursive(
@@ -218,8 +222,9 @@ json_values = st.recursive(
 
 
 @st.composite
-def model_edits(draw, names):
-    kinds = ["array", "scale", "delete", "add", "meta", "declare", "compress", "header", "none"]
+def model_edits(draw, names, paths):
+    kinds = ["array", "scale", "element", "delete", "add", "meta", "field", "declare",
+             "compress", "header", "none"]  # fmt: skip
     kind = draw(st.sampled_from(kinds))
     name = draw(st.sampled_from(names))
     if kind == "declare":
@@ -232,9 +237,13 @@ def model_edits(draw, names):
         return kind, name, (draw(shapes), draw(dtypes), draw(values))
     if kind == "scale":
         return kind, name, draw(st.sampled_from([-1.0, 0.0, 1e-300, 1e300, np.nan, 5.0]))
+    if kind == "element":
+        return kind, name, (draw(st.floats(0.0, 1.0)), draw(extremes))
     if kind == "meta":
         path = draw(st.lists(st.text(max_size=12), min_size=1, max_size=2))
         return kind, path, draw(json_values)
+    if kind == "field":  # an existing header entry (nested ones included)
+        return kind, draw(st.sampled_from(paths)), draw(st.one_of(extremes, json_values))
     return kind, name, None
 
 
@@ -267,6 +276,22 @@ def _apply_model_edit(arrays, header, edit):
         and arrays[name].dtype.kind == "f"
     ):
         arrays[name] = arrays[name] * arg
+    elif kind == "element" and isinstance(arrays.get(name), np.ndarray) and arrays[name].size:
+        where, value = arg
+        a = arrays[name].copy()
+        flat = a.reshape(-1)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                flat[min(int(where * flat.size), flat.size - 1)] = value
+            except (OverflowError, ValueError):
+                return  # not representable in the member's dtype: keep the file
+        arrays[name] = a
+    elif kind == "field":
+        try:
+            header["meta"] = set_field(header, name, arg)["meta"]
+        except (TypeError, KeyError, IndexError):
+            pass  # an earlier edit replaced a container on the path: keep the header
     elif kind == "delete":
         arrays.pop(name, None)
     elif kind == "add":
@@ -296,26 +321,19 @@ def _write_npz(path, arrays, header):
     path.write_bytes(buf.getvalue())
 
 
-def _check_loaded(model):
-    """A loaded model predicts finite twists, near the demos and far from them."""
-    pos = np.array([[0.5, 0.0, 0.3], [0.2, 0.2, 0.5], [50.0, -40.0, 30.0]])
-    quat = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]])
-    kw = {"t": np.zeros(3)} if getattr(model, "time_input", False) else {}
-    lin, ang = model.predict(pos, quat, **kw)
-    assert np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))
-
-
-@pytest.mark.parametrize("cls_name", ["SE3LPVDS", "DecoupledSE3DS", "NODEPolicy"])
-def test_mutated_model_files(model_files, cls_name):
-    cls = next(c for c in model_files if c.__name__ == cls_name)
-    valid = model_files[cls]
+@pytest.mark.parametrize("name", sorted(KINDS))
+def test_mutated_model_files(model_files, name):
+    kind = KINDS[name]
+    valid = model_files[name]
     arrays0 = _members(valid)
     header0 = json.loads(arrays0.pop("__header__").tobytes())
     names = sorted(arrays0)
-    work = valid.parent / f"mutated_{cls_name}.npz"
+    paths = [("meta", *p) for p in field_paths(header0["meta"])]
+    work = valid.parent / f"mutated_{name}.npz"
+    rng = np.random.default_rng(0)
 
     @FUZZ
-    @given(edits=st.lists(model_edits(names), max_size=3), damage=byte_damage())
+    @given(edits=st.lists(model_edits(names, paths), max_size=3), damage=byte_damage())
     def run(edits, damage):
         arrays = dict(arrays0)
         header = json.loads(json.dumps(header0))
@@ -323,11 +341,53 @@ def test_mutated_model_files(model_files, cls_name):
             _apply_model_edit(arrays, header, edit)
         _write_npz(work, arrays, header)
         work.write_bytes(damage(work.read_bytes()))
-        out = _bounded(lambda: cls.load(work))
+        out = _bounded(lambda: kind.cls.load(work))
         if not isinstance(out, SE3DSError):
-            assert isinstance(out, cls)
-            _check_loaded(out)
-        raw = _bounded(lambda: load_model_file(work, kind=cls_name, versions=(1,)))
-        assert isinstance(raw, SE3DSError | tuple)
+            assert isinstance(out, kind.cls)
+            check_finite_everywhere(out, kind, rng)
+        else:
+            assert isinstance(out, ModelFileError), out
+        raw = _bounded(lambda: load_model_file(work, kind=kind.cls.__name__, versions=(1,)))
+        assert isinstance(raw, ModelFileError | tuple)
+
+    run()
+
+
+@st.composite
+def value_edits(draw, names, paths):
+    """An extreme value in one element of a member, or in one existing header entry."""
+    if draw(st.booleans()):
+        return "element", draw(st.sampled_from(names)), (draw(st.floats(0.0, 1.0)),
+                                                          draw(extremes))  # fmt: skip
+    return "field", draw(st.sampled_from(paths)), draw(st.one_of(extremes, json_values))
+
+
+@pytest.mark.parametrize("name", sorted(KINDS))
+def test_extreme_values_in_model_files(model_files, name):
+    """Values only (the file stays well formed): refused by name, or a finite model."""
+    kind = KINDS[name]
+    arrays0 = _members(model_files[name])
+    header0 = json.loads(arrays0.pop("__header__").tobytes())
+    names = sorted(arrays0)
+    paths = [("meta", *p) for p in field_paths(header0["meta"])]
+    work = model_files[name].parent / f"values_{name}.npz"
+    rng = np.random.default_rng(1)
+
+    @FUZZ
+    @given(edits=st.lists(value_edits(names, paths), min_size=1, max_size=2))
+    def run(edits):
+        arrays = dict(arrays0)
+        header = json.loads(json.dumps(header0))
+        for edit in edits:
+            _apply_model_edit(arrays, header, edit)
+        _write_npz(work, arrays, header)
+        out = _bounded(lambda: kind.cls.load(work))
+        if isinstance(out, SE3DSError):
+            assert isinstance(out, ModelFileError), out
+            # names the member or field, or the check on the built model
+            named = r"member '|header fields? '|array '|certificate|predicts a twist"
+            assert re.search(named, str(out)) and "inconsistent" not in str(out), out
+        else:
+            check_finite_everywhere(out, kind, rng)
 
     run()

@@ -1,5 +1,6 @@
 """Model files from an untrusted source: sizes and members are checked before any array is read,
-and every bad file is a ModelFileError naming the file and the member."""
+every value against its kind's schema before a model is built, and every bad file is a
+ModelFileError naming the file and the member or header field."""
 
 from __future__ import annotations
 
@@ -10,9 +11,18 @@ import zipfile
 import numpy as np
 import pytest
 from memory_probe import peak_mib
+from model_kinds import (
+    KINDS,
+    check_finite_everywhere,
+    issue_mutations,
+    read_file,
+    set_field,
+    write_file,
+)
 
 from se3ds_gym import ModelFileError
 from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.model_schema import Component, Int, Member, Schema
 
 ARRAYS = {"A": np.arange(6.0).reshape(2, 3), "k": np.array([3])}
 
@@ -157,3 +167,161 @@ def test_plain_npy_is_not_a_model_file(tmp_path):
     np.save(tmp_path / "a.npy", np.zeros(3))
     with pytest.raises(ModelFileError, match=r"a\.npy: not a readable model file"):
         _load(tmp_path / "a.npy")
+
+
+# ------------------------------------------------------------------ every kind's values
+@pytest.mark.parametrize("name", sorted(KINDS))
+def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, name, tmp_path):
+    """Each float member scaled by 1e300 and with one element set to 1e300, each numeric
+    header field negated and set to 1e300: a ModelFileError naming the file, or a model that
+    predicts finite twists far beyond its demos."""
+    kind = KINDS[name]
+    arrays, header = read_file(model_files[name])
+    work = tmp_path / "mutated.npz"
+    rng = np.random.default_rng(0)
+    refused = loaded = 0
+    for label, a, h in issue_mutations(arrays, header):
+        write_file(work, a, h)
+        try:
+            model = kind.cls.load(work)
+        except ModelFileError as exc:
+            assert str(exc).startswith(f"{work}: "), label
+            refused += 1
+            continue
+        except Exception as exc:  # the test's failure: any other exception
+            pytest.fail(f"{label}: {type(exc).__name__}: {exc}")
+        check_finite_everywhere(model, kind, rng)
+        loaded += 1
+    # every member that sets the twist is refused when scaled by 1e300
+    assert refused > 2 * sum(a.dtype.kind == "f" for a in arrays.values()) - 8
+    assert loaded > 0
+
+
+def _member(name, value):
+    def edit(arrays, header):
+        arrays = dict(arrays)
+        arrays[name] = value(arrays[name]) if callable(value) else value
+        return arrays, header
+
+    return edit
+
+
+def _meta(where, value):
+    return lambda arrays, header: (arrays, set_field(header, ("meta", *where), value))
+
+
+PROBE = [
+    *[
+        (k, f"n_params-{k}", _meta((*p, "n_params"), -5),
+         rf"header field '{'.'.join((*p, 'n_params'))}' must be an integer >= [01], got -5")
+        for k, p in [("SE3LPVDS", ()), ("LPVDS", ()), ("QuaternionDS", ()),
+                     ("DecoupledSE3DS", ("position",)), ("NODEPolicy", ())]
+    ],
+    *[
+        (k, f"time_scale-{k}", _meta(("time_scale",), -1),
+         r"header field 'time_scale' must be a finite number in \[1e-09, 1e\+09\], got -1")
+        for k in ("SE3LPVDS", "LPVDS", "QuaternionDS", "NODEPolicy")
+    ],
+    *[
+        (k, f"unit-{k}", _meta(("pos_unit",), "furlong"),
+         r"header field 'pos_unit' must be one of \['cm', 'm', 'mm'\], got 'furlong'")
+        for k in ("SE3LPVDS", "LPVDS", "QuaternionDS", "NODEPolicy")
+    ],
+    ("SE3LPVDS", "n_params-count", _meta(("n_params",), 7),
+     r"header field 'n_params' = 7 is not the model's parameter count \(\d+\)"),
+    ("NODEPolicy", "best_iter", _meta(("best_iter",), -7),
+     r"header field 'best_iter' must be an integer >= 0, got -7"),
+    ("LPVDS", "attractor", _member("attractor_pos", np.full(3, 1e300)),
+     r"member 'attractor_pos' holds 1e\+300 at \[0\], expected a finite number in \[-1e\+09"),
+    ("DecoupledSE3DS", "attractor", _member("position/attractor_pos", np.full(3, 1e300)),
+     r"member 'position/attractor_pos' holds 1e\+300 at \[0\]"),
+    ("DecoupledSE3DS", "unit", _meta(("orientation", "pos_unit"), "mm"),
+     r"header fields 'position.pos_unit' = 'cm' and 'orientation.pos_unit' = 'mm' differ"),
+    ("NODEPolicy", "W0-float64", _member("W0", lambda w: w * 1e300),
+     r"member 'W0' has dtype float64, expected float32"),
+    ("NODEPolicy", "W0-float32", _member("W0", lambda w: (w * 1e30).astype(np.float32)),
+     r"member 'W0' holds -?[0-9.]+e\+2\d at \[\d+, \d+\], expected a finite number in \[-10000"),
+    ("NODEPolicy", "pos_scale", _member("pos_scale", np.full(3, 5e-324)),
+     r"member 'pos_scale' holds 5e-324 at \[0\], expected a finite number in \[1e-06, 1e\+09\]"),
+    ("NODEPolicy", "pos_mean", _member("pos_mean", np.full(3, 1e308)),
+     r"member 'pos_mean' holds 1e\+308 at \[0\]"),
+    ("NODEPolicy", "ori_std", _member("ori_std", np.full(3, 1e-300)),
+     r"member 'ori_std' holds 1e-300 at \[0\], expected a finite number in \[1e-06, 1e\+06\]"),
+    ("NODEPolicy", "eval_iters", _member("eval_iters", lambda it: it[::-1].copy()),
+     r"member 'eval_iters' must increase strictly from 0 to at most header field 'n_iter'"),
+    ("NODEPolicy", "object-array", _member("pos_mean", np.array(["0.9"] * 3, dtype=object)),
+     None),  # refused by load_model_file before the schema (not numeric)
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("name, case, edit, message", PROBE, ids=[c[1] for c in PROBE])
+def test_probe_cases_are_refused_by_name_and_bound(model_files, tmp_path, name, case, edit,
+                                                   message):  # fmt: skip
+    arrays, header = read_file(model_files[name])
+    if message is None:  # an object member cannot even be written without pickling
+        with pytest.raises(ValueError, match="allow_pickle=False"):
+            write_file(tmp_path / "bad.npz", *edit(arrays, header))
+        return
+    write_file(tmp_path / "bad.npz", *edit(arrays, header))
+    with pytest.raises(ModelFileError, match=r"bad\.npz: " + message):
+        KINDS[name].cls.load(tmp_path / "bad.npz")
+
+
+def test_a_prior_nested_in_a_parent_file_is_checked_through_its_schema(model_files, tmp_path):
+    """SE3LPVDS.from_arrays with a prefix and a header field: the members of a model held in
+    another kind's file, named with the prefix in every message."""
+    from policies import SE3LPVDS
+
+    arrays, header = read_file(model_files["SE3LPVDS"])
+    parent = {"samples": np.zeros((4, 6)), **{"prior_" + k: v for k, v in arrays.items()}}
+    meta = header["meta"]
+    prior = SE3LPVDS.from_arrays(parent, meta, "p.npz", prefix="prior_", field="prior")
+    alone = SE3LPVDS.load(model_files["SE3LPVDS"])
+    pos, quat = np.array([[10.0, -5.0, 20.0]]), np.array([[0.5, 0.5, 0.5, 0.5]])
+    for a, b in zip(prior.predict(pos, quat), alone.predict(pos, quat), strict=True):
+        np.testing.assert_array_equal(a, b)
+    cases = [
+        ({"prior_A_pos": np.full_like(arrays["A_pos"], np.nan)}, {},
+         r"member 'prior_A_pos' holds nan at \[0, 0, 0\]"),
+        ({"prior_A_pos": np.tile(5.0 * np.eye(3), (len(arrays["weights"]), 1, 1))}, {},
+         r"prior_A_pos\[0\] fails the stability certificate"),
+        ({"prior_extra": np.zeros(2)}, {}, r"unexpected member 'prior_extra'"),
+        ({}, {"time_scale": -1.0}, r"header field 'prior.time_scale' must be a finite number"),
+        ({}, {"n_params": 1}, r"header field 'prior.n_params' = 1 is not the model's parameter"),
+    ]  # fmt: skip
+    for change, meta_change, message in cases:
+        with pytest.raises(ModelFileError, match=r"^p\.npz: " + message):
+            SE3LPVDS.from_arrays({**parent, **change}, {**meta, **meta_change}, "p.npz",
+                                 prefix="prior_", field="prior")  # fmt: skip
+    # the same through a parent schema's component, then SE3LPVDS.from_checked
+    schema = Schema(
+        members=(Member("samples", ("m", 6)),),
+        dims={"m": Int(ge=1, le=100)},
+        components=(Component("prior_", "prior", SE3LPVDS.file_schema(), optional=True),),
+    )
+    checked = schema.check(parent, {"prior": meta}, "p.npz")
+    again = SE3LPVDS.from_checked(checked.parts["prior"])
+    np.testing.assert_array_equal(again.predict(pos, quat)[1], alone.predict(pos, quat)[1])
+    # the earlier private name still works (no prefix)
+    assert SE3LPVDS._from_arrays(dict(arrays), meta, "p.npz").n_params_ == alone.n_params_
+
+
+def test_values_that_pass_the_schema_but_overflow_the_twist_are_refused(tmp_path):
+    """60 hidden layers of 16 with every weight at the schema's bound: each layer multiplies
+    the state by about 1.6e5, so the twist overflows on the demos' box; the finite check
+    refuses it."""
+    from model_kinds import fitting_demos
+
+    from baselines import NODEPolicy
+
+    deep = NODEPolicy((16,) * 60, n_iter=0, progress=False, method="rk4", select="windows")
+    path = deep.fit(fitting_demos()).save(tmp_path / "deep")
+    NODEPolicy.load(path)
+    arrays, header = read_file(path)
+    big = {k: np.full_like(v, 1e4) if k[0] in "Wb" and k[1:].isdigit() else v
+           for k, v in arrays.items()}  # fmt: skip
+    write_file(tmp_path / "big.npz", big, header)
+    with pytest.raises(ModelFileError, match=r"big\.npz: the model predicts a twist that is not "
+                                             r"finite at pos \[.*\] quat \[.*\] \(in the demos' "
+                                             r"box scaled by 100\)"):  # fmt: skip
+        NODEPolicy.load(tmp_path / "big.npz")

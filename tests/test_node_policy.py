@@ -375,6 +375,8 @@ def test_short_demos_shorten_the_window(demos):
         ({"max_time_s": 0}, "max_time_s: expected a number > 0 or None"),
         ({"n_threads": 0}, "n_threads: expected an int >= 1 or None"),
         ({"seed": True}, "seed: expected an int >= 0"),
+        ({"time_input": 1e300}, "time_input: expected a bool, got 1e"),
+        ({"progress": "yes"}, "progress: expected a bool, got 'yes'"),
     ],
 )
 def test_fit_bad_hyperparameters(demos, params, match):

@@ -9,7 +9,16 @@ from typing import Any
 import numpy as np
 
 from se3ds_gym.errors import ModelFileError
-from se3ds_gym.model_schema._domains import Field, Int, Real, Record, Violation, field_label, join
+from se3ds_gym.model_schema._domains import (
+    Field,
+    Int,
+    Real,
+    Record,
+    Violation,
+    field_label,
+    join,
+    shown,
+)
 
 __all__ = ["CheckedFile", "Component", "Member", "Rule", "Schema"]
 
@@ -201,7 +210,8 @@ class Schema:
             if name in given:
                 v = int(given[name])
                 if v != spec if isinstance(spec, int) else not spec.contains(v):
-                    raise Violation(f"dimension {name!r} = {v} is out of its range")
+                    want = str(spec) if isinstance(spec, int) else spec.describe()
+                    raise Violation(f"dimension {name!r} = {shown(v)} must be {want}")
                 dims[name] = v
             elif isinstance(spec, int):
                 dims[name] = spec
