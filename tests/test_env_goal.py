@@ -180,6 +180,15 @@ def test_batch_shapes_and_errors(env):
         u.reset(seed=0, options={"desired_goal": np.full(k, 100.0)})
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['goal'\]; valid keys are"):
         u.reset(seed=0, options={"goal": u.default_goal})
+    # numbers as strings, in an object array or not: refused, not parsed
+    text = np.array([str(v) for v in u.default_goal], dtype=object)
+    for goal in (text, text.astype(str), text.astype(bytes)):
+        with pytest.raises(ValueError, match="desired_goal: expected a numeric array of real"):
+            u.compute_reward(u.default_goal, goal, None)
+        with pytest.raises(ValueError, match="achieved_goal: expected a numeric array of real"):
+            u.compute_terminated(goal, u.default_goal, None)
+        with pytest.raises(ValueError, match=r"options\['desired_goal'\]: expected a numeric"):
+            u.reset(seed=0, options={"desired_goal": goal})
 
 
 @pytest.mark.sim

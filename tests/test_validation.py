@@ -1,10 +1,18 @@
+import re
+
 import numpy as np
 import pytest
 
 import baselines
 import policies
 import se3ds_gym
-from se3ds_gym.validation import check_array, check_demos, check_pose_batch, check_quat_wxyz
+from se3ds_gym.validation import (
+    check_array,
+    check_demos,
+    check_pose_batch,
+    check_quat_wxyz,
+    real_array,
+)
 
 
 @pytest.mark.parametrize("mod", [se3ds_gym, policies, baselines])
@@ -53,3 +61,94 @@ def test_check_demos():
     assert check_demos(d) == [d]
     with pytest.raises(ValueError, match=r"one position unit, got \['cm', 'm'\]"):
         check_demos([d, d.to_unit("cm")])
+
+
+# ------------------------------------------------------------------ not real numbers
+NOT_REAL = [
+    (np.array(["0.9"], dtype=object), "Python objects"),
+    (np.array([0.9], dtype=object), "Python objects"),
+    ([None, 1.0], "Python objects"),
+    (np.array([b"0.9"]), "bytes"),
+    (b"0.9", "bytes"),
+    (bytearray(8), "bytes"),
+    (np.array(["0.9"]), "strings"),
+    (["0.9", 1.0], "strings"),
+    (np.array([True]), "booleans"),
+    (np.array([1j]), "complex numbers"),
+    (np.array(["2020-01-01"], dtype="datetime64[D]"), "datetimes"),
+    (np.zeros(1, dtype=[("a", "f8")]), "raw or structured records"),
+]
+NOT_REAL_IDS = [f"{type(x).__name__}-{what.split()[0]}-{i}" for i, (x, what) in enumerate(NOT_REAL)]
+
+
+@pytest.mark.parametrize("x, what", NOT_REAL, ids=NOT_REAL_IDS)
+def test_what_is_not_real_numbers_is_refused_by_the_checks(x, what):
+    message = rf"^x: expected a numeric array of real numbers, got {re.escape(what)}"
+    with pytest.raises(ValueError, match=message):
+        check_array(x, "x", (None,))
+    with pytest.raises(ValueError, match=message):
+        real_array(x, "x")
+
+
+def _obj(a) -> np.ndarray:
+    """``a`` as an object array of numeric strings: what numpy would parse as float64."""
+    return np.array([str(v) for v in np.ravel(a)], dtype=object).reshape(np.shape(a))
+
+
+Q = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
+P = np.array([[0.1, 0.2, 0.3], [0.2, 0.1, 0.0]])
+BOUNDARIES = {
+    "quat_multiply": lambda: se3ds_gym.quat_multiply(_obj(Q), Q),
+    "quat_normalize": lambda: se3ds_gym.quat_normalize(_obj(Q)),
+    "rotvec_from_quat": lambda: se3ds_gym.rotvec_from_quat(_obj(Q)),
+    "matrix_from_quat": lambda: se3ds_gym.matrix_from_quat(_obj(Q)),
+    "s3_log": lambda: se3ds_gym.s3_log(Q[0], _obj(Q)),
+    "s3_distance": lambda: se3ds_gym.s3_distance(_obj(Q), Q),
+    "integrate_pose": lambda: se3ds_gym.integrate_pose(P, Q, _obj(P), P, 0.1),
+    "angular_velocity_world": lambda: se3ds_gym.angular_velocity_world(Q, _obj(Q), 0.1),
+    "dtw_distance": lambda: se3ds_gym.dtw_distance(P, _obj(P)),
+    "quat_error": lambda: se3ds_gym.quat_error(Q, _obj(Q)),
+    "final_pos_error": lambda: se3ds_gym.final_pos_error(P, _obj(P[0])),
+    "time_to_converge": lambda: se3ds_gym.time_to_converge(
+        _obj([0.0, 0.1]), P, Q, P[0], Q[0], pos_tol=0.1, quat_tol=0.1
+    ),
+    "Demonstration": lambda: se3ds_gym.Demonstration(t=[0.0, 0.1], pos=_obj(P), quat=Q),
+    "check_pose_batch": lambda: check_pose_batch(P, _obj(Q)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BOUNDARIES))
+def test_object_arrays_are_refused_at_the_public_functions(name):
+    with pytest.raises(ValueError, match="expected a numeric array of real numbers, got Python"):
+        BOUNDARIES[name]()
+
+
+def test_object_arrays_are_refused_by_the_rollout():
+    class Still:
+        def predict(self, pos, quat):
+            return np.zeros_like(pos), np.zeros_like(pos)
+
+    with pytest.raises(ValueError, match=r"pos0: expected a numeric array of real numbers"):
+        se3ds_gym.rollout(Still(), _obj(P), Q, dt=0.1, n_steps=3)
+    with pytest.raises(ValueError, match=r"dt must be a finite number > 0, got '0.1'"):
+        se3ds_gym.rollout(Still(), P, Q, dt="0.1", n_steps=3)
+    push = se3ds_gym.Displacement(np.array([1, 1]), _obj(P), Q)
+    with pytest.raises(ValueError, match=r"displacement.pos: expected a numeric array of real"):
+        se3ds_gym.rollout(Still(), P, Q, dt=0.1, n_steps=3, displacement=push)
+    push = se3ds_gym.Displacement(_obj([1, 1]), P, Q)
+    with pytest.raises(ValueError, match=r"displacement.step: expected 2 integers, got object"):
+        se3ds_gym.rollout(Still(), P, Q, dt=0.1, n_steps=3, displacement=push)
+
+
+@pytest.mark.parametrize("name", ["SE3LPVDS", "QuaternionDS", "DecoupledSE3DS", "NODEPolicy"])
+def test_object_arrays_are_refused_by_predict(model_files, name):
+    from model_kinds import KINDS
+
+    model = KINDS[name].cls.load(model_files[name])
+    for pos, quat, what in [(_obj(P), Q, "pos"), (P, _obj(Q), "quat"),
+                            (_obj(P[0]), Q[0], "pos")]:  # fmt: skip
+        with pytest.raises(ValueError, match=rf"^{what}: expected a numeric array of real"):
+            model.predict(pos, quat)
+    timed = KINDS["NODEPolicy-time"].cls.load(model_files["NODEPolicy-time"])
+    with pytest.raises(ValueError, match=r"^t: expected a numeric array of real numbers, got Py"):
+        timed.predict(P, Q, t=_obj([0.0, 1.0]))
