@@ -401,8 +401,10 @@ class NODEPolicy(BaseEstimator):
             v, w = self._twist(p, q, tau)
         else:  # in chunks: the activations of a whole batch would take ~ n * width * 32 bytes
             v, w = np.empty((n, 3)), np.empty((n, 3))
-            for s in range(0, n, rows):
-                e = min(s + rows, n)
+            starts = list(range(0, n, rows))
+            if n - starts[-1] == 1:  # numpy multiplies a one-row matrix another way (gemv)
+                starts.pop()
+            for s, e in zip(starts, [*starts[1:], n], strict=True):
                 v[s:e], w[s:e] = self._twist(p[s:e], q[s:e], None if tau is None else tau[s:e])
         return (v[0], w[0]) if single else (v, w)
 
