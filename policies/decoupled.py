@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.base import BaseEstimator, clone
 
+from policies import _kernels
 from policies._persistence import FILE_VERSION
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
@@ -140,8 +141,20 @@ class DecoupledSE3DS(BaseEstimator):
         Returns ``(lin_vel (demo unit/s), ang_vel (rad/s))`` of the same leading shape.
         """
         self._check_fitted()
-        lin, _ = self.position_model_.predict(pos, quat)
-        _, ang = self.orientation_model_.predict(pos, quat)
+        shape = np.shape(pos)
+        if len(shape) != 2 or shape[0] <= _kernels.CHUNK_STATES:
+            lin, _ = self.position_model_.predict(pos, quat)
+            _, ang = self.orientation_model_.predict(pos, quat)
+            return lin, ang
+        # A large batch: each model's twist has a block of zeros as large as the batch, so the
+        # batch goes to the models in chunks (after the whole of it is validated).
+        n = _kernels.checked_poses(pos, quat)[0].shape[0]
+        pos, quat = np.asarray(pos, dtype=np.float64), np.asarray(quat, dtype=np.float64)
+        lin, ang = np.empty((n, 3)), np.empty((n, 3))
+        for s in range(0, n, _kernels.CHUNK_STATES):
+            e = min(s + _kernels.CHUNK_STATES, n)
+            lin[s:e] = self.position_model_.predict(pos[s:e], quat[s:e])[0]
+            ang[s:e] = self.orientation_model_.predict(pos[s:e], quat[s:e])[1]
         return lin, ang
 
     def gamma(self, pos, quat):

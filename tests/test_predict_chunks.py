@@ -117,3 +117,35 @@ def test_node_predict_memory_does_not_grow_with_the_batch(nodes, monkeypatch):
     monkeypatch.setattr(node_module, "PREDICT_CHUNK_BYTES", 1 << 40)
     whole = peak_mib(lambda: policy.predict(pos, quat))
     assert chunked < bound < whole  # a whole batch: about 4 activations of 64 doubles per row
+
+
+def test_the_serial_and_the_parallel_kernel_agree_bit_for_bit(lpv_models):
+    """What makes any chunking of the kernel exact: a state's twist does not depend on the
+    batch it is in, nor on the loop (serial below 2048 states, parallel above)."""
+    n = 3 * _kernels._PARALLEL_MIN_BATCH
+    pos, quat = _states(np.random.default_rng(5), n)
+    for model in lpv_models:
+        whole = _kernels.evaluate(model._kernel, pos, quat, want_gamma=True)
+        for s in range(0, n, 1000):
+            part = _kernels.evaluate(model._kernel, pos[s : s + 1000], quat[s : s + 1000],
+                                     want_gamma=True)  # fmt: skip
+            for a, b in zip(part, whole, strict=True):
+                np.testing.assert_array_equal(a, b[s : s + 1000])
+
+
+def test_decoupled_predict_in_chunks(lpv_models, monkeypatch):
+    from policies import DecoupledSE3DS
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = DecoupledSE3DS(LPVDS(n_components=3), QuaternionDS(n_components=3))
+        model.fit(fitting_demos())
+    pos, quat = _states(np.random.default_rng(6), 3000)
+    whole = model.predict(pos, quat)
+    monkeypatch.setattr(_kernels, "CHUNK_STATES", 700)
+    for a, b in zip(whole, model.predict(pos, quat), strict=True):
+        np.testing.assert_array_equal(a, b)
+    lists = model.predict(pos.tolist(), quat.tolist())  # validated, then chunked
+    np.testing.assert_array_equal(lists[1], whole[1])
+    with pytest.raises(ValueError, match=r"quat: contains 1 non-finite value"):
+        model.predict(pos, np.vstack([quat[:-1], [np.nan, 0, 0, 0]]))
