@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 import zipfile
 
 import numpy as np
@@ -170,14 +171,12 @@ def test_plain_npy_is_not_a_model_file(tmp_path):
 
 
 # ------------------------------------------------------------------ every kind's values
-@pytest.mark.parametrize("name", sorted(KINDS))
-def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, name, tmp_path):
-    """Each float member scaled by 1e300 and with one element set to 1e300, each numeric
-    header field negated and set to 1e300: a ModelFileError naming the file, or a model that
-    predicts finite twists far beyond its demos."""
+def _every_issue_mutation(name, path, work) -> tuple[int, int]:
+    """Load every mutation of the file at ``path``; ``(refused, loaded)``. A refusal must be
+    a ModelFileError naming the file, a loaded model must predict finite twists far beyond
+    its demos; anything else fails the test with the mutation's label."""
     kind = KINDS[name]
-    arrays, header = read_file(model_files[name])
-    work = tmp_path / "mutated.npz"
+    arrays, header = read_file(path)
     rng = np.random.default_rng(0)
     refused = loaded = 0
     for label, a, h in issue_mutations(arrays, header):
@@ -194,7 +193,47 @@ def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, na
         loaded += 1
     # every member that sets the twist is refused when scaled by 1e300
     assert refused > 2 * sum(a.dtype.kind == "f" for a in arrays.values()) - 8
-    assert loaded > 0
+    return refused, loaded
+
+
+@pytest.mark.parametrize("name", sorted(KINDS))
+def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, name, tmp_path):
+    """Each float member scaled by 1e300 and with one element set to 1e300, each numeric
+    header field negated and set to 1e300: a ModelFileError naming the file, or a model that
+    predicts finite twists far beyond its demos."""
+    _, loaded = _every_issue_mutation(name, model_files[name], tmp_path / "mutated.npz")
+    assert loaded > 0  # hyperparameters the loaded model does not use, BIC values
+
+
+@pytest.fixture(scope="module")
+def box_opening_files(tmp_path_factory):
+    """Every kind with its default hyperparameters (NODE: 3 iterations) fitted on the shipped
+    BoxOpening demos."""
+    from baselines import NODEPolicy
+    from policies import LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
+    from se3ds_gym.envs import load_default_demos
+
+    demos = load_default_demos("se3ds_gym/BoxOpening-v0")
+    folder = tmp_path_factory.mktemp("box_opening")
+    node = {"n_iter": 3, "eval_every": 1, "progress": False}
+    models = {
+        "SE3LPVDS": SE3LPVDS(),
+        "LPVDS": LPVDS(),
+        "QuaternionDS": QuaternionDS(),
+        "DecoupledSE3DS": DecoupledSE3DS(),
+        "NODEPolicy": NODEPolicy(**node),
+        "NODEPolicy-time": NODEPolicy(time_input=True, **node),
+    }
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return {name: m.fit(demos).save(folder / name) for name, m in models.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(KINDS))
+def test_every_issue_mutation_of_the_box_opening_models(box_opening_files, name, tmp_path):
+    """The same on the models of the shipped BoxOpening demos, as they are fitted by default."""
+    _every_issue_mutation(name, box_opening_files[name], tmp_path / "mutated.npz")
 
 
 def _member(name, value):
