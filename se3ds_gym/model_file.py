@@ -7,9 +7,11 @@ executes code) holding:
   "version": <int>, "package_version": ..., "meta": {...}}`` stored as a uint8 array;
 - one float or integer array per learned quantity, named by the model.
 
-Loaders check the format, kind and version, and every array's presence, dtype kind and shape
-(through the model's own ``expected`` table), and raise :class:`ModelFileError` naming what is
-wrong.
+Loaders check the format, kind and version here, then every member and header value against
+the kind's declared schema (:mod:`se3ds_gym.model_schema`), and raise :class:`ModelFileError`
+naming what is wrong. (:class:`ArraySpec`, :func:`expected_shapes` and
+:func:`check_model_arrays` are the earlier shape-only table, for layouts not yet declared as a
+schema.)
 
 A model file is not trusted. Before any array is read, the archive's member headers and each
 member's ``.npy`` header are checked: members are stored uncompressed (as :func:`save_model_file`
