@@ -418,21 +418,27 @@ def evaluate(arrays: dict, pos: np.ndarray, quat: np.ndarray, *, want_gamma: boo
     lin = np.empty((b, 3))
     ang = np.empty((b, 3))
     gam = np.empty((b, k) if want_gamma else (1, k))
-    logs = np.empty((min(b, CHUNK_STATES), 2 * k))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
+    if b <= CHUNK_STATES:  # one call (the arguments spelled out: the latency of one state)
+        fn(
+            pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"],
+            arrays["frames"], arrays["precision"], arrays["log_norm"], arrays["a_pos"],
+            arrays["p_att"], arrays["a_quat"], arrays["q_att"], arrays["basis_att"],
+            arrays["r_att"], arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam,
+            want_gamma, np.empty((b, 2 * k)),
+        )  # fmt: skip
+        return lin, ang, (gam if want_gamma else None)
     model = (
         arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
         arrays["precision"], arrays["log_norm"], arrays["a_pos"], arrays["p_att"],
         arrays["a_quat"], arrays["q_att"], arrays["basis_att"], arrays["r_att"],
         arrays["p_pos"], arrays["p_quat"], arrays["floor"],
     )  # fmt: skip
-    if b <= CHUNK_STATES:
-        fn(pos, quat, *model, lin, ang, gam, want_gamma, logs)
-    else:
-        for s in range(0, b, CHUNK_STATES):
-            e = min(s + CHUNK_STATES, b)
-            g = gam[s:e] if want_gamma else gam
-            fn(pos[s:e], quat[s:e], *model, lin[s:e], ang[s:e], g, want_gamma, logs)
+    logs = np.empty((CHUNK_STATES, 2 * k))
+    for s in range(0, b, CHUNK_STATES):
+        e = min(s + CHUNK_STATES, b)
+        g = gam[s:e] if want_gamma else gam
+        fn(pos[s:e], quat[s:e], *model, lin[s:e], ang[s:e], g, want_gamma, logs)
     return lin, ang, (gam if want_gamma else None)
 
 

@@ -141,14 +141,14 @@ class DecoupledSE3DS(BaseEstimator):
         Returns ``(lin_vel (demo unit/s), ang_vel (rad/s))`` of the same leading shape.
         """
         self._check_fitted()
-        shape = np.shape(pos)
-        if len(shape) != 2 or shape[0] <= _kernels.CHUNK_STATES:
+        n = pos.shape[0] if type(pos) is np.ndarray and pos.ndim == 2 else 0
+        if n <= _kernels.CHUNK_STATES:
             lin, _ = self.position_model_.predict(pos, quat)
             _, ang = self.orientation_model_.predict(pos, quat)
             return lin, ang
-        # A large batch: each model's twist has a block of zeros as large as the batch, so the
-        # batch goes to the models in chunks (after the whole of it is validated).
-        n = _kernels.checked_poses(pos, quat)[0].shape[0]
+        # A large batch (an array): each model's twist has a block of zeros as large as the
+        # batch, so the batch goes to the models in chunks (after the whole of it is validated).
+        _kernels.checked_poses(pos, quat)
         pos, quat = np.asarray(pos, dtype=np.float64), np.asarray(quat, dtype=np.float64)
         lin, ang = np.empty((n, 3)), np.empty((n, 3))
         for s in range(0, n, _kernels.CHUNK_STATES):

@@ -145,7 +145,7 @@ def test_decoupled_predict_in_chunks(lpv_models, monkeypatch):
     monkeypatch.setattr(_kernels, "CHUNK_STATES", 700)
     for a, b in zip(whole, model.predict(pos, quat), strict=True):
         np.testing.assert_array_equal(a, b)
-    lists = model.predict(pos.tolist(), quat.tolist())  # validated, then chunked
+    lists = model.predict(pos.tolist(), quat.tolist())  # not an array: one call
     np.testing.assert_array_equal(lists[1], whole[1])
     with pytest.raises(ValueError, match=r"quat: contains 1 non-finite value"):
         model.predict(pos, np.vstack([quat[:-1], [np.nan, 0, 0, 0]]))
