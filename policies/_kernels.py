@@ -19,6 +19,8 @@ from se3ds_gym.validation import QUAT_NORM_TOL, check_pose_batch
 __all__ = ["checked_poses", "evaluate", "fast_states"]
 
 _PARALLEL_MIN_BATCH = 2048
+#: States per kernel call of :func:`evaluate` (its scratch is ``2 K`` doubles per state).
+CHUNK_STATES = 1 << 16
 
 
 @numba.njit(cache=True, inline="always")
@@ -406,6 +408,11 @@ def evaluate(
     the second output is the orientation's chart velocity ``xdot`` (1/s, :mod:`policies._chart`)
     instead of the angular velocity.
 
+    The batch is evaluated in chunks of :data:`CHUNK_STATES` states, so that the kernel's
+    scratch (``2 K`` doubles per state) does not grow with the batch; every state is computed
+    by the same compiled loop as in one call on the whole batch (the serial one below
+    ``_PARALLEL_MIN_BATCH`` states, the parallel one above), so the results are identical.
+
     Parameters
     ----------
     arrays : dict
@@ -428,15 +435,30 @@ def evaluate(
     lin = np.empty((b, 3))
     ang = np.empty((b, 3))
     gam = np.empty((b, k) if want_gamma else (1, k))
-    logs = np.empty((b, 2 * k))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
-    fn(
-        pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
+    if b <= CHUNK_STATES:  # one call (the arguments spelled out: the latency of one state)
+        fn(
+            pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"],
+            arrays["frames"], arrays["precision"], arrays["log_norm"], arrays["a_pos"],
+            arrays["p_att"], arrays["a_quat"], arrays["q_att"], arrays["basis_att"],
+            arrays["r_att"], arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam,
+            want_gamma, bool(want_chart), np.empty((b, 2 * k)),
+        )  # fmt: skip
+        return lin, ang, (gam if want_gamma else None)
+    model = (
+        arrays["has_pos"], arrays["has_quat"], arrays["means_pos"], arrays["frames"],
         arrays["precision"], arrays["log_norm"], arrays["a_pos"], arrays["p_att"],
         arrays["a_quat"], arrays["q_att"], arrays["basis_att"], arrays["r_att"],
-        arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam, want_gamma,
-        bool(want_chart), logs,
+        arrays["p_pos"], arrays["p_quat"], arrays["floor"],
     )  # fmt: skip
+    logs = np.empty((CHUNK_STATES, 2 * k))
+    for s in range(0, b, CHUNK_STATES):
+        e = min(s + CHUNK_STATES, b)
+        g = gam[s:e] if want_gamma else gam
+        fn(
+            pos[s:e], quat[s:e], *model, lin[s:e], ang[s:e], g, want_gamma, bool(want_chart),
+            logs,
+        )  # fmt: skip
     return lin, ang, (gam if want_gamma else None)
 
 

@@ -8,14 +8,39 @@ from pathlib import Path
 import numpy as np
 from sklearn.base import BaseEstimator, clone
 
+from policies import _kernels
 from policies._persistence import FILE_VERSION
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
-from se3ds_gym.errors import ModelFileError, NotFittedError
+from se3ds_gym.errors import NotFittedError
 from se3ds_gym.model_file import load_model_file, save_model_file
+from se3ds_gym.model_schema import CheckedFile, Component, Rule, Schema
 from se3ds_gym.validation import check_demos
 
 __all__ = ["DecoupledSE3DS"]
+
+
+def _same_demos(c: CheckedFile) -> str | None:
+    """Both models were fitted on demos of one unit and frame."""
+    pm, qm = c.parts["position"].meta, c.parts["orientation"].meta
+    for name in ("pos_unit", "frame"):
+        if pm[name] != qm[name]:
+            return (
+                f"header fields 'position.{name}' = {pm[name]!r} and 'orientation.{name}' = "
+                f"{qm[name]!r} differ (both models are fitted on the same demos)"
+            )
+    return None
+
+
+#: The file: an LPVDS file under ``position/`` (header ``position``) and a QuaternionDS file
+#: under ``orientation/`` (header ``orientation``).
+_SCHEMA = Schema(
+    components=(
+        Component("position/", "position", LPVDS.file_schema()),
+        Component("orientation/", "orientation", QuaternionDS.file_schema()),
+    ),
+    rules=(Rule(_same_demos),),
+)
 
 
 class DecoupledSE3DS(BaseEstimator):
@@ -116,8 +141,20 @@ class DecoupledSE3DS(BaseEstimator):
         Returns ``(lin_vel (demo unit/s), ang_vel (rad/s))`` of the same leading shape.
         """
         self._check_fitted()
-        lin, _ = self.position_model_.predict(pos, quat)
-        _, ang = self.orientation_model_.predict(pos, quat)
+        n = pos.shape[0] if type(pos) is np.ndarray and pos.ndim == 2 else 0
+        if n <= _kernels.CHUNK_STATES:
+            lin, _ = self.position_model_.predict(pos, quat)
+            _, ang = self.orientation_model_.predict(pos, quat)
+            return lin, ang
+        # A large batch (an array): each model's twist has a block of zeros as large as the
+        # batch, so the batch goes to the models in chunks (after the whole of it is validated).
+        _kernels.checked_poses(pos, quat)
+        pos, quat = np.asarray(pos, dtype=np.float64), np.asarray(quat, dtype=np.float64)
+        lin, ang = np.empty((n, 3)), np.empty((n, 3))
+        for s in range(0, n, _kernels.CHUNK_STATES):
+            e = min(s + _kernels.CHUNK_STATES, n)
+            lin[s:e] = self.position_model_.predict(pos[s:e], quat[s:e])[0]
+            ang[s:e] = self.orientation_model_.predict(pos[s:e], quat[s:e])[1]
         return lin, ang
 
     def gamma(self, pos, quat):
@@ -143,26 +180,25 @@ class DecoupledSE3DS(BaseEstimator):
         )
 
     @classmethod
+    def file_schema(cls) -> Schema:
+        """The schema of this kind's model file (:mod:`se3ds_gym.model_schema`): the
+        :class:`LPVDS` file's members prefixed ``position/`` with its header under
+        ``position``, the :class:`QuaternionDS` file's under ``orientation/`` and
+        ``orientation``."""
+        return _SCHEMA
+
+    @classmethod
     def load(cls, path):
-        """Read a file written by :meth:`save` (raises ``ModelFileError`` when it is not one)."""
-        members = {
-            f"{name}/{s.name}"
-            for name, sub in (("position", LPVDS), ("orientation", QuaternionDS))
-            for s in sub._learned_arrays()
-        }
+        """Read a file written by :meth:`save`; each model is checked like a stand-alone file
+        (raises ``ModelFileError`` naming the member or header field otherwise)."""
         arrays, meta, _ = load_model_file(
-            path, kind="DecoupledSE3DS", versions=(FILE_VERSION,), members=members
+            path, kind="DecoupledSE3DS", versions=(FILE_VERSION,), members=_SCHEMA.member_names()
         )
-        models = {}
-        for name, sub in (("position", LPVDS), ("orientation", QuaternionDS)):
-            if name not in meta or not isinstance(meta[name], dict):
-                raise ModelFileError(f"{path}: no {name} model in the file")
-            part = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")}
-            models[name] = sub._from_arrays(part, meta[name], path)
-        model = cls(
-            position_model=clone(models["position"]), orientation_model=clone(models["orientation"])
-        )
-        model.position_model_ = models["position"]
-        model.orientation_model_ = models["orientation"]
+        checked = _SCHEMA.check(arrays, meta, path)
+        pm = LPVDS.from_checked(checked.parts["position"])
+        qm = QuaternionDS.from_checked(checked.parts["orientation"])
+        model = cls(position_model=clone(pm), orientation_model=clone(qm))
+        model.position_model_ = pm
+        model.orientation_model_ = qm
         model._finish()
         return model
