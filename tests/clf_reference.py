@@ -46,19 +46,41 @@ def _kernel_sums(zq, z, values, h):
     return wt, dmin
 
 
+def warped(model, pos, quat):
+    """The poses at which a moved model evaluates its regression and the regression's frame
+    (policies/clf/move.py): ``b = exp(-d^2 / (2 r^2))``, ``p - b delta``, ``Exp(-b rotvec) q``."""
+    from se3ds_gym import quat_from_rotvec, quat_multiply
+
+    mv = model.move_
+    if mv is None:
+        return pos, quat, model.attractor_pos_, model.attractor_quat_
+    s = model.scales_
+    x = chart(model.attractor_quat_, quat)
+    d2 = np.sum((pos - model.attractor_pos_) ** 2, axis=1) + s.w**2 * np.sum(x**2, axis=1)
+    radius = 0.35 * np.quantile(np.linalg.norm(model.samples_, axis=1), 0.9)
+    b = np.exp(-0.5 * d2 / radius**2)
+    rpos = pos - b[:, None] * mv.delta
+    rquat = quat_multiply(quat_from_rotvec(-b[:, None] * mv.rotvec), quat)
+    p0 = model.attractor_pos_ - mv.delta
+    q0 = quat_multiply(quat_from_rotvec(-mv.rotvec), model.attractor_quat_)
+    return rpos, rquat, p0, q0
+
+
 def regressor(model, pos, quat):
     """The regressor ``f`` (B, 6) in ``z`` units before the speed clip, and ``z`` (B, 6)."""
     s = scalars(model)
     x = chart(model.attractor_quat_, quat)
     zq = np.concatenate([pos - model.attractor_pos_, s.w * x], axis=1)
-    wt, dmin = _kernel_sums(zq, model.samples_, model.targets_, s.h)
+    rpos, rquat, p0, q0 = warped(model, pos, quat)
+    zr = np.concatenate([rpos - p0, s.w * chart(q0, rquat)], axis=1)
+    wt, dmin = _kernel_sums(zr, model.samples_, model.targets_, s.h)
     wsum = wt.sum(axis=1, keepdims=True)
     res = wt @ model.targets_ / wsum
-    to_data = wt @ model.samples_ / wsum - zq
+    to_data = wt @ model.samples_ / wsum - zr
     prior = np.zeros_like(zq)
     flat, fade = np.full(len(zq), s.flat), np.full(len(zq), s.fade)
     if model.flow_ is not None:
-        lin, xdot = model.flow_.predict_tangent(pos, quat)
+        lin, xdot = model.flow_.predict_tangent(rpos, rquat)
         prior = np.concatenate([lin, s.w * xdot], axis=1)
     if model.wide_samples_ is not None:
         with np.errstate(invalid="ignore"):
@@ -68,7 +90,7 @@ def regressor(model, pos, quat):
         flat = np.where(finite, np.minimum(flat, s.radius_spacing * s_avg), flat)
         fade = np.where(finite, np.minimum(fade, s.width_spacing * s_avg), fade)
         fade = np.maximum(fade, MIN_FADE * s.h)
-        ww, _ = _kernel_sums(zq, model.wide_samples_, None, s.wide_h)
+        ww, _ = _kernel_sums(zr, model.wide_samples_, None, s.wide_h)
         wv = model.wide_values_
         sw = ww.sum(axis=1)
         fr = ww @ wv[:, :6]

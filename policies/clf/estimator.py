@@ -209,7 +209,10 @@ class CLFSE3DS(BaseEstimator):
     selection_ : Selection
         The cross-validation behind ``w`` and the wide bandwidth.
     guarantee_ : Guarantee
-        The rate ``c`` (1/s), the bounds of ``V`` and the time it guarantees.
+        The rates of ``V`` by level (1/s), its levels and the time they guarantee.
+    move_ : GoalMove or None
+        For a model moved by :meth:`with_attractor`, the move from the goal it was fitted for
+        (:class:`policies.clf.move.GoalMove`); None otherwise.
     pos_bounds_ : ndarray, shape (2, 3)
     pos_unit_, frame_ : str
     certificate_ : CertificateReport or None
@@ -381,10 +384,84 @@ class CLFSE3DS(BaseEstimator):
         return (lin[0], ang[0]) if single else (lin, ang)
 
     def _twist(self, p, q):
+        geo, lyap, tree, wide, scalars, move = self._kernel
+        reg = None
+        rp, rq = p, q
+        if move is not None:
+            rp, rq = _kernel.warp_poses(geo, move, scalars.w, p, q)
+            reg = (rp, rq, move.frame)
         prior = None
         if self.flow_ is not None:
-            prior = flow_velocity(self.flow_, self._kernel[4].w, p, q)
-        return _kernel.evaluate(*self._kernel, p, q, prior)
+            prior = flow_velocity(self.flow_, scalars.w, rp, rq)
+        return _kernel.evaluate(geo, lyap, tree, wide, scalars, p, q, prior, reg)
+
+    def with_attractor(self, pos, quat):
+        """A new fitted model whose goal is the pose ``(pos, quat)``; this one is left as it is.
+
+        The learned regression is kept where it was learned and bent smoothly into the new
+        goal; the Lyapunov function, the correction and the time guarantee are centred on the
+        new goal, and the moved model is certified again (:mod:`policies.clf.move` has the
+        design and the stability argument). A model moved twice keeps the regression of the
+        first fit (the second move replaces the first). How far a goal may move before the
+        reproduction suffers: BENCHMARKS.md ("Moving the goal").
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,)
+            New goal position, the demos' unit and frame.
+        quat : array_like, shape (4,)
+            New goal orientation, unit quaternion wxyz.
+
+        Returns
+        -------
+        CLFSE3DS
+
+        Raises
+        ------
+        ValueError
+            A pose of the wrong shape, not finite or not a unit quaternion, or a goal outside
+            the demos' box scaled by 2 (where the guarantee is stated).
+        CertificateError
+            The moved model failed its certificate (with ``certify``).
+        """
+        from policies.clf.move import goal_move, learned_goal
+        from se3ds_gym.validation import check_array, check_quat_wxyz
+
+        self._check_fitted()
+        p_new = check_array(pos, "with_attractor: pos", (3,))
+        q_new = check_quat_wxyz(
+            check_array(quat, "with_attractor: quat", (4,)), "with_attractor: quat"
+        )
+        lo, hi = self.pos_bounds_
+        centre, side = 0.5 * (lo + hi), hi - lo
+        if np.any(np.abs(p_new - centre) > side * (1 + 1e-9)):
+            raise ValueError(
+                f"with_attractor: the goal {p_new.tolist()} lies outside the demos' box scaled "
+                f"by 2 ({(centre - side).tolist()} to {(centre + side).tolist()})"
+            )
+        p0, q0 = self.attractor_pos_, self.attractor_quat_
+        if self.move_ is not None:
+            p0, q0 = learned_goal(p0, q0, self.move_)
+        state = {k: getattr(self, k) for k in vars(self) if k.endswith("_")}
+        state.update(
+            attractor_pos_=p_new,
+            attractor_quat_=q_new,
+            move_=goal_move(p0, q0, p_new, q_new),
+            certificate_=None,
+        )
+        from policies.clf.fit import count_params, moved_guarantee
+
+        state["guarantee_"] = moved_guarantee(self.check_params(), state, self)
+        state["n_params_"] = count_params(state)
+        candidate = from_state(clone(self), state)
+        if self.certify:
+            from policies.clf.certificate import check_clf_certificate
+
+            report = check_clf_certificate(candidate)
+            if not report.passed:
+                raise CertificateError(f"{type(self).__name__}.with_attractor: {report.reason}")
+            candidate.certificate_ = report
+        return candidate
 
     def lyapunov_value(self, pos, quat):
         """The certificate ``V`` at one or a batch of poses (same shapes as :meth:`predict`).
@@ -396,7 +473,7 @@ class CLFSE3DS(BaseEstimator):
         """
         self._check_fitted()
         p, q, single = _kernels.checked_poses(pos, quat)
-        geo, lyap, _, _, scalars = self._kernel
+        geo, lyap, _, _, scalars, _ = self._kernel
         v = _kernel.lyapunov(geo, lyap, scalars, p, q)
         return float(v[0]) if single else v
 

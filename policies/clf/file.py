@@ -5,7 +5,9 @@ Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``t
 ``pos_bounds`` (2, 3), ``rates`` (N_LEVELS,) (the guarantee's rates by level of ``V``), per block
 ``b`` in {pos, quat} the WSAQF ``P0_b`` (3, 3), ``P_b``
 (L, 3, 3), ``mu_b`` (L, 3); with a wide regression ``wide_samples`` (Mw, 6), ``wide_values``
-(Mw, 8) and ``spacing`` (M,) (-1 stands for no sample of another demo, +inf); with a prior its
+(Mw, 8) and ``spacing`` (M,) (-1 stands for no sample of another demo, +inf); for a model moved to a new goal
+(:meth:`policies.CLFSE3DS.with_attractor`) ``move_delta`` (3,) and ``move_rotvec`` (3,) (the
+move from the goal it was fitted for; the attractor arrays hold the new goal); with a prior its
 SE3LPVDS flow's arrays prefixed ``prior_`` (that model's own layout, checked as a stand-alone
 SE3LPVDS file is).
 
@@ -85,6 +87,9 @@ def save_clf(model, path):
         arrays.update({_PREFIX + k: v for k, v in model.flow_._arrays().items()})
         prior_meta = model.flow_._meta()
     arrays["rates"] = model.guarantee_.rates
+    if model.move_ is not None:
+        arrays["move_delta"] = model.move_.delta
+        arrays["move_rotvec"] = model.move_.rotvec
     for b in ("pos", "quat"):
         par = getattr(model, f"lyapunov_{b}_")
         arrays.update({f"P0_{b}": par.p0, f"P_{b}": par.p, f"mu_{b}": par.mu})
@@ -254,6 +259,9 @@ def load_clf(cls, path):
         }
         for b in ("pos", "quat"):
             expected.update({f"P0_{b}": (3, 3), f"P_{b}": (n_terms, 3, 3), f"mu_{b}": (n_terms, 3)})
+        moved = "move_delta" in arrays or "move_rotvec" in arrays
+        if moved:
+            expected.update(move_delta=(3,), move_rotvec=(3,))
         if wide:
             mw = _rows(arrays, "wide_samples")
             expected.update(wide_samples=(mw, 6), wide_values=(mw, 8), spacing=(m,))
@@ -287,6 +295,15 @@ def load_clf(cls, path):
         if np.abs(state["samples_"][:, 3:]).max() > scales.w * 0.5 * math.pi * (1 + 1e-9):
             raise _Bad("samples: expected orientation coordinates within w pi / 2")
         lyap = {b: _check_wsaqf(b, arrays) for b in ("pos", "quat")}
+        state["move_"] = None
+        if moved:
+            from policies.clf.move import GoalMove
+
+            delta = arrays["move_delta"].astype(np.float64)
+            rotvec = arrays["move_rotvec"].astype(np.float64)
+            _check_array("move_delta", delta, bound=2.0 * scales.extent)
+            _check_array("move_rotvec", rotvec, bound=math.pi * (1 + 1e-9))
+            state["move_"] = GoalMove(delta, rotvec)
         state.update(wide_samples_=None, wide_values_=None, spacing_=None)
         if wide:
             wz, wv = (
@@ -320,7 +337,12 @@ def load_clf(cls, path):
             flow = SE3LPVDS._from_arrays(sub, prior_meta, path)
             if flow.convergence_horizon is not None:
                 raise _Bad("prior: expected a flow without a convergence horizon")
-            check_flow_attractor(flow, state["attractor_pos_"], state["attractor_quat_"])
+            goal = (state["attractor_pos_"], state["attractor_quat_"])
+            if state["move_"] is not None:
+                from policies.clf.move import learned_goal
+
+                goal = learned_goal(*goal, state["move_"])
+            check_flow_attractor(flow, *goal)
         elif prior_meta is not None or has_prior_arrays:
             raise _Bad("prior: a prior flow's header or arrays in a model without a prior")
         unit, frame = meta.get("pos_unit"), meta.get("frame")
@@ -395,6 +417,11 @@ def from_state(model, state: dict):
             *_kdtree.build(state["wide_samples_"], state["wide_values_"]),
             c(state["spacing_"][tree.order]),
         )
+    move = None
+    if state.get("move_") is not None:
+        from policies.clf.move import kernel_move
+
+        move = kernel_move(state["attractor_pos_"], q_att, state["move_"], state["samples_"])
     prior = getattr(model, "prior", None)
     scalars = kernel_scalars(
         state["scales_"],
@@ -404,5 +431,5 @@ def from_state(model, state: dict):
     )
     for k, val in state.items():
         setattr(model, k, val)
-    model._kernel = (geo, lyap, tree, wide, scalars)
+    model._kernel = (geo, lyap, tree, wide, scalars, move)
     return model

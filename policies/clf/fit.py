@@ -30,6 +30,7 @@ __all__ = [
     "kernel_scalars",
     "level_bounds",
     "model_guarantee",
+    "moved_guarantee",
 ]
 
 #: Samples (strided over the demos) each WSAQF is fitted on.
@@ -191,6 +192,26 @@ def demo_rates(h: dict, scales: DataScales, lyap_pos, lyap_quat, levels, e, x, v
     )
 
 
+def moved_guarantee(h: dict, state: dict, model) -> Guarantee:
+    """The guarantee of a model moved to the goal in ``state`` (:mod:`policies.clf.move`): the
+    levels of the new ``V`` and rates chosen from the model's samples for it."""
+    from policies._chart import chart_velocity_from_angular_velocity
+    from policies.clf.move import sample_motion
+
+    p_att, q_att = state["attractor_pos_"], state["attractor_quat_"]
+    scales = state["scales_"]
+    levels = level_bounds(
+        scales, state["lyapunov_pos_"], state["lyapunov_quat_"], state["pos_bounds_"], p_att
+    )
+    pos, quat, v, omega = sample_motion(model)
+    x = chart(q_att, quat)
+    xd = chart_velocity_from_angular_velocity(q_att, x, omega)
+    rates = demo_rates(
+        h, scales, state["lyapunov_pos_"], state["lyapunov_quat_"], levels, pos - p_att, x, v, xd
+    )
+    return model_guarantee(h, scales, rates, levels)
+
+
 def fitted_state(h: dict, demos) -> dict:
     """The learned state (attribute name -> value, without ``certificate_``) of a
     :class:`policies.CLFSE3DS` with validated hyperparameters ``h`` fitted on ``demos``.
@@ -308,6 +329,7 @@ def fitted_state(h: dict, demos) -> dict:
         "selection_": sel,
         "guarantee_": g,
         "pos_bounds_": pos_bounds,
+        "move_": None,
         "pos_unit_": prep.pos_unit,
         "frame_": prep.frame,
     }
@@ -325,4 +347,6 @@ def count_params(state: dict) -> int:
         n += state["flow_"].n_params_
     if state["wide_samples_"] is not None:
         n += state["wide_samples_"].size + state["wide_values_"].size + state["spacing_"].size
+    if state.get("move_") is not None:
+        n += 6
     return int(n)

@@ -25,7 +25,17 @@ import numpy as np
 from policies import _kdtree
 from policies.clf.wide import MIN_FADE, TRUNCATE, wide_arrays
 
-__all__ = ["Geometry", "Lyapunov", "Scalars", "Tree", "WideTree", "evaluate", "lyapunov"]
+__all__ = [
+    "Geometry",
+    "Lyapunov",
+    "Move",
+    "Scalars",
+    "Tree",
+    "WideTree",
+    "evaluate",
+    "lyapunov",
+    "warp_poses",
+]
 
 _PARALLEL_MIN_BATCH = 1024
 #: States per task of the parallel loop (each task allocates its scratch once).
@@ -89,6 +99,18 @@ class WideTree(NamedTuple):
     end: np.ndarray
     cols: np.ndarray
     spacing: np.ndarray
+
+
+class Move(NamedTuple):
+    """A model moved to a new goal (:meth:`policies.CLFSE3DS.with_attractor`): the regression's
+    own frame (the goal it was learned for), the translation ``delta`` (3,) and the world-frame
+    rotation vector ``rotvec`` (3,, rad) from it to the new goal, and the warp's radius (demo
+    units, in ``z``)."""
+
+    frame: Geometry
+    delta: np.ndarray
+    rotvec: np.ndarray
+    radius: float
 
 
 class Scalars(NamedTuple):
@@ -324,9 +346,14 @@ def _step_value(
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragma: no cover
+def _run(
+    i0, i1, pos, quat, rpos, rquat, rgeo, moved, prior, geo, lyap, tree, wide, s, lin, ang
+):  # pragma: no cover
     """The twists of states ``i0:i1`` (the estimator's docstring, "Twist"). ``prior`` (B, 6):
-    the prior flow ``f0`` at the states (``[v, w xdot]``; zeros for none). The named
+    the prior flow ``f0`` at the states (``[v, w xdot]``; zeros for none). ``moved``: for a model
+    moved to a new goal (:meth:`policies.CLFSE3DS.with_attractor`) the regression is evaluated
+    at the poses ``rpos`` (B, 3), ``rquat`` (B, 4) in its own frame ``rgeo`` (otherwise they are
+    not read); the Lyapunov function, the contraction and the step always use ``geo``. The named
     tuples' arrays are unpacked once, before the loop over the states. No division has a zero
     divisor for a valid model (each is guarded or by a positive quantity), so numpy's error
     model changes nothing but the speed."""
@@ -356,10 +383,10 @@ def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragm
         wd2_rows = np.empty(wz.shape[0])
         wkidx = np.empty(wz.shape[0], np.int64)
         wkarg = np.empty(wz.shape[0])
-    vec = np.empty((20, 6))
+    vec = np.empty((21, 6))
     x, zq, f, m, fp, fq, yb, gq = vec[0], vec[1], vec[2], vec[3], vec[4], vec[5], vec[6], vec[7]
     up, uq, om, xs, ps, xb, cp = vec[8], vec[9], vec[10], vec[11], vec[12], vec[13], vec[14]
-    prior_f, gp, f_wide, xg, cq = vec[15], vec[16], vec[17], vec[18], vec[19]
+    prior_f, gp, f_wide, xg, cq, zr = vec[15], vec[16], vec[17], vec[18], vec[19], vec[20]
     w, h, kappa, r0, dt = s.w, s.h, s.pull, s.origin_radius, s.dt
     sp, sq, fade_h, flat_h = s.spread_pos, s.spread_quat, s.fade, s.flat
     kappa_far, r_far = s.far_pull, s.far_pull_radius
@@ -395,9 +422,19 @@ def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragm
             for j in range(3):
                 ang[i, j] = om[j]
             continue
+        # the regression's coordinates: the pose's own, or for a moved model the warped pose's
+        # in the frame the regression was learned in
+        if not moved:
+            for j in range(6):
+                zr[j] = zq[j]
+        else:
+            _chart(rquat[i, 0], rquat[i, 1], rquat[i, 2], rquat[i, 3], rgeo.q_att, rgeo.basis, xb)
+            for j in range(3):
+                zr[j] = rpos[i, j] - rgeo.p_att[j]
+                zr[3 + j] = w * xb[j]
         # kernel regression with a pull toward the local data
         wsum, dmin, cnt = _regress_arrays(
-            zq, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg,
+            zr, z, zd, lo, hi, start, end, cols, h, stack, stack_d2, leaves, d2_rows, kidx, karg,
             f, m,
         )  # fmt: skip
         flat, fade = flat_h, fade_h
@@ -416,7 +453,7 @@ def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragm
             prior_f[j] = prior[i, j]
         if h_wide > 0.0:  # the wide regression of the prior's residual (into the prior)
             wide_arrays(
-                zq, wz, wv, wlo, whi, wstart, wend, wcols, h_wide, power, stack, stack_d2,
+                zr, wz, wv, wlo, whi, wstart, wend, wcols, h_wide, power, stack, stack_d2,
                 wleaves, wd2_rows, wkidx, wkarg, f_wide,
             )  # fmt: skip
             for j in range(6):
@@ -432,8 +469,8 @@ def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragm
         r2 = 0.0
         for j in range(6):
             r2 += zq[j] * zq[j]
-            res = f[j] / wsum + kappa * (m[j] / wsum - zq[j])
-            fj = prior_f[j] + a * res + pf * (m[j] / wsum - zq[j])
+            res = f[j] / wsum + kappa * (m[j] / wsum - zr[j])
+            fj = prior_f[j] + a * res + pf * (m[j] / wsum - zr[j])
             if j < 3:
                 fp[j] = fj
             else:
@@ -529,17 +566,24 @@ def _run(i0, i1, pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragm
 
 
 @numba.njit(cache=True)
-def _serial(pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragma: no cover
-    _run(0, pos.shape[0], pos, quat, prior, geo, lyap, tree, wide, s, lin, ang)
+def _serial(
+    pos, quat, rpos, rquat, rgeo, moved, prior, geo, lyap, tree, wide, s, lin, ang
+):  # pragma: no cover
+    _run(
+        0, pos.shape[0], pos, quat, rpos, rquat, rgeo, moved, prior, geo, lyap, tree, wide, s,
+        lin, ang,
+    )  # fmt: skip
 
 
 @numba.njit(cache=True, parallel=True)
-def _parallel(pos, quat, prior, geo, lyap, tree, wide, s, lin, ang):  # pragma: no cover
+def _parallel(
+    pos, quat, rpos, rquat, rgeo, moved, prior, geo, lyap, tree, wide, s, lin, ang
+):  # pragma: no cover
     n = pos.shape[0]
     for c in numba.prange((n + _CHUNK - 1) // _CHUNK):
         _run(
-            c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, prior, geo, lyap, tree, wide, s,
-            lin, ang,
+            c * _CHUNK, min((c + 1) * _CHUNK, n), pos, quat, rpos, rquat, rgeo, moved, prior,
+            geo, lyap, tree, wide, s, lin, ang,
         )  # fmt: skip
 
 
@@ -556,10 +600,52 @@ def _lyapunov(pos, quat, geo, lyap, sp, sq, out):  # pragma: no cover - compiled
         )  # fmt: skip
 
 
-def evaluate(geo, lyap, tree, wide, scalars, pos, quat, prior=None):
+@numba.njit(cache=True)
+def _warp(pos, quat, geo, move, w, rpos, rquat):  # pragma: no cover - compiled
+    x = np.empty(3)
+    d0, d1, d2 = move.delta[0], move.delta[1], move.delta[2]
+    t0, t1, t2 = move.rotvec[0], move.rotvec[1], move.rotvec[2]
+    th = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    inv = 0.5 / (move.radius * move.radius)
+    for i in range(pos.shape[0]):
+        q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+        _chart(q0, q1, q2, q3, geo.q_att, geo.basis, x)
+        d2s = 0.0
+        for j in range(3):
+            e = pos[i, j] - geo.p_att[j]
+            d2s += e * e + w * w * x[j] * x[j]
+        b = math.exp(-d2s * inv)
+        rpos[i, 0] = pos[i, 0] - b * d0
+        rpos[i, 1] = pos[i, 1] - b * d1
+        rpos[i, 2] = pos[i, 2] - b * d2
+        # Exp(-b rotvec) * q: the rotation by -b |rotvec| about rotvec's axis, in the world frame
+        half = 0.5 * b * th
+        c = math.cos(half)
+        sn = -math.sin(half) / th if th > 0.0 else 0.0
+        r0, r1, r2, r3 = c, sn * t0, sn * t1, sn * t2
+        rquat[i, 0] = r0 * q0 - r1 * q1 - r2 * q2 - r3 * q3
+        rquat[i, 1] = r0 * q1 + r1 * q0 + r2 * q3 - r3 * q2
+        rquat[i, 2] = r0 * q2 - r1 * q3 + r2 * q0 + r3 * q1
+        rquat[i, 3] = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
+
+
+def warp_poses(geo, move, w, pos, quat):
+    """The poses (B, 3), (B, 4) at which a moved model evaluates its regression: with
+    ``b = exp(-d^2 / (2 radius^2))``, ``d`` the distance in ``z`` to the new goal ``geo``, the
+    position moved by ``-b delta`` and the orientation turned by ``Exp(-b rotvec)`` (world
+    frame): at the new goal exactly into the regression's frame, far from it not at all."""
+    rpos = np.empty_like(pos)
+    rquat = np.empty_like(quat)
+    _warp(pos, quat, geo, move, float(w), rpos, rquat)
+    return rpos, rquat
+
+
+def evaluate(geo, lyap, tree, wide, scalars, pos, quat, prior=None, reg=None):
     """Linear velocity (B, 3) and world angular velocity (B, 3) at contiguous float64 poses.
 
-    ``prior``: the prior flow ``f0`` at the poses, ``[v, w xdot]`` (B, 6), or None (none).
+    ``prior``: the prior flow ``f0`` at the poses (or, with ``reg``, at the regression's poses),
+    ``[v, w xdot]`` (B, 6), or None (none). ``reg``: None, or for a moved model the
+    regression's poses and frame ``(rpos, rquat, Geometry)`` (see :func:`_run`).
     """
     b = pos.shape[0]
     lin = np.empty((b, 3))
@@ -567,7 +653,23 @@ def evaluate(geo, lyap, tree, wide, scalars, pos, quat, prior=None):
     if prior is None:
         prior = np.zeros((b, 6))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
-    fn(pos, quat, prior, geo, lyap, tree, wide, scalars, lin, ang)
+    rpos, rquat, rgeo = (pos, quat, geo) if reg is None else reg
+    fn(
+        pos,
+        quat,
+        rpos,
+        rquat,
+        rgeo,
+        reg is not None,
+        prior,
+        geo,
+        lyap,
+        tree,
+        wide,
+        scalars,
+        lin,
+        ang,
+    )
     return lin, ang
 
 
