@@ -5,9 +5,10 @@ Arrays: ``attractor_pos`` (3,), ``attractor_quat`` (4,), ``samples`` (M, 6), ``t
 ``pos_bounds`` (2, 3), ``rates`` (N_LEVELS,) (the guarantee's rates by level of ``V``), per block
 ``b`` in {pos, quat} the WSAQF ``P0_b`` (3, 3), ``P_b``
 (L, 3, 3), ``mu_b`` (L, 3); with a wide regression ``wide_samples`` (Mw, 6), ``wide_values``
-(Mw, 8) and ``spacing`` (M,) (-1 stands for no sample of another demo, +inf); for a model moved to a new goal
-(:meth:`policies.CLFSE3DS.with_attractor`) ``move_delta`` (3,) and ``move_rotvec`` (3,) (the
-move from the goal it was fitted for; the attractor arrays hold the new goal); with a prior its
+(Mw, 8) and ``spacing`` (M,) (-1 stands for no sample of another demo, +inf); for a model
+moved to a new goal (:meth:`policies.CLFSE3DS.with_attractor`) ``move_delta`` (3,) and
+``move_rotvec`` (3,) (the move from the goal it was fitted for; the attractor arrays hold the
+new goal); with a prior its
 SE3LPVDS flow's arrays prefixed ``prior_`` (that model's own layout, checked as a stand-alone
 SE3LPVDS file is).
 
