@@ -37,9 +37,9 @@ MAX_LYAPUNOV_SAMPLES = 1000
 #: Pull toward the local data, in 1 / (mean demo duration).
 PULL = 20.0
 #: Pull back toward the data far from it, in 1 / (mean demo duration), and the distance from the
-#: nearest sample at which it takes over, in narrow bandwidths.
+#: nearest sample at which it takes over, in extents.
 FAR_PULL = 50.0
-FAR_PULL_RADIUS = 20.0
+FAR_PULL_RADIUS = 0.16
 #: The narrow residual is kept whole up to this many bandwidths from the nearest sample and
 #: fades over this many more (at most; with the wide term also at most ``RADIUS_SPACING`` /
 #: ``WIDTH_SPACING`` local spacings between demos).
@@ -123,7 +123,7 @@ def kernel_scalars(
         fade=RESIDUAL_WIDTH * h if has_prior else 0.0,
         flat=RESIDUAL_RADIUS * h if has_prior else 0.0,
         far_pull=FAR_PULL / t,
-        far_pull_radius=FAR_PULL_RADIUS * h,
+        far_pull_radius=FAR_PULL_RADIUS * scales.extent,
         wide_h=scales.wide_h,
         agreement_power=agreement_power,
         radius_spacing=RADIUS_SPACING,
