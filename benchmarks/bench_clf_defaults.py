@@ -41,7 +41,7 @@ CANDIDATES = {
     "narrow steps 0.5": {"policies.clf.selection.NARROW_STEPS": 0.5},
     "far pull radius 0.08": {"policies.clf.fit.FAR_PULL_RADIUS": 0.08},
     "far pull radius 0.32": {"policies.clf.fit.FAR_PULL_RADIUS": 0.32},
-    "orientation paths 1.5": {"policies.clf.selection.ORIENTATION_PATHS": 1.5},
+    "orientation paths 2.5": {"policies.clf.selection.ORIENTATION_PATHS": 2.5},
 }
 REFERENCE = "SE3LPVDS"
 
@@ -122,7 +122,8 @@ def main(argv=None) -> None:
     candidates = {c: run_candidate(c, args.data, args.out, args.workers) for c in CANDIDATES}
     score, chosen, held_out = select(candidates, reference, names)
     print("score per candidate (mean of the eight ratios to SE3LPVDS: DTW and quaternion "
-          f"error in {', '.join(SCENARIOS)}; lower is better), datasets " + ", ".join(names))  # fmt: skip
+          f"error in {', '.join(SCENARIOS)}; lower is better), datasets "
+          + ", ".join(names))  # fmt: skip
     for c in CANDIDATES:
         row = " ".join(f"{score[c][n]:.3f}" for n in names)
         print(f"  {c:24s} {row}   mean {np.mean(list(score[c].values())):.4f}")

@@ -54,7 +54,7 @@ __all__ = [
 ]
 
 #: Orientation scale, in median ratios of a demo's position path length to its chart path length.
-ORIENTATION_PATHS = 2.5
+ORIENTATION_PATHS = 1.5
 #: Shortest chart path a demo counts with, rad (0.1 degree of rotation).
 MIN_CHART_PATH = 1e-3 * np.pi / 2
 #: Range of the orientation scale, in extents per rad.
