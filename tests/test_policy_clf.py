@@ -189,9 +189,9 @@ def test_the_twist_is_the_independent_computation_in_every_branch(model, demos, 
     # falls back on the blends and on the contraction itself
     fast = clone(model)
     state = {k: getattr(model, k) for k in vars(model) if k.endswith("_") and k != "selection_"}
-    state["targets_"] = model.targets_ * 1e4
+    state["targets_"] = model.targets_ * 1e6
     state["scales_"] = model.scales_._replace(
-        speed_pos=model.scales_.speed_pos * 1e4, speed_quat=model.scales_.speed_quat * 1e4
+        speed_pos=model.scales_.speed_pos * 1e6, speed_quat=model.scales_.speed_quat * 1e6
     )
     from_state(fast, state)
     branch = _assert_twists_match(fast, pos, quat)
