@@ -274,6 +274,7 @@ def fitted_state(h: dict, demos) -> dict:
         wide_z, wide_v, spacing, at_keep = fit_wide(
             flow, prep, z_all, zd_all, keep, w=w, bandwidth=wide_h, power=power,
             n_samples=prior_h["max_wide_samples"],
+            gains=(1.0, 1.0) if sel is None else tuple(sel.gains),
         )  # fmt: skip
         targets = targets - at_keep
     scales = DataScales(

@@ -22,9 +22,16 @@ predicted by the wide regression of the *other* demos' residuals (the same Nadar
 estimate with the agreement damping, on the wide samples), and the error is summed over every
 demo, each block divided by its mean squared residual::
 
-    E(h) = sum_i |r^_ip - r_ip|^2 / <|r_p|^2> + |r^_iq - r_iq|^2 / <|r_q|^2>
+    E(h) = min_gp sum_i |gp r^_ip - r_ip|^2 / <|r_p|^2>
+         + min_gq sum_i |gq r^_iq - r_iq|^2 / <|r_q|^2>
 
-The bandwidth is the minimiser of ``E`` over :data:`WIDE_BANDWIDTHS` times the extent. A
+each block shrunk by its best gain ``g_b = clip(sum_i r^_ib . r_ib / sum_i |r^_ib|^2, 0, 1)``:
+a block whose wide regression does not carry from one demo to the next (on a task whose demos
+correct the prior differently, its left-out predictions are no better than none) gets a small
+gain, and the policy then follows the prior there instead of one neighbour's correction. The
+bandwidth is the minimiser of ``E`` over :data:`WIDE_BANDWIDTHS` times the extent, and the
+wide term is used with that bandwidth's gains (the residuals stored for it are scaled by them;
+the agreement factor does not change under that scaling). A
 Nadaraya-Watson estimate left out by demo needs no refit (the left-out demo's samples are dropped
 from the weights), so each candidate costs one pass over a (Mw, Mw) distance matrix. With one
 demo there is nothing to leave out: the middle of the grid is used.
@@ -72,13 +79,17 @@ class Selection(NamedTuple):
     ----------
     wide_bandwidth : float
         Demo units.
+    gains : ndarray, shape (2,)
+        The shrinkage of the wide term's position and orientation blocks, in [0, 1] (1 with
+        one demo).
     candidates : ndarray, shape (C,)
         The bandwidths tried (demo units).
     scores : ndarray, shape (C,)
-        ``E`` per candidate (nan with one demo).
+        ``E`` per candidate, each block at its best shrinkage (nan with one demo).
     """
 
     wide_bandwidth: float
+    gains: np.ndarray
     candidates: np.ndarray
     scores: np.ndarray
 
@@ -93,30 +104,36 @@ def orientation_scale(pos_paths, chart_paths, *, extent: float) -> float:
 
 
 def _loo_errors(d2, same, r, h_grid, power):
-    """``E`` (len(h_grid),) of the left-out-by-demo wide regression."""
-    norm_p = max(float(np.mean(np.sum(r[:, :3] ** 2, axis=1))), 1e-300)
-    norm_q = max(float(np.mean(np.sum(r[:, 3:] ** 2, axis=1))), 1e-300)
-    rp2 = np.sum(r[:, :3] ** 2, axis=1)
-    rq2 = np.sum(r[:, 3:] ** 2, axis=1)
+    """``E`` (len(h_grid),) of the left-out-by-demo wide regression with each block's best
+    shrinkage, and those shrinkages (len(h_grid), 2)."""
+    out = np.empty(len(h_grid))
+    gains = np.empty((len(h_grid), 2))
+    blocks = (slice(0, 3), slice(3, 6))
+    norms = [max(float(np.mean(np.sum(r[:, b] ** 2, axis=1))), 1e-300) for b in blocks]
+    sq = [np.sum(r[:, b] ** 2, axis=1) for b in blocks]
     d2 = np.where(same, np.inf, d2)
     rel = d2 - d2.min(axis=1, keepdims=True)
-    out = np.empty(len(h_grid))
-    for b, h in enumerate(h_grid):
+    for i, h in enumerate(h_grid):
         k = np.exp(-0.5 * rel / (h * h))
         s = k.sum(axis=1)
         fr = k @ r
-        den_p = np.maximum(s * (k @ rp2), 1e-300)
-        den_q = np.maximum(s * (k @ rq2), 1e-300)
-        ap = np.minimum(np.sum(fr[:, :3] ** 2, axis=1) / den_p, 1.0)
-        aq = np.minimum(np.sum(fr[:, 3:] ** 2, axis=1) / den_q, 1.0)
-        err_p = np.sum(((ap**power / s)[:, None] * fr[:, :3] - r[:, :3]) ** 2)
-        err_q = np.sum(((aq**power / s)[:, None] * fr[:, 3:] - r[:, 3:]) ** 2)
-        out[b] = err_p / norm_p + err_q / norm_q
-    return out
+        err = 0.0
+        for j, b in enumerate(blocks):
+            agree = np.minimum(
+                np.sum(fr[:, b] ** 2, axis=1) / np.maximum(s * (k @ sq[j]), 1e-300), 1.0
+            )
+            pred = (agree**power / s)[:, None] * fr[:, b]
+            pp = float(np.sum(pred * pred))
+            g = min(max(float(np.sum(pred * r[:, b])) / pp, 0.0), 1.0) if pp > 0 else 0.0
+            gains[i, j] = g
+            err += float(np.sum((g * pred - r[:, b]) ** 2)) / norms[j]
+        out[i] = err
+    return out, gains
 
 
 def select_wide_bandwidth(z, residual, demo_id, *, extent: float, power: float) -> Selection:
-    """Choose the wide bandwidth by leave-one-demo-out cross-validation (module docstring).
+    """Choose the wide bandwidth and the blocks' shrinkages by leave-one-demo-out
+    cross-validation (module docstring).
 
     Parameters
     ----------
@@ -132,10 +149,12 @@ def select_wide_bandwidth(z, residual, demo_id, *, extent: float, power: float) 
     h_grid = np.array([f * extent for f in WIDE_BANDWIDTHS])
     demo_id = np.asarray(demo_id)
     if len(np.unique(demo_id)) < 2:
-        return Selection(float(h_grid[len(h_grid) // 2]), h_grid, np.full(len(h_grid), np.nan))
+        nan = np.full(len(h_grid), np.nan)
+        return Selection(float(h_grid[len(h_grid) // 2]), np.ones(2), h_grid, nan)
     d2 = np.sum((z[:, None, :] - z[None, :, :]) ** 2, axis=2)
-    scores = _loo_errors(d2, demo_id[:, None] == demo_id[None, :], residual, h_grid, power)
-    return Selection(float(h_grid[int(np.argmin(scores))]), h_grid, scores)
+    scores, gains = _loo_errors(d2, demo_id[:, None] == demo_id[None, :], residual, h_grid, power)
+    best = int(np.argmin(scores))
+    return Selection(float(h_grid[best]), gains[best], h_grid, scores)
 
 
 def narrow_bandwidth(z: np.ndarray, demo_id: np.ndarray) -> float:

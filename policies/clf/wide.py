@@ -143,7 +143,7 @@ def wide_flow(tree: tuple, h: float, power: float, zq: np.ndarray) -> np.ndarray
     return out
 
 
-def fit_wide(flow, prep, z_all, zd_all, keep, *, w, bandwidth, power, n_samples):
+def fit_wide(flow, prep, z_all, zd_all, keep, *, w, bandwidth, power, n_samples, gains=(1.0, 1.0)):
     """The wide term of a CLFSE3DS fit.
 
     Parameters
@@ -162,6 +162,10 @@ def fit_wide(flow, prep, z_all, zd_all, keep, *, w, bandwidth, power, n_samples)
         ``agreement_power``.
     n_samples : int
         Largest number of wide samples (evenly strided).
+    gains : (float, float)
+        The shrinkage of the position and orientation blocks
+        (:func:`policies.clf.selection.select_wide_bandwidth`): the residuals are stored times
+        them.
 
     Returns
     -------
@@ -177,7 +181,10 @@ def fit_wide(flow, prep, z_all, zd_all, keep, *, w, bandwidth, power, n_samples)
     sub = np.unique(np.linspace(0, n - 1, min(n, n_samples)).round().astype(int))
     pos, quat = np.ascontiguousarray(prep.pos[sub]), np.ascontiguousarray(prep.quat[sub])
     samples = np.ascontiguousarray(z_all[sub])
-    values = wide_values(zd_all[sub] - flow_velocity(flow, w, pos, quat))
+    residual = zd_all[sub] - flow_velocity(flow, w, pos, quat)
+    residual[:, :3] *= gains[0]
+    residual[:, 3:] *= gains[1]
+    values = wide_values(residual)
     at_keep = wide_flow(_kdtree.build(samples, values), bandwidth, power, z_all[keep])
     demo_id = np.repeat(np.arange(len(prep.n_samples)), prep.n_samples)[keep]
     return samples, values, demo_spacing(z_all[keep], demo_id), at_keep
