@@ -177,7 +177,9 @@ def _checked_members(path: Path, zf: zipfile.ZipFile) -> list[tuple[str, zipfile
     return out
 
 
-def _parse_header(path: Path, raw: np.ndarray, kind: str, versions) -> tuple[dict, int]:
+def _parse_header(
+    path: Path, raw: np.ndarray, kind: str, versions, retired: Mapping[int, str]
+) -> tuple[dict, int]:
     """The header's meta and version, after checking its format, kind and version."""
     try:
         if raw.ndim != 1 or raw.dtype != np.uint8:
@@ -190,6 +192,8 @@ def _parse_header(path: Path, raw: np.ndarray, kind: str, versions) -> tuple[dic
     if header.get("kind") != kind:
         raise ModelFileError(f"{path}: holds a {header.get('kind')!r} model, expected {kind!r}")
     version = header.get("version")
+    if type(version) is int and version in retired:
+        raise ModelFileError(f"{path}: {retired[version]}")
     if isinstance(version, bool) or version not in versions:
         raise ModelFileError(
             f"{path}: {kind} file version {version!r} is not supported "
@@ -207,6 +211,7 @@ def load_model_file(
     kind: str,
     versions: tuple[int, ...],
     members: Collection[str] | re.Pattern | None = None,
+    retired: Mapping[int, str] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict, int]:
     """Read a model file written by :func:`save_model_file`.
 
@@ -220,6 +225,9 @@ def load_model_file(
     members : collection of str or compiled regex, optional
         Names of the arrays this kind defines (a regex must match a whole name); any other
         member is refused before anything is read.
+    retired : mapping of int to str, optional
+        Versions no longer read, each with what to tell the user (e.g. to refit the model);
+        refused before any member is read.
 
     Returns
     -------
@@ -233,8 +241,9 @@ def load_model_file(
         Missing file.
     ModelFileError
         Not an npz archive, no or corrupt header, another format or model kind, a version not in
-        ``versions``, a member that is compressed, too large, not numeric, not backed by the
-        bytes it declares, or not one of ``members`` (the message names the file and member).
+        ``versions`` (a retired one with its message), a member that is compressed, too large,
+        not numeric, not backed by the bytes it declares, or not one of ``members`` (the message
+        names the file and member).
     """
     path = model_file_path(path)
     try:
@@ -244,7 +253,7 @@ def load_model_file(
                 raise ModelFileError(f"{path}: no __header__ (not a {MODEL_FORMAT} file)")
             with zf.open(checked.pop(_HEADER)) as fp:
                 raw = np.lib.format.read_array(fp, allow_pickle=False)
-            meta, version = _parse_header(path, raw, kind, versions)
+            meta, version = _parse_header(path, raw, kind, versions, retired or {})
             unexpected = [key for key in checked if not _allowed(members, key)]
             if unexpected:
                 raise ModelFileError(

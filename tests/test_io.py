@@ -162,6 +162,9 @@ def test_model_file_round_trip_and_errors(tmp_path):
         load_model_file(path, kind="Other", versions=(1,))
     with pytest.raises(ModelFileError, match=r"version 1 is not supported \(supported: \[2\]\)"):
         load_model_file(path, kind="Toy", versions=(2,))
+    with pytest.raises(ModelFileError, match=r"m\.npz: the first Toy; refit it$"):
+        load_model_file(path, kind="Toy", versions=(2,), retired={1: "the first Toy; refit it"})
+    assert load_model_file(path, kind="Toy", versions=(1,), retired={0: "no"})[2] == 1
     bad = tmp_path / "bad.npz"
     bad.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ModelFileError, match="not a readable model file"):

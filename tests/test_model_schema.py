@@ -277,6 +277,39 @@ def test_conditional_members_components_and_rules():
     _refused(arrays, [1, 2], r"the header meta must be a JSON object, got list")
 
 
+def test_optional_members_and_components_the_header_declares():
+    """``Member(optional=True)``: present or not; ``Component(when=...)``: there exactly when
+    the header says so, its field and members refused otherwise."""
+    s = Schema(
+        members=(Member("A", (2,)), Member("B", (3,), optional=True)),
+        fields=(Field("nested", Bool()),),
+        components=(Component("sub_", "sub", _inner(), when=lambda meta: meta["nested"]),),
+    )
+    sub = {"sub_A": np.ones((3, 3)), "sub_q": np.array([1.0, 0.0, 0.0, 0.0])}
+    sub_meta = {"n": 3, "dt": 0.1}
+    base = {"A": np.zeros(2)}
+    assert set(s.check(base, {"nested": False}, PATH).arrays) == {"A"}
+    assert set(s.check({**base, "B": np.zeros(3)}, {"nested": False}, PATH).arrays) == {"A", "B"}
+    with pytest.raises(ModelFileError, match=r"member 'B' has shape \(2,\), expected shape \(3,"):
+        s.check({**base, "B": np.zeros(2)}, {"nested": False}, PATH)
+    with pytest.raises(ModelFileError, match=r"missing array 'A'"):
+        s.check({"B": np.zeros(3)}, {"nested": False}, PATH)
+    c = s.check({**base, **sub}, {"nested": True, "sub": sub_meta}, PATH)
+    assert c.parts["sub"].dims == {"k": 3}
+    assert s.check(base, {"nested": False, "sub": None}, PATH).parts["sub"] is None
+    cases = [
+        ({**base, **sub}, {"nested": False}, r"unexpected member 'sub_A' \(the header says there"),
+        (base, {"nested": False, "sub": sub_meta}, r"unexpected header field 'sub' \(the header"),
+        ({**base, **sub}, {"nested": True}, r"header field 'sub' is missing \(the header says the"),
+        ({**base, **sub}, {"nested": True, "sub": None}, r"header field 'sub' is null \(the head"),
+        (base, {"nested": True, "sub": sub_meta}, r"missing array 'sub_A'"),
+        ({**base, **sub}, {"nested": True, "sub": []}, r"header field 'sub' must be a JSON obj"),
+    ]
+    for arrays, meta, message in cases:
+        with pytest.raises(ModelFileError, match=r"^toy\.npz: " + message):
+            s.check(arrays, meta, PATH)
+
+
 def test_a_component_checked_from_its_parent_file_names_its_members_with_the_prefix():
     arrays, meta = _valid()
     inner = _inner()

@@ -7,7 +7,8 @@ A model kind declares its file once, as a :class:`Schema` made of tables:
     One :class:`Member` per array: its name, its shape (ints and named symbolic dimensions), its
     value domain (:class:`Real`, :class:`Int` or :class:`Bool`: the dtype and the range of every
     element) and optional constraints on the whole array (:class:`UnitNorm`, :class:`SumsTo`,
-    :class:`Ordered`, :class:`PositiveDefinite`). ``when`` makes a member depend on the header.
+    :class:`Ordered`, :class:`PositiveDefinite`). ``when`` makes a member depend on the header;
+    ``optional`` lets a file lack it.
 ``fields``
     One :class:`Field` per entry of the header's ``meta``: its name and its domain,
     :class:`Real`, :class:`Int`, :class:`Bool`, :class:`Choice` (a closed set of values),
@@ -21,7 +22,8 @@ A model kind declares its file once, as a :class:`Schema` made of tables:
     can also fix them per file.
 ``components``
     Models nested in the file (:class:`Component`: the members whose names start with a prefix,
-    and the header field that holds their meta), checked with their own schema.
+    and the header field that holds their meta), checked with their own schema; ``when`` makes
+    one depend on the header.
 ``rules``
     Conditions across fields and members (:class:`Rule`), run last.
 

@@ -42,6 +42,10 @@ class Member:
     when : callable, optional
         ``when(meta) -> bool`` on the checked header meta: whether the file has this member
         (it is refused when it has not); always present by default.
+    optional : bool
+        The file may lack the member even where ``when`` says it may have it (a member that
+        only some files of the kind hold, with nothing in the header to say so; a
+        :class:`Rule` can tie such members together).
     """
 
     name: str
@@ -50,6 +54,7 @@ class Member:
     constraints: tuple = ()
     dtype: str | tuple[str, ...] | None = None
     when: Callable[[dict], bool] | None = None
+    optional: bool = False
 
     def dtypes(self) -> tuple[np.dtype, ...]:
         d = self.dtype if self.dtype is not None else self.values.dtype
@@ -69,12 +74,16 @@ class Rule:
 class Component:
     """A model nested in the file: the members named ``prefix + name`` and the header field
     ``field`` (its meta), checked with ``schema``; with ``optional``, the field may be null,
-    and the file then has no member with the prefix."""
+    and the file then has no member with the prefix. ``when(meta) -> bool`` on the parent's
+    checked header meta says whether the file has the model: when it has not, the field must
+    be null (or absent) and no member may have the prefix; when it has, the field must hold
+    the model's header."""
 
     prefix: str
     field: str
     schema: Schema
     optional: bool = False
+    when: Callable[[dict], bool] | None = None
 
 
 @dataclass(frozen=True)
@@ -223,7 +232,7 @@ class Schema:
             full = prefix + m.name
             present = m.when is None or bool(m.when(checked_meta))
             if full not in arrays:
-                if present:
+                if present and not m.optional:
                     raise Violation(f"missing array {full!r} ({self._shape(m, dims)})")
                 continue
             if not present:
@@ -242,6 +251,25 @@ class Schema:
         for c in self.components:
             sub_meta = meta.get(c.field) if isinstance(meta, dict) else None
             sub_field = join(field, c.field)
+            if c.when is not None:
+                stray = sorted(k for k in arrays if k.startswith(prefix + c.prefix))
+                if not c.when(checked_meta):
+                    if sub_meta is not None:
+                        raise Violation(
+                            f"unexpected {field_label(sub_field)} (the header says there is none)"
+                        )
+                    if stray:
+                        raise Violation(
+                            f"unexpected member {stray[0]!r} (the header says there is none)"
+                        )
+                    parts[c.field] = None
+                    continue
+                if sub_meta is None:
+                    state = "null" if isinstance(meta, dict) and c.field in meta else "missing"
+                    raise Violation(
+                        f"{field_label(sub_field)} is {state} (the header says the file has "
+                        "this model)"
+                    )
             if sub_meta is None and c.optional:
                 stray = sorted(k for k in arrays if k.startswith(prefix + c.prefix))
                 if stray:
