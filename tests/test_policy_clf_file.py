@@ -1,12 +1,13 @@
-"""The CLFSE3DS model file (policies/clf/file.py, version 4) from an untrusted source.
+"""The CLFSE3DS model file (policies/clf/file.py, version 4; its schema policies/clf/schema.py)
+from an untrusted source.
 
 A saved model loads back bit for bit. Every value a file holds is checked on load: each field of
 the header's scales, each hyperparameter, the unit, frame, parameter count and Lyapunov
-objective, and each array. A mutated file either raises a ModelFileError that names the file and
-what is wrong, or, when the edit is harmless, loads a model that passes its certificate and
-commands finite twists. The tests write mutated files by rewriting the ``.npz``: the members are
-loaded, the header (a uint8 JSON member ``__header__``) or an array is edited, and a new archive
-is written with ``np.savez``.
+objective, and each array. A mutated file either raises a ModelFileError that names the file, the
+member or header field and the bound it broke, or, when the edit is harmless, loads a model that
+passes its certificate and commands finite twists. The tests write mutated files by rewriting
+the ``.npz``: the members are loaded, the header (a uint8 JSON member ``__header__``) or an array
+is edited, and a new archive is written with ``np.savez``.
 """
 
 from __future__ import annotations
@@ -128,8 +129,8 @@ def _check(path, expected, probe):
 
 
 def _field(name: str) -> str:
-    """A message whose subject is the scales field ``name`` (``name: ...`` or ``scales.name``)."""
-    return rf"(: |scales\.){re.escape(name)}: expected"
+    """A message whose subject is the scales field ``name``."""
+    return rf"header field 'scales\.{re.escape(name)}' (= \S+ )?must be"
 
 
 # ---------------------------------------------------------------- round trip
@@ -210,7 +211,7 @@ def test_every_scale_field_is_checked(saved, tmp_path, name, value, probe):
     path = _mutated(saved, tmp_path / "m.npz", header=edit)
     if name == "wide_h" and value == 0.0:
         # 0 is the value that says "no wide regression": refused with one
-        _refused(path, r"scales\.wide_h: expected > 0 with a wide regression")
+        _refused(path, r"header field 'scales\.wide_h' = 0 must be > 0 with a wide regression")
     else:
         _refused(path, _field(name))
 
@@ -220,9 +221,10 @@ def test_a_missing_scale_field_is_named(saved, tmp_path, name):
     def edit(h):
         del h["meta"]["scales"][name]
 
-    exc = _refused(_mutated(saved, tmp_path / "m.npz", header=edit), r"scales: expected the fields")
-    # once among the expected fields, and not among those the file holds
-    assert str(exc).count(f"'{name}'") == 1
+    _refused(
+        _mutated(saved, tmp_path / "m.npz", header=edit),
+        rf"header field 'scales\.{name}' is missing",
+    )
 
 
 #: ``1e300`` in each field: the outcome the file's checks give.
@@ -230,11 +232,11 @@ HUGE = {
     # a mean demo duration of 1e300 s: the time the file states comes from its rates, not from
     # the horizon, and stays what it was (checked below)
     "time_scale": HARMLESS,
-    "dt": r"scales\.dt: expected less than time_scale",
-    "extent": r"scales\.extent: expected the diagonal of pos_bounds",
-    "w": r"scales\.w: expected at most 1e\+06 extents",
-    "h": r"scales\.h: expected at most 1e\+06 extents",
-    "wide_h": r"scales\.wide_h: expected at most 1e\+06 extents",
+    "dt": r"header field 'scales\.dt' = 1e\+300 s must be less than header field 'scales\.time_sc",
+    "extent": r"header field 'scales\.extent' = 1e\+300 must be the diagonal of member 'pos_bo",
+    "w": r"header field 'scales\.w' = 1e\+300 must be at most 1e\+06 extents",
+    "h": r"header field 'scales\.h' = 1e\+300 must be at most 1e\+06 extents",
+    "wide_h": r"header field 'scales\.wide_h' = 1e\+300 must be at most 1e\+06 extents",
 }
 
 
@@ -309,7 +311,7 @@ def test_wide_h_without_a_wide_regression_must_be_zero(saved_bare, tmp_path):
 
     _refused(
         _mutated(saved_bare, tmp_path / "m.npz", header=edit),
-        r"scales\.wide_h: expected 0 without a wide regression",
+        r"header field 'scales\.wide_h' = 1 must be 0 without a wide regression",
     )
 
 
@@ -335,51 +337,77 @@ def _drop_param(key):
     return edit
 
 
+def _bad(name: str) -> str:
+    """A message refusing the hyperparameter ``name`` (dotted for a parameter object's)."""
+    return rf"header field 'params\.{re.escape(name)}' must be"
+
+
 PARAMS = {
-    "bandwidth -1": (_param("bandwidth", -1), r"params\.bandwidth: expected"),
-    "bandwidth nan": (_param("bandwidth", float("nan")), r"params\.bandwidth: expected"),
-    "bandwidth 'wide'": (_param("bandwidth", "wide"), r"params\.bandwidth: expected"),
-    "orientation_scale 0": (_param("orientation_scale", 0), r"params\.orientation_scale: exp"),
-    "convergence_horizon 0": (_param("convergence_horizon", 0), r"params\.convergence_horizon"),
-    "convergence_horizon 1e9": (_param("convergence_horizon", 1e9), r"params\.convergence_hori"),
+    "bandwidth -1": (_param("bandwidth", -1), _bad("bandwidth")),
+    "bandwidth nan": (_param("bandwidth", float("nan")), _bad("bandwidth")),
+    "bandwidth 'wide'": (_param("bandwidth", "wide"), _bad("bandwidth")),
+    "orientation_scale 0": (_param("orientation_scale", 0), _bad("orientation_scale")),
+    "convergence_horizon 0": (_param("convergence_horizon", 0), _bad("convergence_horizon")),
+    "convergence_horizon 1e9": (_param("convergence_horizon", 1e9), _bad("convergence_horizon")),
     # valid, but shorter than the time the file's rates bound
-    "convergence_horizon 1": (_param("convergence_horizon", 1.0), r"rates: .*beyond the horizon"),
-    "max_samples 2.5": (_param("max_samples", 2.5), r"params\.max_samples: expected an int"),
-    "max_samples 0": (_param("max_samples", 0), r"params\.max_samples: expected an int"),
-    "smoothing_window -1": (_param("smoothing_window", -1), r"params\.smoothing_window"),
-    "align_attractor 'x'": (_param("align_attractor", "x"), r"params\.align_attractor"),
-    "random_state -1": (_param("random_state", -1), r"params\.random_state"),
-    "random_state 2.5": (_param("random_state", 2.5), r"params\.random_state"),
-    "certify 'yes'": (_param("certify", "yes"), r"params\.certify: expected a bool"),
-    "unknown key": (_param("rate", 2.0), r"params: expected the hyperparameters"),
-    "missing key": (_drop_param("bandwidth"), r"params: expected the hyperparameters"),
-    "prior unknown key": (_sub_param("prior", "rate", 1), r"params\.prior: expected the param"),
-    "prior a string": (_param("prior", "se3lpvds"), r"params\.prior: expected the parameters"),
+    "convergence_horizon 1": (
+        _param("convergence_horizon", 1.0),
+        r"member 'rates' \(1/s\): they bound .*beyond the horizon",
+    ),
+    "max_samples 2.5": (_param("max_samples", 2.5), _bad("max_samples") + " an integer"),
+    "max_samples 0": (_param("max_samples", 0), _bad("max_samples") + " an integer"),
+    "smoothing_window -1": (_param("smoothing_window", -1), _bad("smoothing_window")),
+    "align_attractor 'x'": (_param("align_attractor", "x"), _bad("align_attractor")),
+    "random_state -1": (_param("random_state", -1), _bad("random_state")),
+    "random_state 2.5": (_param("random_state", 2.5), _bad("random_state")),
+    "certify 'yes'": (_param("certify", "yes"), _bad("certify") + " a boolean"),
+    "unknown key": (_param("rate", 2.0), r"header field 'params' has an unexpected entry 'rate'"),
+    "missing key": (_drop_param("bandwidth"), r"header field 'params\.bandwidth' is missing"),
+    "prior unknown key": (
+        _sub_param("prior", "rate", 1),
+        r"header field 'params\.prior' has an unexpected entry 'rate'",
+    ),
+    "prior a string": (
+        _param("prior", "se3lpvds"),
+        r"header field 'params\.prior' must be a JSON object",
+    ),
     "prior agreement_power -1": (
         _sub_param("prior", "agreement_power", -1),
-        r"params\.prior\.agreement_power",
+        _bad("prior.agreement_power"),
     ),
     "prior max_wide_samples 2.5": (
         _sub_param("prior", "max_wide_samples", 2.5),
-        r"params\.prior\.max_wide_samples",
+        _bad("prior.max_wide_samples"),
     ),
     "prior wide_bandwidth -1": (
         _sub_param("prior", "wide_bandwidth", -1),
-        r"params\.prior\.wide_bandwidth",
+        _bad("prior.wide_bandwidth"),
     ),
     # no wide regression declared, but its arrays in the file
     "prior wide_bandwidth None": (
         _sub_param("prior", "wide_bandwidth", None),
-        r"unexpected array\(s\) \['spacing', 'wide_samples', 'wide_values'\]",
+        r"unexpected member '(wide_samples|wide_values|spacing)' \(the header says there is none",
     ),
-    "lyapunov n_terms -1": (_sub_param("lyapunov", "n_terms", -1), r"params\.lyapunov\.n_terms"),
-    "lyapunov n_terms 2.5": (_sub_param("lyapunov", "n_terms", 2.5), r"params\.lyapunov\.n_ter"),
+    "lyapunov n_terms -1": (_sub_param("lyapunov", "n_terms", -1), _bad("lyapunov.n_terms")),
+    "lyapunov n_terms 2.5": (_sub_param("lyapunov", "n_terms", 2.5), _bad("lyapunov.n_terms")),
     # valid, but not the arrays' number of terms
-    "lyapunov n_terms 2": (_sub_param("lyapunov", "n_terms", 2), r"array 'P_pos' has shape"),
-    "lyapunov max_iter 0": (_sub_param("lyapunov", "max_iter", 0), r"params\.lyapunov\.max_it"),
-    "lyapunov unknown key": (_sub_param("lyapunov", "tol", 1), r"params\.lyapunov: expected"),
-    "lyapunov a string": (_param("lyapunov", "wsaqf"), r"params\.lyapunov: expected"),
-    "params a list": (lambda h: h["meta"].__setitem__("params", []), r"params: expected a dict"),
+    "lyapunov n_terms 2": (
+        _sub_param("lyapunov", "n_terms", 2),
+        r"member 'P_pos' has shape \(3, 3, 3\), expected shape \(n_terms, 3, 3\) = \(2, 3, 3\)",
+    ),
+    "lyapunov max_iter 0": (_sub_param("lyapunov", "max_iter", 0), _bad("lyapunov.max_iter")),
+    "lyapunov unknown key": (
+        _sub_param("lyapunov", "tol", 1),
+        r"header field 'params\.lyapunov' has an unexpected entry 'tol'",
+    ),
+    "lyapunov a string": (
+        _param("lyapunov", "wsaqf"),
+        r"header field 'params\.lyapunov' must be a JSON object",
+    ),
+    "params a list": (
+        lambda h: h["meta"].__setitem__("params", []),
+        r"header field 'params' must be a JSON object",
+    ),
     # what only the fit reads: the model stays the same
     "max_samples 10": (_param("max_samples", 10), HARMLESS),
     "smoothing_window 0.5": (_param("smoothing_window", 0.5), HARMLESS),
@@ -450,23 +478,41 @@ def _n_params(delta):
 
 
 META = {
-    "pos_unit furlong": (_meta("pos_unit", "furlong"), r"pos_unit: expected one of"),
-    "pos_unit missing": (_drop_meta("pos_unit"), r"pos_unit: expected one of"),
-    "pos_unit 1": (_meta("pos_unit", 1), r"pos_unit: expected one of"),
-    "frame ''": (_meta("frame", ""), r"frame: expected a name"),
-    "frame 3": (_meta("frame", 3), r"frame: expected a name"),
-    "frame missing": (_drop_meta("frame"), r"frame: expected a name"),
-    "n_params -5": (_meta("n_params", -5), r"n_params: expected >= 0"),
-    "n_params 2.5": (_meta("n_params", 2.5), r"n_params: expected an integer"),
-    "n_params '10'": (_meta("n_params", "10"), r"n_params: expected a finite number"),
-    "n_params nan": (_meta("n_params", float("nan")), r"n_params: expected a finite number"),
-    "n_params true": (_meta("n_params", True), r"n_params: expected a finite number"),
-    "n_params missing": (_drop_meta("n_params"), r"n_params: missing"),
-    "n_params + 1": (_n_params(1), r"n_params: expected \d+ \(the arrays' count\)"),
-    "n_params - 1": (_n_params(-1), r"n_params: expected \d+ \(the arrays' count\)"),
-    "n_params 1e300": (_meta("n_params", 1e300), r"n_params: expected \d+ \(the arrays' count\)"),
-    "scales a list": (_meta("scales", [1.0]), r"scales: expected the fields"),
-    "scales missing": (_drop_meta("scales"), r"scales: expected the fields"),
+    "pos_unit furlong": (
+        _meta("pos_unit", "furlong"),
+        r"header field 'pos_unit' must be one of \['cm', 'm', 'mm'\], got 'furlong'",
+    ),
+    "pos_unit missing": (_drop_meta("pos_unit"), r"header field 'pos_unit' is missing"),
+    "pos_unit 1": (_meta("pos_unit", 1), r"header field 'pos_unit' must be one of"),
+    "frame ''": (_meta("frame", ""), r"header field 'frame' must be a string .*, got ''"),
+    "frame 3": (_meta("frame", 3), r"header field 'frame' must be a string"),
+    "frame missing": (_drop_meta("frame"), r"header field 'frame' is missing"),
+    "n_params -5": (
+        _meta("n_params", -5),
+        r"header field 'n_params' must be an integer >= 0, got -5",
+    ),
+    "n_params 2.5": (_meta("n_params", 2.5), r"header field 'n_params' must be an integer >= 0"),
+    "n_params '10'": (_meta("n_params", "10"), r"header field 'n_params' must be an integer >= 0"),
+    "n_params nan": (
+        _meta("n_params", float("nan")),
+        r"header field 'n_params' must be an integer >= 0, got nan",
+    ),
+    "n_params true": (_meta("n_params", True), r"header field 'n_params' must be an integer >= 0"),
+    "n_params missing": (_drop_meta("n_params"), r"header field 'n_params' is missing"),
+    "n_params + 1": (
+        _n_params(1),
+        r"header field 'n_params' = \d+ must be the model's count \(\d+\)",
+    ),
+    "n_params - 1": (
+        _n_params(-1),
+        r"header field 'n_params' = \d+ must be the model's count \(\d+\)",
+    ),
+    "n_params 1e300": (
+        _meta("n_params", 1e300),
+        r"header field 'n_params' = [\d.]+ must be the model's count \(\d+\)",
+    ),
+    "scales a list": (_meta("scales", [1.0]), r"header field 'scales' must be a JSON object"),
+    "scales missing": (_drop_meta("scales"), r"header field 'scales' is missing"),
 }
 
 
@@ -492,13 +538,19 @@ def _objective(edit_entries):
 
 
 OBJECTIVE_ENTRIES = {
-    "missing pos": (_objective(lambda o: o.pop("pos")), r"lyapunov_objective: expected the entr"),
+    "missing pos": (
+        _objective(lambda o: o.pop("pos")),
+        r"header field 'lyapunov_objective\.pos' is missing",
+    ),
     "extra entry": (
         _objective(lambda o: o.__setitem__("x", 0.0)),
-        r"lyapunov_objective: expected the entries",
+        r"header field 'lyapunov_objective' has an unexpected entry 'x'",
     ),
-    "a list": (_meta("lyapunov_objective", [0.0, 0.0]), r"lyapunov_objective: expected the entr"),
-    "missing": (_drop_meta("lyapunov_objective"), r"lyapunov_objective: expected the entries"),
+    "a list": (
+        _meta("lyapunov_objective", [0.0, 0.0]),
+        r"header field 'lyapunov_objective' must be a JSON object",
+    ),
+    "missing": (_drop_meta("lyapunov_objective"), r"header field 'lyapunov_objective' is missing"),
     "pos 0.5": (_objective(lambda o: o.__setitem__("pos", 0.5)), HARMLESS),
 }
 
@@ -555,16 +607,20 @@ def test_a_prior_without_its_arrays_or_header_is_refused(saved, tmp_path):
     # one of them missing
     _refused(
         _mutated(saved, tmp_path / "b.npz", arrays=lambda a: a.pop("prior_A_pos")),
-        r"missing array 'A_pos'",
+        r"missing array 'prior_A_pos'",
     )
     # its arrays but no header
     _refused(
         _mutated(saved, tmp_path / "c.npz", header=_meta("prior", None)),
-        r"prior: expected the prior flow's header",
+        r"header field 'prior' is null \(the header says the file has this model\)",
     )
     _refused(
         _mutated(saved, tmp_path / "d.npz", header=_meta("prior", [])),
-        r"prior: expected the prior flow's header",
+        r"header field 'prior' must be a JSON object",
+    )
+    _refused(
+        _mutated(saved, tmp_path / "e.npz", header=_drop_meta("prior")),
+        r"header field 'prior' is missing \(the header says the file has this model\)",
     )
 
 
@@ -575,7 +631,9 @@ def _add(members: dict):
 def test_a_model_without_a_prior_refuses_a_prior_header_or_arrays(saved, saved_bare, tmp_path):
     header, arrays = _members(saved)
     prior_arrays = {k: v for k, v in arrays.items() if k.startswith("prior_")}
-    pattern = r"prior: a prior flow's header or arrays in a model without a prior"
+    pattern = (
+        r"unexpected (header field 'prior'|member 'prior_\w+') \(the header says there is none"
+    )
     with_header = _meta("prior", header["meta"]["prior"])
     _refused(_mutated(saved_bare, tmp_path / "a.npz", header=with_header), pattern)
     _refused(_mutated(saved_bare, tmp_path / "b.npz", arrays=_add(prior_arrays)), pattern)
@@ -589,7 +647,7 @@ def test_a_prior_declared_in_a_model_saved_without_one_is_refused(saved_bare, tm
 
     _refused(
         _mutated(saved_bare, tmp_path / "m.npz", header=edit),
-        r"prior: expected the prior flow's header",
+        r"header field 'prior' is null \(the header says the file has this model\)",
     )
 
 
@@ -611,29 +669,12 @@ def _longer(x):
     return np.concatenate([x, x[..., :1]], axis=-1)
 
 
-def _name(member: str) -> str:
-    """The name a message gives a member: the prior flow's are checked as a stand-alone
-    SE3LPVDS file is, under their own names."""
-    return member.removeprefix("prior_")
-
-
-#: ``x 1e300`` where the message is not ``<member>: expected |values| <= ...``.
+#: ``x 1e300`` where the message is not that of a value outside the member's range.
 HUGE_ARRAY = {
-    "attractor_quat": r"attractor_quat: expected a unit quaternion",
-    "rates": r"rates: expected rates in \(0, ",
-    "prior_weights": r"mixture weights must be positive and sum to one",
-    "prior_attractor_pos": r"prior: its SE3LPVDS attractor differs from the model's attractor",
-    "prior_attractor_quat": r"attractor_quat must be unit quaternions",
-    "prior_means_quat": r"means_quat must be unit quaternions",
-    "prior_A_pos": r"A_pos\[\d\] fails the step certificate",
-    "prior_A_quat": r"A_quat\[\d\] fails the step certificate",
-    # the prior's Gaussians and Lyapunov matrix: any finite positive scale is a valid SE3LPVDS,
-    # and the CLF correction does not rely on the prior
-    "prior_covariances": HARMLESS,
-    "prior_means_pos": HARMLESS,
-    "prior_P_pos": HARMLESS,
-    "prior_P_quat": HARMLESS,
-    "prior_pos_bounds": HARMLESS,
+    "attractor_quat": r"member 'attractor_quat' must hold unit quaternions",
+    "rates": r"member 'rates' \(1/s\): expected rates in \(0, ",
+    "prior_attractor_quat": r"member 'prior_attractor_quat' must hold unit quaternions",
+    "prior_means_quat": r"member 'prior_means_quat' must hold unit quaternions",
 }
 
 
@@ -653,17 +694,18 @@ def test_the_array_tests_cover_every_member(saved):
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 @pytest.mark.parametrize("member", ARRAY_MEMBERS)
 def test_every_array_is_checked(saved, tmp_path, member, probe):
-    name = re.escape(_name(member))
+    name = re.escape(member)
 
     def edit(f):
         return lambda a: a.__setitem__(member, f(a[member]))
 
+    out_of_range = rf"member '{name}' holds \S+ at \[[\d, ]+\], expected a finite number in [\[(]"
     cases = {
-        "x1e300": (_scale(1e300), HUGE_ARRAY.get(member, rf"{name}: expected \|values\| <= ")),
-        "nan": (_one(np.nan), rf"array '{name}' contains non-finite values"),
-        "inf": (_one(np.inf), rf"array '{name}' contains non-finite values"),
-        "-inf": (_one(-np.inf), rf"array '{name}' contains non-finite values"),
-        "wrong shape": (_longer, rf"array '{name}' has shape"),
+        "x1e300": (_scale(1e300), HUGE_ARRAY.get(member, out_of_range)),
+        "nan": (_one(np.nan), rf"member '{name}' holds nan at \[[\d, ]+\], expected a finite"),
+        "inf": (_one(np.inf), rf"member '{name}' holds inf at \[[\d, ]+\], expected a finite"),
+        "-inf": (_one(-np.inf), rf"member '{name}' holds -inf at \[[\d, ]+\], expected a fin"),
+        "wrong shape": (_longer, rf"member '{name}' has shape \([\d, ]+\), expected shape"),
     }
     for key, (f, expected) in cases.items():
         path = _mutated(saved, tmp_path / f"{key}.npz", arrays=edit(f))
@@ -682,16 +724,28 @@ def test_a_scalar_in_place_of_an_array_is_refused(saved, tmp_path, member):
     def edit(a):
         a[member] = np.asarray(a[member].reshape(-1)[0])
 
-    name = re.escape(_name(member))
-    _refused(_mutated(saved, tmp_path / "m.npz", arrays=edit), rf"array '{name}' has shape")
+    name = re.escape(member)
+    _refused(_mutated(saved, tmp_path / "m.npz", arrays=edit), rf"member '{name}' has shape \(\)")
 
 
-def test_huge_values_of_the_attractor_position_are_refused(saved, tmp_path):
-    # 1e10 times: within the attractor's own bound (1e12), not within the bounds' (1e6 extents)
-    def edit(a):
+def test_far_values_of_the_attractor_position_are_refused(saved, model, tmp_path):
+    # 1e10 times: beyond the bound of every position (1e9 demo units)
+    def times(a):
         a["attractor_pos"] = a["attractor_pos"] * 1e10
 
-    _refused(_mutated(saved, tmp_path / "m.npz", arrays=edit), r"pos_bounds: expected \|values\|")
+    _refused(
+        _mutated(saved, tmp_path / "a.npz", arrays=times),
+        r"member 'attractor_pos' holds \S+ at \[0\], expected a finite number in \[-1e\+09, 1e\+",
+    )
+
+    # within that bound, but farther than 1e6 extents from the demos' box
+    def far(a):
+        a["attractor_pos"] = np.array([2e6 * model.scales_.extent, 0.0, 0.0])
+
+    _refused(
+        _mutated(saved, tmp_path / "b.npz", arrays=far),
+        r"member 'pos_bounds' must be within 1e\+06 extents \(\S+\) of member 'attractor_pos'",
+    )
 
 
 def _set(member, f):
@@ -717,83 +771,93 @@ def _add_at(index, delta):
     return f
 
 
+_P0 = r"must be positive definite with eigenvalues >= 1e-06 and condition number at most 101"
+_NOT_POSITIVE = r"holds \S+ at \[\d+\], expected a finite number > 0 in every element"
+
 ARRAY_VALUES = {
-    "P0_pos not positive definite": (
-        _set("P0_pos", lambda x: -x),
-        r"P0_pos: expected positive definite",
-    ),
+    "P0_pos not positive definite": (_set("P0_pos", lambda x: -x), r"member 'P0_pos' " + _P0),
     "P0_quat singular": (
         _set("P0_quat", lambda x: np.diag([1.5, 1.5, 0.0])),
-        r"P0_quat: expected positive definite",
+        r"member 'P0_quat' " + _P0,
     ),
     "P0_pos condition number 200": (
         _set("P0_pos", lambda x: np.diag([0.01, 1.0, 2.0])),
-        r"P0_pos: expected positive definite with condition number at most 101",
+        r"member 'P0_pos' " + _P0 + r", got eigenvalues 0\.01\.\.2",
     ),
     "P0_pos not symmetric": (
         _set("P0_pos", _add_at((0, 1), 1e-3)),
-        r"P0_pos: expected a symmetric matrix",
+        r"member 'P0_pos' must be a symmetric matrix",
     ),
     "P_pos[0] not PSD": (
         _set("P_pos", _at(0, -0.1 * np.eye(3))),
-        r"P_pos\[0\]: expected positive semidefinite",
+        r"member 'P_pos'\[0\] must be positive semidefinite",
     ),
     "P_quat[2] not PSD": (
         _set("P_quat", _at(2, np.diag([1.0, 1.0, -0.01]))),
-        r"P_quat\[2\]: expected positive semidefinite",
+        r"member 'P_quat'\[2\] must be positive semidefinite",
     ),
     "P_pos[1] beyond the factor bound": (
         _set("P_pos", _at(1, 40.0 * np.eye(3))),
-        r"P_pos\[1\]: expected positive semidefinite with eigenvalues at most 36",
+        r"member 'P_pos'\[1\] must be positive semidefinite with eigenvalues at most 36",
     ),
     "P_quat[1] not symmetric": (
         _set("P_quat", _add_at((1, 0, 2), 1e-3)),
-        r"P_quat\[1\]: expected a symmetric matrix",
+        r"member 'P_quat'\[1\] must be a symmetric matrix",
     ),
     "attractor_quat not unit": (
         _set("attractor_quat", lambda x: 1.001 * x),
-        r"attractor_quat: expected a unit quaternion",
+        r"member 'attractor_quat' must hold unit quaternions",
     ),
     "attractor_quat zero": (
         _set("attractor_quat", lambda x: 0 * x),
-        r"attractor_quat: expected a unit quaternion",
+        r"member 'attractor_quat' must hold unit quaternions",
     ),
-    "rates x 1e-3": (_set("rates", lambda x: 1e-3 * x), r"rates: .*beyond the horizon"),
-    "rates one negative": (_set("rates", _at(5, -1e-3)), r"rates: expected rates in \(0, "),
-    "rates one zero": (_set("rates", _at(0, 0.0)), r"rates: expected rates in \(0, "),
-    "rates all negative": (_set("rates", lambda x: -x), r"rates: expected rates in \(0, "),
+    "rates x 1e-3": (
+        _set("rates", lambda x: 1e-3 * x),
+        r"member 'rates' \(1/s\): they bound .*beyond the horizon",
+    ),
+    "rates one negative": (_set("rates", _at(5, -1e-3)), r"member 'rates' " + _NOT_POSITIVE),
+    "rates one zero": (_set("rates", _at(0, 0.0)), r"member 'rates' " + _NOT_POSITIVE),
+    "rates all negative": (_set("rates", lambda x: -x), r"member 'rates' " + _NOT_POSITIVE),
+    "rates one vanishing": (
+        _set("rates", _at(0, 5e-324)),
+        r"member 'rates' \(1/s\): they bound no finite time",
+    ),
     "rates beyond the step bound": (
         _set("rates", _at(31, 11.0 / 0.05)),
-        r"rates: expected rates in \(0, ",
+        r"member 'rates' \(1/s\): expected rates in \(0, ",
     ),
     "pos_bounds inverted": (
         _set("pos_bounds", lambda x: x[::-1]),
-        r"pos_bounds: expected the lower corner below the upper one",
+        r"member 'pos_bounds' must hold the lower corner first",
     ),
     "pos_bounds widened": (
         _set("pos_bounds", _add_at((1, 0), 1.0)),
-        r"scales\.extent: expected the diagonal of pos_bounds",
+        r"header field 'scales\.extent' = \S+ must be the diagonal of member 'pos_bounds'",
     ),
     "samples orientation beyond w pi / 2": (
         _set("samples", lambda x: np.concatenate([x[:, :3], 10 * x[:, 3:]], axis=1)),
-        r"samples: expected orientation coordinates within w pi / 2",
+        r"member 'samples' must hold orientation coordinates \(columns 3-5\) within w pi / 2",
     ),
     "spacing negative": (
         _set("spacing", _at(3, -0.5)),
-        r"spacing: expected distances >= 0 or -1",
+        r"member 'spacing' must hold distances >= 0 or -1",
     ),
-    "spacing -2": (_set("spacing", _at(0, -2.0)), r"spacing: expected distances >= 0 or -1"),
+    "spacing -2": (
+        _set("spacing", _at(0, -2.0)),
+        r"member 'spacing' holds -2\.0 at \[0\], expected a finite number in \[-1, ",
+    ),
     "wide_values negative squared norm (pos)": (
         _set("wide_values", _at((7, 6), -1.0)),
-        r"wide_values: expected squared norms >= 0 in columns 6, 7",
+        r"member 'wide_values' must hold squared norms >= 0 in columns 6, 7",
     ),
     "wide_values negative squared norm (quat)": (
         _set("wide_values", _at((0, 7), -1e-300)),
-        r"wide_values: expected squared norms >= 0 in columns 6, 7",
+        r"member 'wide_values' must hold squared norms >= 0 in columns 6, 7",
     ),
     "samples none": (
         lambda a: a.update(samples=np.zeros((0, 6)), targets=np.zeros((0, 6))),
-        r"array 'spacing' has shape|samples: expected at least one sample",
+        r"member 'samples' has shape \(0, 6\): dimension m = 0 is not an integer in \[1, ",
     ),
     # harmless: -1 is the file's code for "no sample of another demo" (+inf)
     "spacing -1": (_set("spacing", _at(3, -1.0)), HARMLESS),

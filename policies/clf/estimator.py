@@ -114,7 +114,7 @@ from sklearn.base import BaseEstimator, clone
 
 from policies import _kernels
 from policies.clf import kernel as _kernel
-from policies.clf.file import from_state, load_clf, save_clf
+from policies.clf.file import file_schema, from_state, load_clf, save_clf
 from policies.clf.fit import fitted_state
 from policies.clf.lyapunov import WSAQF
 from policies.clf.prior import SE3LPVDSPrior, flow_velocity
@@ -485,15 +485,23 @@ class CLFSE3DS(BaseEstimator):
         return save_clf(self, path)
 
     @classmethod
+    def file_schema(cls):
+        """The schema of this kind's model file (:mod:`se3ds_gym.model_schema`; layout in
+        :mod:`policies.clf.file`)."""
+        return file_schema(cls)
+
+    @classmethod
     def load(cls, path):
-        """Read a model written by :meth:`save`, check every value it holds and re-check its
-        certificate.
+        """Read a model written by :meth:`save`: every value it holds is checked against
+        :meth:`file_schema` before the model is built, then its twist must be finite on its
+        demos' box scaled by 100 and its certificate is checked again.
 
         Raises
         ------
         FileNotFoundError
         se3ds_gym.ModelFileError
-            Not a model file, another kind or version, a value out of its range (the message
-            names it), or a model that fails its certificate.
+            Not a model file, another kind or version, a member or header field outside the
+            schema (the message names it and the bound), a model whose twist is not finite, or
+            one that fails its certificate.
         """
         return load_clf(cls, path)
