@@ -50,11 +50,33 @@ def _node(time_input):
     return fit
 
 
+def _clf(moved):
+    """A CLFSE3DS with every member: the prior flow and its wide regression (fixed bandwidths,
+    no selection: fast); moved to a new goal (``move_delta``, ``move_rotvec``) with ``moved``."""
+
+    def fit(demos):
+        from policies import CLFSE3DS, SE3LPVDSPrior
+
+        model = CLFSE3DS(orientation_scale=1.0, prior=SE3LPVDSPrior(wide_bandwidth=0.3)).fit(demos)
+        if not moved:
+            return model
+        lo, hi = model.pos_bounds_
+        goal = model.attractor_pos_ + 0.1 * (hi - lo)
+        from se3ds_gym import quat_from_rotvec, quat_multiply
+
+        turn = quat_from_rotvec(np.array([0.0, 0.2, 0.1]))
+        return model.with_attractor(goal, quat_multiply(turn, model.attractor_quat_))
+
+    return fit
+
+
 def _kinds() -> dict[str, Kind]:
     from baselines import NODEPolicy
-    from policies import LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
+    from policies import CLFSE3DS, LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
 
     return {
+        "CLFSE3DS": Kind(CLFSE3DS, _clf(moved=False)),
+        "CLFSE3DS-moved": Kind(CLFSE3DS, _clf(moved=True)),
         "SE3LPVDS": Kind(SE3LPVDS, _lpv(SE3LPVDS)),
         "LPVDS": Kind(LPVDS, _lpv(LPVDS)),
         "QuaternionDS": Kind(QuaternionDS, _lpv(QuaternionDS)),

@@ -385,7 +385,7 @@ def test_extreme_values_in_model_files(model_files, name):
         if isinstance(out, SE3DSError):
             assert isinstance(out, ModelFileError), out
             # names the member or field, or the check on the built model
-            named = r"member '|header fields? '|array '|certificate|predicts a twist"
+            named = r"members? '|header fields? '|array '|certificate|predicts a twist"
             assert re.search(named, str(out)) and "inconsistent" not in str(out), out
         else:
             check_finite_everywhere(out, kind, rng)

@@ -211,9 +211,9 @@ def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, na
 @pytest.fixture(scope="module")
 def box_opening_files(tmp_path_factory):
     """Every kind with its default hyperparameters (NODE: 3 iterations) fitted on the shipped
-    BoxOpening demos."""
+    BoxOpening demos (the moved CLFSE3DS: its goal moved by a tenth of the box)."""
     from baselines import NODEPolicy
-    from policies import LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
+    from policies import CLFSE3DS, LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
     from se3ds_gym.envs import load_default_demos
 
     demos = load_default_demos("se3ds_gym/BoxOpening-v0")
@@ -226,10 +226,17 @@ def box_opening_files(tmp_path_factory):
         "DecoupledSE3DS": DecoupledSE3DS(),
         "NODEPolicy": NODEPolicy(**node),
         "NODEPolicy-time": NODEPolicy(time_input=True, **node),
+        "CLFSE3DS": CLFSE3DS(),
     }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return {name: m.fit(demos).save(folder / name) for name, m in models.items()}
+        fitted = {name: m.fit(demos) for name, m in models.items()}
+    clf = fitted["CLFSE3DS"]
+    lo, hi = clf.pos_bounds_
+    fitted["CLFSE3DS-moved"] = clf.with_attractor(
+        clf.attractor_pos_ + 0.1 * (hi - lo), clf.attractor_quat_
+    )
+    return {name: m.save(folder / name) for name, m in fitted.items()}
 
 
 @pytest.mark.slow
@@ -257,7 +264,7 @@ PROBE = [
         (k, f"n_params-{k}", _meta((*p, "n_params"), -5),
          rf"header field '{'.'.join((*p, 'n_params'))}' must be an integer >= [01], got -5")
         for k, p in [("SE3LPVDS", ()), ("LPVDS", ()), ("QuaternionDS", ()),
-                     ("DecoupledSE3DS", ("position",)), ("NODEPolicy", ())]
+                     ("DecoupledSE3DS", ("position",)), ("NODEPolicy", ()), ("CLFSE3DS", ())]
     ],
     *[
         (k, f"time_scale-{k}", _meta(("time_scale",), -1),
@@ -267,7 +274,7 @@ PROBE = [
     *[
         (k, f"unit-{k}", _meta(("pos_unit",), "furlong"),
          r"header field 'pos_unit' must be one of \['cm', 'm', 'mm'\], got 'furlong'")
-        for k in ("SE3LPVDS", "LPVDS", "QuaternionDS", "NODEPolicy")
+        for k in ("SE3LPVDS", "LPVDS", "QuaternionDS", "NODEPolicy", "CLFSE3DS")
     ],
     ("SE3LPVDS", "n_params-count", _meta(("n_params",), 7),
      r"header field 'n_params' = 7 is not the model's parameter count \(\d+\)"),
@@ -293,6 +300,29 @@ PROBE = [
      r"member 'eval_iters' must increase strictly from 0 to at most header field 'n_iter'"),
     ("NODEPolicy", "object-array", _member("pos_mean", np.array(["0.9"] * 3, dtype=object)),
      None),  # refused by load_model_file before the schema (not numeric)
+    ("CLFSE3DS", "extent", _meta(("scales", "extent"), 1.0),
+     r"header field 'scales.extent' = 1 must be the diagonal of member 'pos_bounds' \(\d"),
+    ("CLFSE3DS", "P0", _member("P0_quat", np.diag([1.0, 1.0, 1e-3])),
+     r"member 'P0_quat' must be positive definite with eigenvalues >= 1e-06 and condition number "
+     r"at most 101, got eigenvalues 0\.001\.\.1"),
+    ("CLFSE3DS", "prior-horizon", _meta(("prior", "params", "convergence_horizon"), 5.0),
+     r"header field 'prior.params' must have convergence_horizon = null"),
+    ("CLFSE3DS", "prior-unit", _meta(("prior", "pos_unit"), "mm"),
+     r"header field 'prior.pos_unit' = 'mm' must be header field 'pos_unit' = 'cm'"),
+    ("CLFSE3DS", "prior-goal", _member("prior_attractor_pos", lambda p: p + 0.5),
+     r"members 'prior_attractor_pos', 'prior_attractor_quat' \(the prior flow's attractor\) must "
+     r"be the goal the model was fitted for \(members 'attractor_pos', 'attractor_quat'\)"),
+    ("CLFSE3DS-moved", "move_rotvec", _member("move_rotvec", np.full(3, 4.0)),
+     r"member 'move_rotvec' holds 4\.0 at \[0\], expected a finite number in \[-3\.14159, 3\.14"),
+    ("CLFSE3DS-moved", "move-pair", lambda a, h: ({k: v for k, v in a.items()
+                                                   if k != "move_rotvec"}, h),
+     r"member 'move_delta' without member 'move_rotvec' \(a moved model holds both\)"),
+    ("CLFSE3DS-moved", "learned-goal", _member("move_delta", lambda d: d + 0.5),
+     r"members 'prior_attractor_pos', 'prior_attractor_quat' \(the prior flow's attractor\) must "
+     r"be the goal the model was fitted for \(members 'attractor_pos', 'attractor_quat', moved "
+     r"back by members 'move_delta', 'move_rotvec'\)"),
+    ("CLFSE3DS-moved", "move-far", _member("move_delta", lambda d: d * 1e3),
+     r"member 'move_delta' must be within 2 extents"),
 ]  # fmt: skip
 
 
