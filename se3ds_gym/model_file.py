@@ -9,9 +9,7 @@ executes code) holding:
 
 Loaders check the format, kind and version here, then every member and header value against
 the kind's declared schema (:mod:`se3ds_gym.model_schema`), and raise :class:`ModelFileError`
-naming what is wrong. (:class:`ArraySpec`, :func:`expected_shapes` and
-:func:`check_model_arrays` are the earlier shape-only table, for layouts not yet declared as a
-schema.)
+naming what is wrong.
 
 A model file is not trusted. Before any array is read, the archive's member headers and each
 member's ``.npy`` header are checked: members are stored uncompressed (as :func:`save_model_file`
@@ -26,8 +24,7 @@ import json
 import math
 import re
 import zipfile
-from collections.abc import Collection, Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Collection, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +34,6 @@ from se3ds_gym.errors import ModelFileError
 __all__ = [
     "MAX_MEMBER_BYTES",
     "MODEL_FORMAT",
-    "ArraySpec",
-    "check_model_arrays",
-    "expected_shapes",
     "load_model_file",
     "model_file_path",
     "save_model_file",
@@ -275,52 +269,3 @@ def load_model_file(
     ) as exc:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from None
     return data, meta, int(version)
-
-
-def check_model_arrays(path, arrays: Mapping[str, np.ndarray], expected: Mapping) -> None:
-    """Check that ``arrays`` holds each name of ``expected`` with the given shape, and nothing
-    else.
-
-    ``expected`` maps names to shapes (tuples; ``None`` entries match any size). Raises
-    :class:`ModelFileError` naming the first mismatch, or the arrays the model does not define.
-    """
-    for name, shape in expected.items():
-        if name not in arrays:
-            raise ModelFileError(f"{path}: missing array {name!r}")
-        a = arrays[name]
-        ok = a.ndim == len(shape) and all(
-            s is None or s == t for s, t in zip(shape, a.shape, strict=True)
-        )
-        if not ok or a.dtype.kind not in "fiub":
-            raise ModelFileError(
-                f"{path}: array {name!r} has shape {a.shape} and dtype {a.dtype}, expected "
-                f"shape {tuple('*' if s is None else s for s in shape)}"
-            )
-        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-            raise ModelFileError(f"{path}: array {name!r} contains non-finite values")
-    extra = sorted(set(arrays) - set(expected))
-    if extra:
-        raise ModelFileError(f"{path}: unexpected array(s) {extra} for this model")
-
-
-@dataclass(frozen=True)
-class ArraySpec:
-    """One array of a model's file layout: the row of a model's declarative state table.
-
-    Attributes
-    ----------
-    name : str
-        Array name in the file.
-    shape : tuple of (int or str or None)
-        An int is a fixed size, a str names a model dimension (e.g. ``"k"``, resolved by
-        :func:`expected_shapes`), None matches any size.
-    """
-
-    name: str
-    shape: tuple[int | str | None, ...]
-
-
-def expected_shapes(specs: Iterable[ArraySpec], dims: Mapping[str, int]) -> dict[str, tuple]:
-    """The ``expected`` table of :func:`check_model_arrays` for ``specs``, with each named
-    dimension replaced by ``dims[name]``."""
-    return {s.name: tuple(dims[e] if isinstance(e, str) else e for e in s.shape) for s in specs}

@@ -14,7 +14,7 @@ from se3ds_gym import (
     robotasks9_tasks,
     save_demos_hdf5,
 )
-from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.model_file import load_model_file, save_model_file
 
 
 def test_openbox_as_documented(robotasks9_dir):
@@ -153,11 +153,6 @@ def test_model_file_round_trip_and_errors(tmp_path):
     got, meta, version = load_model_file(path, kind="Toy", versions=(1,))
     assert meta == {"x": 1} and version == 1
     assert np.array_equal(got["A"], arrays["A"])
-    check_model_arrays(path, got, {"A": (2, None), "k": (1,)})
-    with pytest.raises(ModelFileError, match=r"array 'A' has shape \(2, 3\)"):
-        check_model_arrays(path, got, {"A": (3, 3)})
-    with pytest.raises(ModelFileError, match="missing array 'B'"):
-        check_model_arrays(path, got, {"B": (1,)})
     with pytest.raises(ModelFileError, match="holds a 'Toy' model, expected 'Other'"):
         load_model_file(path, kind="Other", versions=(1,))
     with pytest.raises(ModelFileError, match=r"version 1 is not supported \(supported: \[2\]\)"):

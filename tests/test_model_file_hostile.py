@@ -22,7 +22,7 @@ from model_kinds import (
 )
 
 from se3ds_gym import ModelFileError
-from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.model_file import load_model_file, save_model_file
 from se3ds_gym.model_schema import Component, Int, Member, Schema
 
 ARRAYS = {"A": np.arange(6.0).reshape(2, 3), "k": np.array([3])}
@@ -106,12 +106,6 @@ def test_only_the_members_of_the_kind_are_accepted(tmp_path):
     assert set(_load(path, members=re.compile(r"A|k"))[0]) == {"A", "k"}
     with pytest.raises(ModelFileError, match="unexpected member 'A'"):
         _load(path, members=re.compile(r"k"))
-
-
-def test_arrays_the_model_does_not_define_are_refused(tmp_path):
-    got, _, _ = _load(_valid(tmp_path))
-    with pytest.raises(ModelFileError, match=r"unexpected array\(s\) \['k'\]"):
-        check_model_arrays("m.npz", got, {"A": (2, 3)})
 
 
 def test_duplicate_member_is_refused(tmp_path):
