@@ -432,3 +432,16 @@ def test_the_finite_check_names_the_pose_and_the_model():
     assert np.allclose(np.abs(pos).max(axis=0), 100.0)  # the corners of the box x100
     np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0)
     check_finite_predictions(predict, 0.1 * box, "m.npz")  # within 150 everywhere
+
+
+def test_the_finite_check_refuses_a_model_that_cannot_compute_its_twist():
+    def predict(pos, quat):  # a radius whose square underflows, as in a compiled kernel
+        radius = 1e-200
+        return pos * (0.5 / (radius * radius)), quat
+
+    with pytest.raises(
+        ModelFileError,
+        match=r"^m\.npz: the model predicts a twist that cannot be computed on the demos' box "
+        r"scaled by 100 \(ZeroDivisionError: float division by zero\)",
+    ):
+        check_finite_predictions(predict, np.zeros((2, 3)), "m.npz")

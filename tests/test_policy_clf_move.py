@@ -4,6 +4,8 @@ guarantee at the new goal; the file; bad goals refused."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from clf_reference import twist as reference_twist
@@ -165,3 +167,30 @@ def test_the_openbox_goal_moved_by_a_fifth_of_the_extent_and_20_degrees(robotask
     pe = np.linalg.norm(r.pos[:, -1] - m.attractor_pos_, axis=1)
     qe = np.arccos(np.clip(np.abs(r.quat[:, -1] @ m.attractor_quat_), 0, 1))
     assert np.all(pe <= 0.01 * s.extent) and np.all(qe <= 0.05)
+
+
+def test_a_moved_file_whose_warp_radius_underflows_is_refused_as_a_model_file(moved, tmp_path):
+    """Samples scaled by 1e-300 pass every bound of the schema, but the warp's radius (a quantile
+    of their distances to the goal) squares to zero in the compiled kernel: the load refuses the
+    file with a ModelFileError (the finite-twist check or the certificate), never another
+    exception."""
+    import json
+
+    from se3ds_gym import ModelFileError
+
+    path = moved.save(tmp_path / "moved")
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["samples"] = arrays["samples"] * 1e-300
+    header = json.loads(arrays.pop("__header__").tobytes())
+    raw = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+    np.savez(tmp_path / "tiny.npz", __header__=raw, **arrays)
+    try:
+        loaded = CLFSE3DS.load(tmp_path / "tiny.npz")
+    except ModelFileError as exc:
+        assert re.search(r"predicts a twist that (cannot be computed|is not finite)|certificate",
+                         str(exc)), exc  # fmt: skip
+    else:  # a kernel that computes through: then its twist is finite
+        pos = moved.attractor_pos_ + np.linspace(-50.0, 50.0, 30)[:, None]
+        lin, ang = loaded.predict(pos, np.tile(moved.attractor_quat_, (30, 1)))
+        assert np.all(np.isfinite(lin)) and np.all(np.isfinite(ang))

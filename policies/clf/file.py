@@ -133,7 +133,12 @@ def load_clf(cls, path):
     check_finite_predictions(model.predict, model.pos_bounds_, path)
     from policies.clf.certificate import check_clf_certificate
 
-    report = check_clf_certificate(model)
+    try:
+        report = check_clf_certificate(model)
+    except ArithmeticError as exc:
+        raise ModelFileError(
+            f"{path}: the model's certificate cannot be computed ({type(exc).__name__}: {exc})"
+        ) from None
     if not report.passed:
         raise ModelFileError(f"{path}: the model fails its certificate: {report.reason}")
     model.certificate_ = report

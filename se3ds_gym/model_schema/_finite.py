@@ -40,7 +40,7 @@ def check_finite_predictions(
     Raises
     ------
     ModelFileError
-        A non-finite twist, with the pose.
+        A non-finite twist, with the pose, or an arithmetic error raised by ``predict``.
     """
     lo, hi = np.asarray(pos_bounds, dtype=np.float64)
     centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
@@ -54,7 +54,14 @@ def check_finite_predictions(
     quat[0] = [1.0, 0.0, 0.0, 0.0]
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     with np.errstate(all="ignore"):
-        lin, ang = predict(pos, quat)
+        try:
+            lin, ang = predict(pos, quat)
+        except ArithmeticError as exc:  # a compiled kernel's division by an underflowed value
+            raise ModelFileError(
+                f"{path}: {what} predicts a twist that cannot be computed on the demos' box "
+                f"scaled by {scale:g} ({type(exc).__name__}: {exc}): the file holds values "
+                "outside the range the model computes in"
+            ) from None
     bad = ~(np.all(np.isfinite(lin), axis=1) & np.all(np.isfinite(ang), axis=1))
     if np.any(bad):
         i = int(np.argmax(bad))
