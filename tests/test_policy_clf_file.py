@@ -189,6 +189,31 @@ def test_the_file_holds_the_documented_members(model, saved):
     assert arrays["rates"].shape == (32,)
 
 
+def test_the_schema_declares_every_member_the_file_holds(saved):
+    """The schema's own members are the file's (only a moved model adds the two move members),
+    and the prior flow's are SE3LPVDS's, prefixed."""
+    from policies import SE3LPVDS
+
+    schema = CLFSE3DS.file_schema()
+    _, arrays = _members(saved)
+    own = {m.name for m in schema.members}
+    assert own - set(arrays) == {"move_delta", "move_rotvec"}
+    prior = {"prior_" + k for k in SE3LPVDS.file_schema().member_names()}
+    assert schema.member_names() == own | prior
+    assert set(arrays) == schema.member_names() - {"move_delta", "move_rotvec"}
+
+
+def test_a_model_with_quadratic_lyapunov_functions_round_trips(demos, tmp_path, probe):
+    """No asymmetric term (``L = 0``: members ``P_b`` (0, 3, 3), ``mu_b`` (0, 3))."""
+    from policies.clf import WSAQF
+
+    m = CLFSE3DS(prior=None, lyapunov=WSAQF(n_terms=0)).fit(demos)
+    loaded = _harmless(m.save(tmp_path / "q"), probe)
+    assert loaded.lyapunov_pos_.p.shape == (0, 3, 3)
+    for a, b in zip(m.predict(*probe), loaded.predict(*probe), strict=True):
+        assert np.array_equal(a, b)
+
+
 # ---------------------------------------------------------------- header: the scales
 SCALE_BAD = {
     "negative": -1.0,

@@ -7,8 +7,9 @@ proof), :mod:`~policies.clf.prior` (the prior flow), :mod:`~policies.clf.wide` (
 regression), :mod:`~policies.clf.lyapunov` (the WSAQF Lyapunov functions),
 :mod:`~policies.clf.selection` (the choices made from the demos), :mod:`~policies.clf.guarantee`
 (the rate and the time it bounds), :mod:`~policies.clf.kernel` (the compiled twist),
-:mod:`~policies.clf.fit` (the learned state), :mod:`~policies.clf.file` (the model file) and
-:mod:`~policies.clf.certificate` (the sampled certificate).
+:mod:`~policies.clf.fit` (the learned state), :mod:`~policies.clf.file` (the model file),
+:mod:`~policies.clf.schema` (its schema) and :mod:`~policies.clf.certificate` (the sampled
+certificate).
 """
 
 from policies.clf.certificate import CertificateReport, check_clf_certificate

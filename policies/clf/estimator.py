@@ -77,7 +77,7 @@ Stability and time argument
    emitted twist is a candidate that passed the check of step 3, or the contraction, which
    passes it by 2 (beyond the radius, ``V`` falls at every step, more slowly, until the pose is
    within it: a file cannot make ``dt v_far`` larger than twice the extent,
-   :mod:`policies.clf.file`). Hence, along the Euler rollout at ``dt``,
+   :mod:`policies.clf.schema`). Hence, along the Euler rollout at ``dt``,
    ``V_n <= (1 - c dt)^n V_0`` from every pose within the radius, and from every start in the
    box the pose is within the tolerances after ``N`` steps (:mod:`policies.clf.guarantee`).
    ``V`` never rises, and no step can be smaller than the contraction's: nothing can stall the
