@@ -2,7 +2,8 @@
 turn a valid file into a hostile one.
 
 :data:`KINDS` holds, per kind, how to fit a small model in a second or two; the ``model_files``
-fixture (``conftest.py``) saves one of each. A new kind is one entry here.
+fixture (``conftest.py``) saves one of each, and :func:`kind_params` parametrizes the tests that
+load many files of every kind. A new kind is one entry here.
 :func:`issue_mutations` lists the deterministic edits of a file (every float member scaled by
 1e300, and with one element set to 1e300; every numeric header field negated, and set to 1e300)
 and :func:`read_file` / :func:`write_file` take a file apart and put it back together.
@@ -22,11 +23,14 @@ from policy_synthetic import synthetic_demos
 
 @dataclass(frozen=True)
 class Kind:
-    """A model kind: its class (``load``, ``predict``) and a small fitted model of it."""
+    """A model kind: its class (``load``, ``predict``) and a small fitted model of it; ``slow``:
+    loading a valid file takes a large fraction of a second (the tests that load a hundred
+    mutated files are marked slow for it)."""
 
     cls: Callable
     fit: Callable[[list], object]
     time_input: bool = False
+    slow: bool = False
 
 
 def _lpv(cls):
@@ -75,8 +79,9 @@ def _kinds() -> dict[str, Kind]:
     from policies import CLFSE3DS, LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
 
     return {
-        "CLFSE3DS": Kind(CLFSE3DS, _clf(moved=False)),
-        "CLFSE3DS-moved": Kind(CLFSE3DS, _clf(moved=True)),
+        # a load that passes the schema re-checks the sampled certificate
+        "CLFSE3DS": Kind(CLFSE3DS, _clf(moved=False), slow=True),
+        "CLFSE3DS-moved": Kind(CLFSE3DS, _clf(moved=True), slow=True),
         "SE3LPVDS": Kind(SE3LPVDS, _lpv(SE3LPVDS)),
         "LPVDS": Kind(LPVDS, _lpv(LPVDS)),
         "QuaternionDS": Kind(QuaternionDS, _lpv(QuaternionDS)),
@@ -87,6 +92,14 @@ def _kinds() -> dict[str, Kind]:
 
 
 KINDS = _kinds()
+
+
+def kind_params() -> list:
+    """Every kind's name for ``pytest.mark.parametrize`` of the tests that load many files of
+    each kind, marked slow for a slow kind."""
+    import pytest
+
+    return [pytest.param(n, marks=pytest.mark.slow) if KINDS[n].slow else n for n in sorted(KINDS)]
 
 
 def fitting_demos():

@@ -26,7 +26,7 @@ import pytest
 from eval_doubles import synthetic_demos
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from model_kinds import KINDS, check_finite_everywhere, field_paths, set_field
+from model_kinds import KINDS, check_finite_everywhere, field_paths, kind_params, set_field
 
 from se3ds_gym import (
     Demonstration,
@@ -321,7 +321,7 @@ def _write_npz(path, arrays, header):
     path.write_bytes(buf.getvalue())
 
 
-@pytest.mark.parametrize("name", sorted(KINDS))
+@pytest.mark.parametrize("name", kind_params())
 def test_mutated_model_files(model_files, name):
     kind = KINDS[name]
     valid = model_files[name]
@@ -362,7 +362,7 @@ def value_edits(draw, names, paths):
     return "field", draw(st.sampled_from(paths)), draw(st.one_of(extremes, json_values))
 
 
-@pytest.mark.parametrize("name", sorted(KINDS))
+@pytest.mark.parametrize("name", kind_params())
 def test_extreme_values_in_model_files(model_files, name):
     """Values only (the file stays well formed): refused by name, or a finite model."""
     kind = KINDS[name]

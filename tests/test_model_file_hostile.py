@@ -16,6 +16,7 @@ from model_kinds import (
     KINDS,
     check_finite_everywhere,
     issue_mutations,
+    kind_params,
     read_file,
     set_field,
     write_file,
@@ -193,7 +194,7 @@ def _every_issue_mutation(name, path, work) -> tuple[int, int]:
     return refused, loaded
 
 
-@pytest.mark.parametrize("name", sorted(KINDS))
+@pytest.mark.parametrize("name", kind_params())
 def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, name, tmp_path):
     """Each float member scaled by 1e300 and with one element set to 1e300, each numeric
     header field negated and set to 1e300: a ModelFileError naming the file, or a model that
@@ -234,7 +235,7 @@ def box_opening_files(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(KINDS))
+@pytest.mark.parametrize("name", kind_params())
 def test_every_issue_mutation_of_the_box_opening_models(box_opening_files, name, tmp_path):
     """The same on the models of the shipped BoxOpening demos, as they are fitted by default."""
     _every_issue_mutation(name, box_opening_files[name], tmp_path / "mutated.npz")
