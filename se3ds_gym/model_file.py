@@ -9,9 +9,7 @@ executes code) holding:
 
 Loaders check the format, kind and version here, then every member and header value against
 the kind's declared schema (:mod:`se3ds_gym.model_schema`), and raise :class:`ModelFileError`
-naming what is wrong. (:class:`ArraySpec`, :func:`expected_shapes` and
-:func:`check_model_arrays` are the earlier shape-only table, for layouts not yet declared as a
-schema.)
+naming what is wrong.
 
 A model file is not trusted. Before any array is read, the archive's member headers and each
 member's ``.npy`` header are checked: members are stored uncompressed (as :func:`save_model_file`
@@ -26,8 +24,7 @@ import json
 import math
 import re
 import zipfile
-from collections.abc import Collection, Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Collection, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +34,6 @@ from se3ds_gym.errors import ModelFileError
 __all__ = [
     "MAX_MEMBER_BYTES",
     "MODEL_FORMAT",
-    "ArraySpec",
-    "check_model_arrays",
-    "expected_shapes",
     "load_model_file",
     "model_file_path",
     "save_model_file",
@@ -177,7 +171,9 @@ def _checked_members(path: Path, zf: zipfile.ZipFile) -> list[tuple[str, zipfile
     return out
 
 
-def _parse_header(path: Path, raw: np.ndarray, kind: str, versions) -> tuple[dict, int]:
+def _parse_header(
+    path: Path, raw: np.ndarray, kind: str, versions, retired: Mapping[int, str]
+) -> tuple[dict, int]:
     """The header's meta and version, after checking its format, kind and version."""
     try:
         if raw.ndim != 1 or raw.dtype != np.uint8:
@@ -190,6 +186,8 @@ def _parse_header(path: Path, raw: np.ndarray, kind: str, versions) -> tuple[dic
     if header.get("kind") != kind:
         raise ModelFileError(f"{path}: holds a {header.get('kind')!r} model, expected {kind!r}")
     version = header.get("version")
+    if type(version) is int and version in retired:
+        raise ModelFileError(f"{path}: {retired[version]}")
     if isinstance(version, bool) or version not in versions:
         raise ModelFileError(
             f"{path}: {kind} file version {version!r} is not supported "
@@ -207,6 +205,7 @@ def load_model_file(
     kind: str,
     versions: tuple[int, ...],
     members: Collection[str] | re.Pattern | None = None,
+    retired: Mapping[int, str] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict, int]:
     """Read a model file written by :func:`save_model_file`.
 
@@ -220,6 +219,9 @@ def load_model_file(
     members : collection of str or compiled regex, optional
         Names of the arrays this kind defines (a regex must match a whole name); any other
         member is refused before anything is read.
+    retired : mapping of int to str, optional
+        Versions no longer read, each with what to tell the user (e.g. to refit the model);
+        refused before any member is read.
 
     Returns
     -------
@@ -233,8 +235,9 @@ def load_model_file(
         Missing file.
     ModelFileError
         Not an npz archive, no or corrupt header, another format or model kind, a version not in
-        ``versions``, a member that is compressed, too large, not numeric, not backed by the
-        bytes it declares, or not one of ``members`` (the message names the file and member).
+        ``versions`` (a retired one with its message), a member that is compressed, too large,
+        not numeric, not backed by the bytes it declares, or not one of ``members`` (the message
+        names the file and member).
     """
     path = model_file_path(path)
     try:
@@ -244,7 +247,7 @@ def load_model_file(
                 raise ModelFileError(f"{path}: no __header__ (not a {MODEL_FORMAT} file)")
             with zf.open(checked.pop(_HEADER)) as fp:
                 raw = np.lib.format.read_array(fp, allow_pickle=False)
-            meta, version = _parse_header(path, raw, kind, versions)
+            meta, version = _parse_header(path, raw, kind, versions, retired or {})
             unexpected = [key for key in checked if not _allowed(members, key)]
             if unexpected:
                 raise ModelFileError(
@@ -266,52 +269,3 @@ def load_model_file(
     ) as exc:
         raise ModelFileError(f"{path}: not a readable model file ({exc})") from None
     return data, meta, int(version)
-
-
-def check_model_arrays(path, arrays: Mapping[str, np.ndarray], expected: Mapping) -> None:
-    """Check that ``arrays`` holds each name of ``expected`` with the given shape, and nothing
-    else.
-
-    ``expected`` maps names to shapes (tuples; ``None`` entries match any size). Raises
-    :class:`ModelFileError` naming the first mismatch, or the arrays the model does not define.
-    """
-    for name, shape in expected.items():
-        if name not in arrays:
-            raise ModelFileError(f"{path}: missing array {name!r}")
-        a = arrays[name]
-        ok = a.ndim == len(shape) and all(
-            s is None or s == t for s, t in zip(shape, a.shape, strict=True)
-        )
-        if not ok or a.dtype.kind not in "fiub":
-            raise ModelFileError(
-                f"{path}: array {name!r} has shape {a.shape} and dtype {a.dtype}, expected "
-                f"shape {tuple('*' if s is None else s for s in shape)}"
-            )
-        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-            raise ModelFileError(f"{path}: array {name!r} contains non-finite values")
-    extra = sorted(set(arrays) - set(expected))
-    if extra:
-        raise ModelFileError(f"{path}: unexpected array(s) {extra} for this model")
-
-
-@dataclass(frozen=True)
-class ArraySpec:
-    """One array of a model's file layout: the row of a model's declarative state table.
-
-    Attributes
-    ----------
-    name : str
-        Array name in the file.
-    shape : tuple of (int or str or None)
-        An int is a fixed size, a str names a model dimension (e.g. ``"k"``, resolved by
-        :func:`expected_shapes`), None matches any size.
-    """
-
-    name: str
-    shape: tuple[int | str | None, ...]
-
-
-def expected_shapes(specs: Iterable[ArraySpec], dims: Mapping[str, int]) -> dict[str, tuple]:
-    """The ``expected`` table of :func:`check_model_arrays` for ``specs``, with each named
-    dimension replaced by ``dims[name]``."""
-    return {s.name: tuple(dims[e] if isinstance(e, str) else e for e in s.shape) for s in specs}

@@ -16,13 +16,14 @@ from model_kinds import (
     KINDS,
     check_finite_everywhere,
     issue_mutations,
+    kind_params,
     read_file,
     set_field,
     write_file,
 )
 
 from se3ds_gym import ModelFileError
-from se3ds_gym.model_file import check_model_arrays, load_model_file, save_model_file
+from se3ds_gym.model_file import load_model_file, save_model_file
 from se3ds_gym.model_schema import Component, Int, Member, Schema
 
 ARRAYS = {"A": np.arange(6.0).reshape(2, 3), "k": np.array([3])}
@@ -106,12 +107,6 @@ def test_only_the_members_of_the_kind_are_accepted(tmp_path):
     assert set(_load(path, members=re.compile(r"A|k"))[0]) == {"A", "k"}
     with pytest.raises(ModelFileError, match="unexpected member 'A'"):
         _load(path, members=re.compile(r"k"))
-
-
-def test_arrays_the_model_does_not_define_are_refused(tmp_path):
-    got, _, _ = _load(_valid(tmp_path))
-    with pytest.raises(ModelFileError, match=r"unexpected array\(s\) \['k'\]"):
-        check_model_arrays("m.npz", got, {"A": (2, 3)})
 
 
 def test_duplicate_member_is_refused(tmp_path):
@@ -199,7 +194,7 @@ def _every_issue_mutation(name, path, work) -> tuple[int, int]:
     return refused, loaded
 
 
-@pytest.mark.parametrize("name", sorted(KINDS))
+@pytest.mark.parametrize("name", kind_params())
 def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, name, tmp_path):
     """Each float member scaled by 1e300 and with one element set to 1e300, each numeric
     header field negated and set to 1e300: a ModelFileError naming the file, or a model that
@@ -211,9 +206,9 @@ def test_every_issue_mutation_is_refused_or_loads_a_finite_model(model_files, na
 @pytest.fixture(scope="module")
 def box_opening_files(tmp_path_factory):
     """Every kind with its default hyperparameters (NODE: 3 iterations) fitted on the shipped
-    BoxOpening demos."""
+    BoxOpening demos (the moved CLFSE3DS: its goal moved by a tenth of the box)."""
     from baselines import NODEPolicy
-    from policies import LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
+    from policies import CLFSE3DS, LPVDS, SE3LPVDS, DecoupledSE3DS, QuaternionDS
     from se3ds_gym.envs import load_default_demos
 
     demos = load_default_demos("se3ds_gym/BoxOpening-v0")
@@ -226,14 +221,21 @@ def box_opening_files(tmp_path_factory):
         "DecoupledSE3DS": DecoupledSE3DS(),
         "NODEPolicy": NODEPolicy(**node),
         "NODEPolicy-time": NODEPolicy(time_input=True, **node),
+        "CLFSE3DS": CLFSE3DS(),
     }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return {name: m.fit(demos).save(folder / name) for name, m in models.items()}
+        fitted = {name: m.fit(demos) for name, m in models.items()}
+    clf = fitted["CLFSE3DS"]
+    lo, hi = clf.pos_bounds_
+    fitted["CLFSE3DS-moved"] = clf.with_attractor(
+        clf.attractor_pos_ + 0.1 * (hi - lo), clf.attractor_quat_
+    )
+    return {name: m.save(folder / name) for name, m in fitted.items()}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(KINDS))
+@pytest.mark.parametrize("name", kind_params())
 def test_every_issue_mutation_of_the_box_opening_models(box_opening_files, name, tmp_path):
     """The same on the models of the shipped BoxOpening demos, as they are fitted by default."""
     _every_issue_mutation(name, box_opening_files[name], tmp_path / "mutated.npz")
@@ -257,7 +259,7 @@ PROBE = [
         (k, f"n_params-{k}", _meta((*p, "n_params"), -5),
          rf"header field '{'.'.join((*p, 'n_params'))}' must be an integer >= [01], got -5")
         for k, p in [("SE3LPVDS", ()), ("LPVDS", ()), ("QuaternionDS", ()),
-                     ("DecoupledSE3DS", ("position",)), ("NODEPolicy", ())]
+                     ("DecoupledSE3DS", ("position",)), ("NODEPolicy", ()), ("CLFSE3DS", ())]
     ],
     *[
         (k, f"time_scale-{k}", _meta(("time_scale",), -1),
@@ -267,7 +269,7 @@ PROBE = [
     *[
         (k, f"unit-{k}", _meta(("pos_unit",), "furlong"),
          r"header field 'pos_unit' must be one of \['cm', 'm', 'mm'\], got 'furlong'")
-        for k in ("SE3LPVDS", "LPVDS", "QuaternionDS", "NODEPolicy")
+        for k in ("SE3LPVDS", "LPVDS", "QuaternionDS", "NODEPolicy", "CLFSE3DS")
     ],
     ("SE3LPVDS", "n_params-count", _meta(("n_params",), 7),
      r"header field 'n_params' = 7 is not the model's parameter count \(\d+\)"),
@@ -293,6 +295,29 @@ PROBE = [
      r"member 'eval_iters' must increase strictly from 0 to at most header field 'n_iter'"),
     ("NODEPolicy", "object-array", _member("pos_mean", np.array(["0.9"] * 3, dtype=object)),
      None),  # refused by load_model_file before the schema (not numeric)
+    ("CLFSE3DS", "extent", _meta(("scales", "extent"), 1.0),
+     r"header field 'scales.extent' = 1 must be the diagonal of member 'pos_bounds' \(\d"),
+    ("CLFSE3DS", "P0", _member("P0_quat", np.diag([1.0, 1.0, 1e-3])),
+     r"member 'P0_quat' must be positive definite with eigenvalues >= 1e-06 and condition number "
+     r"at most 101, got eigenvalues 0\.001\.\.1"),
+    ("CLFSE3DS", "prior-horizon", _meta(("prior", "params", "convergence_horizon"), 5.0),
+     r"header field 'prior.params' must have convergence_horizon = null"),
+    ("CLFSE3DS", "prior-unit", _meta(("prior", "pos_unit"), "mm"),
+     r"header field 'prior.pos_unit' = 'mm' must be header field 'pos_unit' = 'cm'"),
+    ("CLFSE3DS", "prior-goal", _member("prior_attractor_pos", lambda p: p + 0.5),
+     r"members 'prior_attractor_pos', 'prior_attractor_quat' \(the prior flow's attractor\) must "
+     r"be the goal the model was fitted for \(members 'attractor_pos', 'attractor_quat'\)"),
+    ("CLFSE3DS-moved", "move_rotvec", _member("move_rotvec", np.full(3, 4.0)),
+     r"member 'move_rotvec' holds 4\.0 at \[0\], expected a finite number in \[-3\.14159, 3\.14"),
+    ("CLFSE3DS-moved", "move-pair", lambda a, h: ({k: v for k, v in a.items()
+                                                   if k != "move_rotvec"}, h),
+     r"member 'move_delta' without member 'move_rotvec' \(a moved model holds both\)"),
+    ("CLFSE3DS-moved", "learned-goal", _member("move_delta", lambda d: d + 0.5),
+     r"members 'prior_attractor_pos', 'prior_attractor_quat' \(the prior flow's attractor\) must "
+     r"be the goal the model was fitted for \(members 'attractor_pos', 'attractor_quat', moved "
+     r"back by members 'move_delta', 'move_rotvec'\)"),
+    ("CLFSE3DS-moved", "move-far", _member("move_delta", lambda d: d * 1e3),
+     r"member 'move_delta' must be within 2 extents"),
 ]  # fmt: skip
 
 
