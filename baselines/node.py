@@ -28,8 +28,9 @@ from baselines._node_params import (
 )
 from baselines._node_state import state_from_pose, twist_from_state_velocity
 from baselines._node_torch import VectorField, train_vector_field
+from se3ds_gym.demonstration import check_demos, check_motion
 from se3ds_gym.errors import NotFittedError
-from se3ds_gym.validation import check_array, check_demos, check_motion, check_pose_batch
+from se3ds_gym.validation import check_array, check_pose_batch
 
 __all__ = ["NODE_PRESETS", "PREDICT_CHUNK_BYTES", "NODEPolicy"]
 

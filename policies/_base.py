@@ -42,11 +42,11 @@ from policies._horizon import check_horizon, floor_constants
 from policies._mixture import candidate_components, fit_mixture
 from policies._persistence import ModelFileMixin
 from policies._sdp import MAX_MARGIN_STEP, learn_lyapunov, solve_linear_systems_joint
+from se3ds_gym.demonstration import check_demos, check_motion
 from se3ds_gym.errors import NotFittedError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
-from se3ds_gym.validation import check_demos, check_motion
 
 __all__ = ["GatedLPVDS"]
 
@@ -173,7 +173,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         ------
         ValueError
             Empty input, mixed units or frames, a demo that does not move in the blocks the
-            model learns (:func:`se3ds_gym.validation.check_motion`), invalid hyperparameters,
+            model learns (:func:`se3ds_gym.demonstration.check_motion`), invalid hyperparameters,
             a ``stability_margin`` the demos' time step cannot follow, or more components than
             the data supports.
         se3ds_gym.SolverError

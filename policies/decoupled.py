@@ -12,10 +12,10 @@ from policies import _kernels
 from policies._persistence import FILE_VERSION
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
+from se3ds_gym.demonstration import check_demos
 from se3ds_gym.errors import NotFittedError
 from se3ds_gym.model_file import load_model_file, save_model_file
 from se3ds_gym.model_schema import CheckedFile, Component, Rule, Schema
-from se3ds_gym.validation import check_demos
 
 __all__ = ["DecoupledSE3DS"]
 

@@ -35,10 +35,9 @@ from se3ds_gym._hdf5_guard import (
     member_names,
     read_dataset,
 )
-from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.demonstration import Demonstration, check_demos
 from se3ds_gym.errors import DataFormatError
 from se3ds_gym.quaternion import quat_wxyz_from_xyzw
-from se3ds_gym.validation import check_demos
 
 __all__ = ["HDF5_FORMAT", "HDF5_FORMAT_VERSION", "load_demos_hdf5", "save_demos_hdf5"]
 

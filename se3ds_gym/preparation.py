@@ -17,14 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.demonstration import Demonstration, check_demos
 from se3ds_gym.preprocessing import (
     align_attractors,
     demo_attractor,
     finite_difference_twist,
     smooth_savgol,
 )
-from se3ds_gym.validation import check_demos
 
 __all__ = ["PreparedDemos", "prepare_demos"]
 

@@ -19,11 +19,10 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.signal import savgol_filter
 
-from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.demonstration import Demonstration, check_demos
 from se3ds_gym.kinematics import angular_velocity_world
 from se3ds_gym.quaternion import quat_conjugate, quat_multiply
 from se3ds_gym.s3 import s3_exp, s3_frechet_mean, s3_interpolate, s3_log
-from se3ds_gym.validation import check_demos
 
 __all__ = [
     "align_attractors",

@@ -2,26 +2,18 @@
 
 Each helper converts to float64, checks shape and finiteness, and raises ``ValueError`` naming
 the argument, the expected shape and the actual one. Inside the package, data that passed these
-checks is trusted.
+checks is trusted. The checks of lists of demonstrations
+(:func:`se3ds_gym.demonstration.check_demos`, :func:`~se3ds_gym.demonstration.check_motion`)
+are beside the class they check, which uses these.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-if TYPE_CHECKING:
-    from se3ds_gym.demonstration import Demonstration
-
 __all__ = [
-    "MIN_MOTION_M",
-    "MIN_ROTATION_RAD",
     "QUAT_NORM_TOL",
     "check_array",
-    "check_demos",
-    "check_motion",
     "check_pose_batch",
     "check_quat_wxyz",
     "real_array",
@@ -29,10 +21,6 @@ __all__ = [
 
 #: Largest deviation of a quaternion's norm from 1 that is renormalised instead of rejected.
 QUAT_NORM_TOL = 1e-3
-#: A demonstration whose position stays within this distance of its start (m) ...
-MIN_MOTION_M = 1e-4
-#: ... and whose orientation stays within this angle of its start (rad) does not move.
-MIN_ROTATION_RAD = 1e-3
 
 
 #: Array dtype kinds that are not real numbers, by what numpy would silently do with them as
@@ -167,85 +155,3 @@ def check_pose_batch(pos, quat, *, pos_name: str = "pos", quat_name: str = "quat
             f"{pos_name} and {quat_name}: batch sizes differ ({p.shape[0]} vs {q.shape[0]})"
         )
     return p, q, False
-
-
-def check_demos(demos) -> list[Demonstration]:
-    """Validate a list of demonstrations passed to ``fit``.
-
-    Raises
-    ------
-    ValueError
-        Empty input, an element that is not a ``Demonstration``, or demos whose position units
-        or frames differ.
-    """
-    from se3ds_gym.demonstration import Demonstration
-
-    if isinstance(demos, Demonstration):
-        demos = [demos]
-    if not isinstance(demos, Sequence) or isinstance(demos, (str, bytes)):
-        raise ValueError(f"demos: expected a list of Demonstration, got {type(demos).__name__}")
-    demos = list(demos)
-    if not demos:
-        raise ValueError("demos: expected at least one Demonstration, got an empty list")
-    for i, d in enumerate(demos):
-        if not isinstance(d, Demonstration):
-            raise ValueError(f"demos[{i}]: expected a Demonstration, got {type(d).__name__}")
-    units = sorted({d.pos_unit for d in demos})
-    if len(units) > 1:
-        raise ValueError(
-            f"demos: all demonstrations must share one position unit, got {units}; "
-            "convert them first (Demonstration.to_unit)"
-        )
-    frames = sorted({d.frame for d in demos})
-    if len(frames) > 1:
-        raise ValueError(f"demos: all demonstrations must share one frame, got {frames}")
-    return demos
-
-
-def check_motion(
-    demos: Sequence[Demonstration], *, position: bool = True, orientation: bool = True
-) -> None:
-    """Refuse demonstrations that do not move in any block a model learns.
-
-    A demo moves in position when some sample is more than :data:`MIN_MOTION_M` from its first
-    one, and in orientation when some sample is more than :data:`MIN_ROTATION_RAD` of rotation
-    from its first one. A demo that moves in none of the learned blocks teaches nothing but
-    zero velocities at one pose (a fit would look fine and mean nothing).
-
-    Parameters
-    ----------
-    demos : sequence of Demonstration
-        Already checked with :func:`check_demos`.
-    position, orientation : bool
-        The blocks the model learns.
-
-    Raises
-    ------
-    ValueError
-        A demo that does not move (the message gives how far it moved and the floors).
-    """
-    from se3ds_gym.demonstration import POS_UNITS
-
-    blocks = [b for b, on in (("position", position), ("orientation", orientation)) if on]
-    for i, d in enumerate(demos):
-        min_motion = MIN_MOTION_M / POS_UNITS[d.pos_unit]
-        moved = float(np.max(np.linalg.norm(d.pos - d.pos[0], axis=1)))
-        cos_half = float(np.min(np.abs(d.quat @ d.quat[0])))
-        turned = 2.0 * float(np.arccos(np.clip(cos_half, 0.0, 1.0)))
-        if (position and moved > min_motion) or (orientation and turned > MIN_ROTATION_RAD):
-            continue
-        parts = []
-        if position:
-            parts.append(
-                f"its position stays within {moved:.3g} {d.pos_unit} of the start "
-                f"(needs > {min_motion:g} {d.pos_unit})"
-            )
-        if orientation:
-            parts.append(
-                f"its orientation within {turned:.3g} rad (needs > {MIN_ROTATION_RAD:g} rad)"
-            )
-        raise ValueError(
-            f"demos[{i}] ({d.name!r}) does not move in the learned {' or '.join(blocks)}: "
-            + " and ".join(parts)
-            + "; remove it or record a demonstration that moves"
-        )

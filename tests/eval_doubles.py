@@ -13,10 +13,11 @@ import numpy as np
 from gymnasium import spaces
 
 from se3ds_gym import NotFittedError
+from se3ds_gym.demonstration import check_demos
 from se3ds_gym.kinematics import integrate_pose
 from se3ds_gym.preprocessing import finite_difference_twist
 from se3ds_gym.quaternion import quat_conjugate, quat_multiply, rotvec_from_quat
-from se3ds_gym.validation import check_demos, check_pose_batch
+from se3ds_gym.validation import check_pose_batch
 
 
 class LinearPoseDS:

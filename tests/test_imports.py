@@ -6,6 +6,7 @@ Each check runs in a fresh interpreter (this process has long imported everythin
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import subprocess
@@ -124,3 +125,74 @@ def test_gym_make_works_after_a_bare_import():
         "env.close()"
     )
     assert "robosuite" in result["loaded"] and "mujoco" in result["loaded"]
+
+
+# ------------------------------------------------------------------ import graph
+def _module_imports() -> dict[str, set[str]]:
+    """Every import (module-level or inside a function) from one module of the three
+    packages to another, by module name; package ``__init__`` modules, which only re-export
+    names (lazily), are left out as sources and as targets."""
+    modules: dict[str, Path] = {}
+    packages: set[str] = set()
+    for pkg in ("se3ds_gym", "policies", "baselines"):
+        for path in (ROOT / pkg).rglob("*.py"):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                packages.add(".".join(parts[:-1]))
+            else:
+                modules[".".join(parts)] = path
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join([*name.split(".")[: -node.level], *filter(None, [base])])
+                targets = [base, *(f"{base}.{a.name}" for a in node.names)]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                continue
+            deps |= {t for t in targets if t in modules and t != name}
+        graph[name] = deps
+    assert "se3ds_gym.validation" in graph and "se3ds_gym" in packages
+    return graph
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (its modules in order), or None."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(v: str) -> list[str] | None:
+        state[v] = 1
+        path.append(v)
+        for w in sorted(graph[v]):
+            if state.get(w) == 1:
+                return [*path[path.index(w) :], w]
+            if w not in state and (found := visit(w)):
+                return found
+        path.pop()
+        state[v] = 2
+        return None
+
+    for v in sorted(graph):
+        if v not in state and (found := visit(v)):
+            return found
+    return None
+
+
+def test_no_import_cycles_between_modules():
+    assert _cycle(_module_imports()) is None, " -> ".join(_cycle(_module_imports()))
+
+
+def test_the_cycle_finder_finds_cycles():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": set()}) is None
+    graph = _module_imports()
+    assert "se3ds_gym.quaternion" in graph["se3ds_gym.demonstration"]
+    assert "se3ds_gym.validation" in graph["se3ds_gym.quaternion"]
+    # The edge the layering forbids closes a cycle.
+    graph["se3ds_gym.validation"] = {"se3ds_gym.demonstration"}
+    assert _cycle(graph) is not None

@@ -12,8 +12,7 @@ from policy_synthetic import synthetic_demos
 from policies import SE3LPVDS, DecoupledSE3DS, check_convergence, check_stability
 from policies.stability import MIN_POS_TOL_M, MIN_SAMPLE_HALF_WIDTH_M, random_poses
 from se3ds_gym import Demonstration
-from se3ds_gym.demonstration import POS_UNITS
-from se3ds_gym.validation import check_motion
+from se3ds_gym.demonstration import POS_UNITS, check_motion
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ import pytest
 import baselines
 import policies
 import se3ds_gym
+from se3ds_gym.demonstration import check_demos
 from se3ds_gym.validation import (
     check_array,
-    check_demos,
     check_pose_batch,
     check_quat_wxyz,
     real_array,
