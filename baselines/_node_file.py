@@ -10,7 +10,8 @@ these; :func:`load_policy` checks the file against the schema before anything is
 refuses a policy whose twist is not finite on its demos' box scaled by 100
 (:func:`se3ds_gym.model_schema.check_finite_predictions`; the box is ``pos_mean_ +- 3
 pos_scale_``, the demos' spread, and times up to 100 mean demo durations). The layout is file
-version 1 (unchanged since the first release).
+version 2; version 1 (the first release's) named the hyperparameter ``random_state``
+``seed`` and loads as it did.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from baselines._node_params import ORI_SCALE_MAX, ORI_SCALE_MIN, checked_params
+from baselines._node_params import ORI_SCALE_MAX, ORI_SCALE_MIN, checked_params, random_state_of
 from se3ds_gym.model_file import load_model_file, save_model_file
 from se3ds_gym.model_schema import (
     DURATION,
@@ -47,6 +48,7 @@ from se3ds_gym.model_schema import (
 __all__ = [
     "FILE_KIND",
     "FILE_VERSION",
+    "FILE_VERSIONS",
     "LAYER_ARRAYS",
     "LEARNED_ARRAYS",
     "LEARNED_META",
@@ -56,7 +58,10 @@ __all__ = [
 ]
 
 FILE_KIND = "NODEPolicy"
-FILE_VERSION = 1
+FILE_VERSION = 2
+#: The versions :func:`load_policy` reads: 1 is 2 with ``params.seed`` for
+#: ``params.random_state``.
+FILE_VERSIONS = (1, 2)
 #: Largest absolute weight or bias a file may hold (training moves weights by at most the
 #: learning rate per iteration, from an initialisation of order 1).
 WEIGHT_LIMIT = 1e4
@@ -112,6 +117,8 @@ def _hyperparameters(cls) -> Validated:
         if not isinstance(params, dict):
             raise TypeError(f"expected a JSON object, got {type(params).__name__}")
         params = dict(params)
+        if "seed" in params:  # version 1's name, renamed before this check
+            raise ValueError("seed: not a hyperparameter of this file version (random_state is)")
         if isinstance(params.get("hidden_sizes"), list):
             params["hidden_sizes"] = tuple(params["hidden_sizes"])
         hs = params.get("hidden_sizes")
@@ -190,6 +197,8 @@ def save_policy(policy, path) -> Path:
         arrays[f"W{i}"] = w
         arrays[f"b{i}"] = b
     params = policy.get_params()
+    del params["seed"]
+    params["random_state"] = random_state_of(policy, warn=False)
     params["hidden_sizes"] = [int(h) for h in params["hidden_sizes"]]
     meta = {"params": params}
     for f in LEARNED_META:
@@ -200,9 +209,13 @@ def save_policy(policy, path) -> Path:
 def load_policy(cls, path):
     """Read a policy of class ``cls`` written by :func:`save_policy` (the errors are those of
     :meth:`baselines.NODEPolicy.load`)."""
-    arrays, meta, _ = load_model_file(
-        path, kind=FILE_KIND, versions=(FILE_VERSION,), members=_MEMBERS
+    arrays, meta, version = load_model_file(
+        path, kind=FILE_KIND, versions=FILE_VERSIONS, members=_MEMBERS
     )
+    if version == 1 and isinstance(meta.get("params"), dict) and "seed" in meta["params"]:
+        params = dict(meta["params"])
+        params["random_state"] = params.pop("seed")
+        meta = {**meta, "params": params}
     shell = cls(**_header(cls).check_meta(meta, path)["params"])
     sizes = [6 + int(shell.time_input), *shell.hidden_sizes, 6]
     n_layers = len(sizes) - 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from numbers import Integral, Real
 
 import numpy as np
@@ -10,6 +11,7 @@ from baselines._node_torch import ACTIVATIONS, ADAPTIVE_METHODS, FIXED_GRID_METH
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window
 
 __all__ = [
+    "DEPRECATED",
     "NODE_PRESETS",
     "ORI_SCALE_MAX",
     "ORI_SCALE_MIN",
@@ -19,8 +21,11 @@ __all__ = [
     "UNIFORM_DT_TOL",
     "act_numpy",
     "checked_params",
+    "random_state_of",
 ]
 
+#: Default of a deprecated hyperparameter: not given.
+DEPRECATED = "deprecated"
 #: Relative spread of a demo's sample periods above which ``fit`` refuses it.
 UNIFORM_DT_TOL = 1e-2
 #: Per-axis position scales are floored at this fraction of the largest one ...
@@ -100,10 +105,10 @@ def checked_params(policy) -> dict:
             raise ValueError(f"{name}: expected an int >= 2, got {v!r}")
     if policy.batch_size is not None and not (is_int(policy.batch_size) and policy.batch_size >= 1):
         raise ValueError(f"batch_size: expected an int >= 1 or None, got {policy.batch_size!r}")
-    for name in ("n_iter", "seed"):
-        v = getattr(policy, name)
-        if not (is_int(v) and v >= 0):
-            raise ValueError(f"{name}: expected an int >= 0, got {v!r}")
+    v = policy.n_iter
+    if not (is_int(v) and v >= 0):
+        raise ValueError(f"n_iter: expected an int >= 0, got {v!r}")
+    random_state = random_state_of(policy)
     if not (is_int(policy.eval_every) and policy.eval_every >= 1):
         raise ValueError(f"eval_every: expected an int >= 1, got {policy.eval_every!r}")
     for name in ("lr", "lr_final", "rtol", "atol", "step_size"):
@@ -127,9 +132,42 @@ def checked_params(policy) -> dict:
         if not isinstance(v, bool | np.bool_):
             raise ValueError(f"{name}: expected a bool, got {v!r}")
     params = policy.get_params()
+    del params["seed"]
+    params["random_state"] = random_state
     params["hidden_sizes"] = tuple(int(h) for h in hs)
     params["time_input"] = bool(policy.time_input)
     params["progress"] = bool(policy.progress)
     params["smoothing_window"] = check_smoothing_window(policy.smoothing_window)
     params["align_attractor"] = check_align_attractor(policy.align_attractor)
     return params
+
+
+def random_state_of(policy, *, warn: bool = True) -> int:
+    """The seed of ``policy``: its ``random_state``, or its deprecated ``seed`` when that is
+    given (with a ``FutureWarning`` when ``warn``).
+
+    Raises
+    ------
+    ValueError
+        A seed that is not an int >= 0, or both ``seed`` and a different non-default
+        ``random_state``.
+    """
+    name, value = "random_state", policy.random_state
+    if not (isinstance(policy.seed, str) and policy.seed == DEPRECATED):
+        if warn:
+            warnings.warn(
+                f"{type(policy).__name__}(seed=...) is deprecated and will be removed in the "
+                "next release; use random_state=... instead",
+                FutureWarning,
+                stacklevel=5,
+            )
+        if not (isinstance(value, Integral) and not isinstance(value, bool) and value == 0):
+            if value != policy.seed:
+                raise ValueError(
+                    f"seed and random_state: give only random_state (seed is its deprecated "
+                    f"name), got seed={policy.seed!r} and random_state={value!r}"
+                )
+        name, value = "seed", policy.seed
+    if not (isinstance(value, Integral) and not isinstance(value, bool) and value >= 0):
+        raise ValueError(f"{name}: expected an int >= 0, got {value!r}")
+    return int(value)

@@ -22,6 +22,7 @@ from sklearn.base import BaseEstimator
 from baselines._node_data import training_data
 from baselines._node_file import load_policy, save_policy
 from baselines._node_params import (
+    DEPRECATED,
     NODE_PRESETS,
     act_numpy,
     checked_params,
@@ -29,8 +30,7 @@ from baselines._node_params import (
 from baselines._node_state import state_from_pose, twist_from_state_velocity
 from baselines._node_torch import VectorField, train_vector_field
 from se3ds_gym.demonstration import check_demos, check_motion
-from se3ds_gym.errors import NotFittedError
-from se3ds_gym.validation import check_array, check_pose_batch
+from se3ds_gym.validation import check_array, check_is_fitted, check_pose_batch
 
 __all__ = ["NODE_PRESETS", "PREDICT_CHUNK_BYTES", "NODEPolicy"]
 
@@ -98,10 +98,10 @@ class NODEPolicy(BaseEstimator):
         not see (BENCHMARKS.md, "NODE baseline").
     max_time_s : float or None
         Wall-time budget of the training loop in s; training stops early when it runs out
-        (then the result depends on the machine's speed, not only on ``seed``).
-    seed : int
-        Seeds weight initialisation and window sampling. With a fixed thread count, the same
-        seed gives the same loss curve and the same predictions.
+        (then the result depends on the machine's speed, not only on ``random_state``).
+    random_state : int
+        Seeds weight initialisation and window sampling (>= 0). With a fixed thread count, the
+        same seed gives the same loss curve and the same predictions.
     n_threads : int or None
         torch intra-op threads during ``fit`` (the caller's setting is restored afterwards);
         None uses the current ``torch.get_num_threads()``. A small network gains nothing from
@@ -118,6 +118,9 @@ class NODEPolicy(BaseEstimator):
         Bring every demo to end exactly at the common goal pose before fitting (a correction
         ramped from zero at its first sample); passed to :func:`se3ds_gym.prepare_demos`.
         Off by default, as the authors ran it.
+    seed : int, deprecated
+        The former name of ``random_state``: accepted with a ``FutureWarning`` until the next
+        release. Give one of the two.
 
     Attributes
     ----------
@@ -180,11 +183,12 @@ class NODEPolicy(BaseEstimator):
         eval_every: int = 50,
         select: str = "demos",
         max_time_s: float | None = None,
-        seed: int = 0,
+        random_state: int = 0,
         n_threads: int | None = 1,
         progress: bool = True,
         smoothing_window: float = 0.0,
         align_attractor: bool = False,
+        seed: int | str = DEPRECATED,
     ) -> None:
         self.hidden_sizes = hidden_sizes
         self.activation = activation
@@ -202,11 +206,12 @@ class NODEPolicy(BaseEstimator):
         self.eval_every = eval_every
         self.select = select
         self.max_time_s = max_time_s
-        self.seed = seed
+        self.random_state = random_state
         self.n_threads = n_threads
         self.progress = progress
         self.smoothing_window = smoothing_window
         self.align_attractor = align_attractor
+        self.seed = seed
 
     # ------------------------------------------------------------------ presets
     @classmethod
@@ -255,7 +260,7 @@ class NODEPolicy(BaseEstimator):
             torch.set_num_threads(params["n_threads"])
         try:
             with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(params["seed"])
+                torch.manual_seed(params["random_state"])
                 field = VectorField(params["hidden_sizes"], params["activation"],
                                     params["time_input"])  # fmt: skip
             n_threads_used = torch.get_num_threads()
@@ -273,7 +278,7 @@ class NODEPolicy(BaseEstimator):
                 eval_every=params["eval_every"],
                 select=params["select"],
                 max_time_s=params["max_time_s"],
-                rng=np.random.default_rng(params["seed"]),
+                rng=np.random.default_rng(params["random_state"]),
                 progress=params["progress"],
             )
         finally:
@@ -307,11 +312,7 @@ class NODEPolicy(BaseEstimator):
 
     # ------------------------------------------------------------------ predict
     def _check_fitted(self) -> None:
-        if not hasattr(self, "weights_"):
-            raise NotFittedError(
-                "This NODEPolicy instance is not fitted yet; call fit(demos) or "
-                "NODEPolicy.load(path) first"
-            )
+        check_is_fitted(self, ("weights_",))
 
     def _norm(self) -> dict:
         return {

@@ -43,10 +43,10 @@ from policies._mixture import candidate_components, fit_mixture
 from policies._persistence import ModelFileMixin
 from policies._sdp import MAX_MARGIN_STEP, learn_lyapunov, solve_linear_systems_joint
 from se3ds_gym.demonstration import check_demos, check_motion
-from se3ds_gym.errors import NotFittedError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
+from se3ds_gym.validation import check_is_fitted
 
 __all__ = ["GatedLPVDS"]
 
@@ -364,10 +364,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         return g
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "_kernel") or not hasattr(self, "n_params_"):
-            raise NotFittedError(
-                f"This {type(self).__name__} instance is not fitted yet; call fit(demos) first"
-            )
+        check_is_fitted(self, ("_kernel", "n_params_"))
 
     def predict(self, pos, quat):
         """World-frame twist commanded at one or a batch of poses.

@@ -13,9 +13,9 @@ from policies._persistence import FILE_VERSION
 from policies.lpvds import LPVDS
 from policies.quaternion_ds import QuaternionDS
 from se3ds_gym.demonstration import check_demos
-from se3ds_gym.errors import NotFittedError
 from se3ds_gym.model_file import load_model_file, save_model_file
 from se3ds_gym.model_schema import CheckedFile, Component, Rule, Schema
+from se3ds_gym.validation import check_is_fitted
 
 __all__ = ["DecoupledSE3DS"]
 
@@ -129,11 +129,8 @@ class DecoupledSE3DS(BaseEstimator):
             **{f"orientation/{k}": v for k, v in qm.solver_status_.items()},
         }
 
-    def _check_fitted(self):
-        if not hasattr(self, "n_params_"):
-            raise NotFittedError(
-                "This DecoupledSE3DS instance is not fitted yet; call fit(demos) first"
-            )
+    def _check_fitted(self) -> None:
+        check_is_fitted(self, ("n_params_",))
 
     def predict(self, pos, quat):
         """World-frame twist at one pose ((3,), (4,)) or a batch ((B, 3), (B, 4)) of poses.

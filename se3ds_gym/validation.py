@@ -9,11 +9,16 @@ are beside the class they check, which uses these.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+
+from se3ds_gym import errors
 
 __all__ = [
     "QUAT_NORM_TOL",
     "check_array",
+    "check_is_fitted",
     "check_pose_batch",
     "check_quat_wxyz",
     "real_array",
@@ -155,3 +160,19 @@ def check_pose_batch(pos, quat, *, pos_name: str = "pos", quat_name: str = "quat
             f"{pos_name} and {quat_name}: batch sizes differ ({p.shape[0]} vs {q.shape[0]})"
         )
     return p, q, False
+
+
+def check_is_fitted(estimator, attributes: Sequence[str]) -> None:
+    """Raise :class:`se3ds_gym.errors.NotFittedError` unless ``estimator`` has every one of
+    ``attributes`` (the learned state its methods use), as set by its ``fit`` or ``load``.
+
+    The one fitted-ness check of the package's estimators; the message names the class and
+    how to fit it (``fit(demos)``, or ``Class.load(path)`` for a class that has ``load``).
+    """
+    if all(hasattr(estimator, a) for a in attributes):
+        return
+    cls = type(estimator).__name__
+    how = "fit(demos)" + (
+        f" or {cls}.load(path)" if callable(getattr(estimator, "load", None)) else ""
+    )
+    raise errors.NotFittedError(f"This {cls} instance is not fitted yet; call {how} first")

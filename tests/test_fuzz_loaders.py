@@ -347,7 +347,7 @@ def test_mutated_model_files(model_files, name):
             check_finite_everywhere(out, kind, rng)
         else:
             assert isinstance(out, ModelFileError), out
-        raw = _bounded(lambda: load_model_file(work, kind=kind.cls.__name__, versions=(1,)))
+        raw = _bounded(lambda: load_model_file(work, kind=kind.cls.__name__, versions=(1, 2)))
         assert isinstance(raw, ModelFileError | tuple)
 
     run()

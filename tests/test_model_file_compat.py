@@ -28,9 +28,16 @@ def test_version_1_files_load_and_predict_the_same(cls, tmp_path):
     lin, ang = model.predict(ref["pos"], ref["quat"])
     np.testing.assert_allclose(lin, ref[f"{cls.__name__}/lin_vel"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(ang, ref[f"{cls.__name__}/ang_vel"], rtol=0, atol=1e-12)
-    # and a re-save writes the same arrays and the same learned header entries
-    again = load_model_file(model.save(tmp_path / "m.npz"), kind=cls.__name__, versions=(1,))
+    # and a re-save writes the same arrays and the same learned header entries (NODEPolicy's
+    # file version 2 calls the hyperparameter seed random_state)
+    resaved = model.save(tmp_path / "m.npz")
+    again = load_model_file(resaved, kind=cls.__name__, versions=(1, 2))
     old = load_model_file(DATA / f"model_v1_{cls.__name__}.npz", kind=cls.__name__, versions=(1,))
+    assert again[2] == (2 if cls is NODEPolicy else 1)
+    if cls is NODEPolicy:
+        params = dict(old[1]["params"])
+        params["random_state"] = params.pop("seed")
+        old = (old[0], {**old[1], "params": params}, old[2])
     assert sorted(again[0]) == sorted(old[0])
     for name, arr in old[0].items():
         np.testing.assert_array_equal(again[0][name], arr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 import zipfile
 
 import numpy as np
@@ -19,12 +20,13 @@ from se3ds_gym.envs import load_default_demos
 from se3ds_gym.errors import ModelFileError, NotFittedError
 from se3ds_gym.kinematics import angular_velocity_world
 from se3ds_gym.metrics import dtw_distance
+from se3ds_gym.model_file import load_model_file
 from se3ds_gym.quaternion import quat_normalize
 
 # Small and fast, but a real task: 3 of the shipped BoxOpening demos (98 samples each, m,
 # dt 0.05 s).
 FAST = {"hidden_sizes": (32, 32), "n_iter": 30, "batch_size": 16, "eval_every": 10,
-        "method": "rk4", "progress": False, "seed": 3, "n_threads": 1}  # fmt: skip
+        "method": "rk4", "progress": False, "random_state": 3, "n_threads": 1}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -215,8 +217,34 @@ def test_same_seed_same_loss_curve_and_predictions(demos, fitted):
 
 
 def test_other_seed_other_loss_curve(demos, fitted):
-    other = NODEPolicy(**{**FAST, "seed": FAST["seed"] + 1}).fit(demos)
+    other = NODEPolicy(**{**FAST, "random_state": FAST["random_state"] + 1}).fit(demos)
     assert not np.array_equal(other.loss_curve_, fitted.loss_curve_)
+
+
+def test_seed_is_the_deprecated_name_of_random_state(demos, fitted, tmp_path):
+    old = {k: v for k, v in FAST.items() if k != "random_state"}
+    with pytest.warns(FutureWarning, match=r"NODEPolicy\(seed=...\) is deprecated.*random_state"):
+        p = NODEPolicy(**old, seed=FAST["random_state"]).fit(demos)
+    np.testing.assert_array_equal(p.loss_curve_, fitted.loss_curve_)
+    for a, b in zip(p.predict(*_poses(5)), fitted.predict(*_poses(5)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert clone(p).get_params()["seed"] == FAST["random_state"]
+    with pytest.warns(FutureWarning):
+        NODEPolicy(seed=2, random_state=2).check_params()
+    with pytest.warns(FutureWarning), pytest.raises(ValueError, match="give only random_state"):
+        NODEPolicy(seed=2, random_state=5).check_params()
+    with pytest.warns(FutureWarning), pytest.raises(ValueError, match="seed: expected an int"):
+        NODEPolicy(seed=True).check_params()
+    # The file holds random_state, and loading it is silent.
+    path = p.save(tmp_path / "old_name")
+    _, meta, version = load_model_file(path, kind="NODEPolicy", versions=(2,))
+    assert version == 2 and meta["params"]["random_state"] == FAST["random_state"]
+    assert "seed" not in meta["params"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        back = NODEPolicy.load(path)
+        NODEPolicy(**FAST).check_params()
+    assert back.random_state == FAST["random_state"] and back.seed == "deprecated"
 
 
 def test_fit_does_not_touch_the_global_torch_rng(demos):
@@ -374,7 +402,8 @@ def test_short_demos_shorten_the_window(demos):
         ({"select": "minibatch"}, 'Invalid select "minibatch". Must be one of'),
         ({"max_time_s": 0}, "max_time_s: expected a number > 0 or None"),
         ({"n_threads": 0}, "n_threads: expected an int >= 1 or None"),
-        ({"seed": True}, "seed: expected an int >= 0"),
+        ({"random_state": True}, "random_state: expected an int >= 0"),
+        ({"random_state": -1}, "random_state: expected an int >= 0"),
         ({"time_input": 1e300}, "time_input: expected a bool, got 1e"),
         ({"progress": "yes"}, "progress: expected a bool, got 'yes'"),
     ],

@@ -12,7 +12,7 @@ import baselines._node_torch as node_torch
 from baselines import NODEPolicy
 
 FAST = {"hidden_sizes": (8, 8), "n_iter": 40, "batch_size": 4, "eval_every": 10,
-        "method": "rk4", "seed": 0, "n_threads": 1}  # fmt: skip
+        "method": "rk4", "random_state": 0, "n_threads": 1}  # fmt: skip
 
 
 class _Terminal(io.StringIO):

@@ -1,4 +1,5 @@
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import se3ds_gym
 from se3ds_gym.demonstration import check_demos
 from se3ds_gym.validation import (
     check_array,
+    check_is_fitted,
     check_pose_batch,
     check_quat_wxyz,
     real_array,
@@ -61,6 +63,53 @@ def test_check_demos():
     assert check_demos(d) == [d]
     with pytest.raises(ValueError, match=r"one position unit, got \['cm', 'm'\]"):
         check_demos([d, d.to_unit("cm")])
+
+
+# ------------------------------------------------------------------ fitted-ness
+def test_check_is_fitted():
+    import sklearn.exceptions
+
+    class Plain:
+        pass
+
+    class Loadable:
+        @classmethod
+        def load(cls, path):
+            return cls()
+
+    est = Plain()
+    with pytest.raises(se3ds_gym.NotFittedError, match=r"^This Plain instance is not fitted yet; "
+                       r"call fit\(demos\) first$"):  # fmt: skip
+        check_is_fitted(est, ("a_", "b_"))
+    est.a_ = 1
+    with pytest.raises(sklearn.exceptions.NotFittedError, match="Plain"):
+        check_is_fitted(est, ("a_", "b_"))
+    est.b_ = None  # present, whatever its value
+    check_is_fitted(est, ("a_", "b_"))
+    with pytest.raises(se3ds_gym.NotFittedError, match=r"fit\(demos\) or Loadable\.load\(path\)"):
+        check_is_fitted(Loadable(), ("a_",))
+
+
+@pytest.mark.parametrize("cls", [policies.SE3LPVDS, policies.CLFSE3DS, policies.DecoupledSE3DS,
+                                 baselines.NODEPolicy], ids=lambda c: c.__name__)  # fmt: skip
+def test_every_estimator_checks_fitted_ness_through_the_shared_check(cls):
+    est = cls()
+    name = cls.__name__
+    want = rf"^This {name} instance is not fitted yet; call fit\(demos\) or {name}\.load\(path\)"
+    for call in (lambda: est.predict(np.zeros(3), [1.0, 0, 0, 0]), lambda: est.save("x.npz")):
+        with pytest.raises(se3ds_gym.NotFittedError, match=want):
+            call()
+
+
+def test_the_shared_check_is_the_only_place_that_raises_not_fitted():
+    root = Path(__file__).resolve().parents[1]
+    raising = sorted(
+        str(path.relative_to(root))
+        for pkg in ("se3ds_gym", "policies", "baselines")
+        for path in (root / pkg).rglob("*.py")
+        if re.search(r"raise\s+[\w.]*NotFittedError\b", path.read_text())
+    )
+    assert raising == ["se3ds_gym/validation.py"], raising
 
 
 # ------------------------------------------------------------------ not real numbers

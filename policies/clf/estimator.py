@@ -118,8 +118,9 @@ from policies.clf.file import from_state, load_clf, save_clf
 from policies.clf.fit import fitted_state
 from policies.clf.lyapunov import WSAQF
 from policies.clf.prior import SE3LPVDSPrior, flow_velocity
-from se3ds_gym.errors import NotFittedError, SE3DSError
+from se3ds_gym.errors import SE3DSError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window
+from se3ds_gym.validation import check_is_fitted
 
 __all__ = ["CLFSE3DS", "MAX_HORIZON", "CertificateError"]
 
@@ -349,10 +350,7 @@ class CLFSE3DS(BaseEstimator):
 
     # ------------------------------------------------------------------ evaluation
     def _check_fitted(self) -> None:
-        if not hasattr(self, "_kernel"):
-            raise NotFittedError(
-                f"This {type(self).__name__} instance is not fitted yet; call fit(demos) first"
-            )
+        check_is_fitted(self, ("_kernel",))
 
     def predict(self, pos, quat):
         """World-frame twist commanded at one or a batch of poses.
