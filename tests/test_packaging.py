@@ -1,4 +1,5 @@
-"""The built wheel: installed on its own (not the checkout), it ships the datasets and commands.
+"""The built wheel: installed on its own (not the checkout), it ships the datasets, the commands
+and the entry points of its policies.
 
 The wheel is built offline from a copy of the sources (so the checkout gets no ``build/`` or
 ``*.egg-info``), installed with ``pip install --no-deps --target`` into a temporary folder, and
@@ -57,6 +58,14 @@ out["package_version"] = se3ds_gym.__version__
 for ep in dist.entry_points.select(group="console_scripts"):
     func = ep.load()
     out["entry_points"][ep.name] = {"callable": callable(func), "file": inspect.getfile(func)}
+out["policies"] = {
+    ep.name: {"value": ep.value, "file": inspect.getfile(ep.load())}
+    for ep in dist.entry_points.select(group="se3ds_gym.policies")
+}
+from se3ds_gym.evaluation import POLICY_REGISTRY, stale_metadata_note
+
+out["registry"] = {name: spec.load_class().__name__ for name, spec in POLICY_REGISTRY.items()}
+out["stale"] = stale_metadata_note()
 print(json.dumps(out))
 """
 
@@ -111,6 +120,13 @@ def test_wheel_installs_alone_with_datasets_and_commands(tmp_path):
     for name, info in got["entry_points"].items():
         assert info["callable"] and Path(info["file"]).resolve().is_relative_to(site), name
     assert (site / f"se3ds_gym-{got['version']}.dist-info" / "licenses" / "LICENSE").is_file()
+    # The policies se3ds-eval knows are the wheel's entry points, loaded from the wheel.
+    assert got["stale"] is None
+    assert got["registry"] == {"se3-lpvds": "SE3LPVDS", "decoupled-se3ds": "DecoupledSE3DS",
+                               "clf-se3ds": "CLFSE3DS", "node": "NODEPolicy"}  # fmt: skip
+    assert set(got["policies"]) == set(got["registry"])
+    for name, info in got["policies"].items():
+        assert Path(info["file"]).resolve().is_relative_to(site), name
 
 
 def test_collect_demos_script_wrapper_runs(tmp_path):

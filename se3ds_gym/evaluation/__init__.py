@@ -70,12 +70,13 @@ _EXPORTS = {
         "data_references",
     ),
     "registry": (
+        "ENTRY_POINT_GROUP",
         "POLICY_REGISTRY",
         "PolicySpec",
         "check_policies",
         "parse_param_overrides",
-        "register_policy",
         "resolve_policy",
+        "stale_metadata_note",
     ),
     "report": (
         "format_summary_table",

@@ -48,6 +48,7 @@ from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
     check_policies,
     parse_param_overrides,
+    stale_metadata_note,
 )
 from se3ds_gym.evaluation.scenarios import (
     FITTED_SCENARIOS,
@@ -399,8 +400,14 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.list_policies:
-        for name, spec in POLICY_REGISTRY.items():
-            print(f"{name:18s} {spec.target:28s} {spec.description}")
+        try:
+            for name, spec in POLICY_REGISTRY.items():
+                print(f"{name:18s} {spec.target:28s} {spec.description}")
+            note = stale_metadata_note()
+            if note:
+                print(f"se3ds-eval: note: {note}", file=sys.stderr)
+        except EvaluationError as exc:
+            return _error(exc)
         return 0
     if args.list_envs:
         from se3ds_gym.evaluation.compare import registered_env_ids
