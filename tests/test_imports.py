@@ -196,3 +196,34 @@ def test_the_cycle_finder_finds_cycles():
     # The edge the layering forbids closes a cycle.
     graph["se3ds_gym.validation"] = {"se3ds_gym.demonstration"}
     assert _cycle(graph) is not None
+
+
+# ------------------------------------------------------------------ robosuite's messages
+def _stderr_of(code: str) -> str:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    return out.stderr
+
+
+@pytest.mark.sim
+def test_the_envs_drop_robosuite_s_gr1_ik_message_and_only_it():
+    from se3ds_gym.envs._robosuite import GR1_IK_MESSAGE
+
+    if GR1_IK_MESSAGE not in _stderr_of("import robosuite"):
+        pytest.skip("this robosuite loads its GR1 whole-body IK: no message to drop")
+    probe = (
+        "import logging\n"
+        "import se3ds_gym.envs._scene, se3ds_gym.envs._controller\n"
+        "log = logging.getLogger('robosuite_logs')\n"
+        f"log.warning({GR1_IK_MESSAGE!r} + ', again')\n"
+        "log.warning('another robosuite warning')\n"
+        "logging.getLogger('elsewhere').warning(" + repr(GR1_IK_MESSAGE) + ")\n"
+    )
+    err = _stderr_of(probe)
+    assert "another robosuite warning" in err
+    # The one from another logger passes; robosuite's own, at import and later, do not.
+    assert err.count(GR1_IK_MESSAGE) == 1 and f"{GR1_IK_MESSAGE}, again" not in err

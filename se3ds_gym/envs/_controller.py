@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robosuite.controllers import load_composite_controller_config
+from se3ds_gym.envs._robosuite import load_composite_controller_config
 
 __all__ = ["osc_pose_config"]
 

@@ -26,9 +26,8 @@ from collections import OrderedDict
 from collections.abc import Callable
 
 import numpy as np
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
-from robosuite.models.arenas import TableArena
-from robosuite.models.tasks import ManipulationTask
+
+from se3ds_gym.envs._robosuite import ManipulationEnv, ManipulationTask, TableArena
 
 __all__ = [
     "ARENA_SIZE",
