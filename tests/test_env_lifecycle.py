@@ -28,6 +28,43 @@ def test_step_and_reset_after_close_raise():
         env.step(np.zeros(6))  # through the registered wrappers too
 
 
+def test_close_frees_the_simulation_at_once():
+    """The MuJoCo models and data are freed by close, not left to Python's cycle collector
+    (an env and robosuite's objects refer to each other)."""
+    import gc
+    import weakref
+
+    env = gym.make(BOX, render_mode="rgb_array", render_width=32, render_height=24)
+    env.reset(seed=0)
+    env.render()
+    u = env.unwrapped
+    sim = u.robosuite_env.sim
+    native = [u.model, u.data, sim.model, sim.data, u._ik.model, u._ik.configuration.data]
+    del sim
+    refs = [weakref.ref(x) for x in native]
+    del native
+    gc.collect()
+    gc.disable()  # nothing but reference counts from here
+    try:
+        assert all(r() is not None for r in refs)
+        env.close()
+        assert [r() is None for r in refs] == [True] * len(refs)
+        # and the env itself, with its cycles, is garbage once dropped
+        env_ref = weakref.ref(u)
+        del env, u
+    finally:
+        gc.enable()
+    gc.collect()
+    assert env_ref() is None
+
+
+def test_render_after_close_raises():
+    env = gym.make(BOX, render_mode="rgb_array", render_width=32, render_height=24)
+    env.close()
+    with pytest.raises(gym.error.ClosedEnvironmentError, match=r"render\(\) after close\(\)"):
+        env.unwrapped.render()
+
+
 def test_step_after_a_failed_reset_raises(box_env):
     env = box_env.unwrapped
     env.reset(seed=0)

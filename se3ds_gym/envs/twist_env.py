@@ -366,6 +366,7 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return obs, float(success), bool(success), False, info
 
     def render(self):
+        self._lifecycle.check_open("render")
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
@@ -374,12 +375,23 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return self._renderer.render(self.data)
 
     def close(self):
-        """Release the renderer; ``step`` and ``reset`` raise afterwards (closing twice is
-        allowed)."""
+        """Release the renderer and the simulation; ``step``, ``reset`` and ``render`` raise
+        afterwards (closing twice is allowed).
+
+        The MuJoCo models and data (robosuite's simulation and the IK's) are freed here, not
+        when the env is garbage: the env and robosuite's objects refer to each other, so only
+        Python's cycle collector would free them, and it does not count their native memory
+        (over 100 MB an env) towards running.
+        """
+        if self._lifecycle.closed:
+            return
         self._lifecycle.close()
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        self._rs.close()
+        self.model = self.data = None
+        self._ik = None
 
     # ================================================================ internals
     def _observation(self) -> dict[str, np.ndarray]:
