@@ -7,6 +7,8 @@ clones the project with ``shared/`` next to it). ``SE3DS_ROBOTASKS9`` overrides 
 from __future__ import annotations
 
 import os
+from collections import Counter, OrderedDict
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -62,49 +64,99 @@ def rng() -> np.random.Generator:
 
 # ---------------------------------------------------------------- simulated envs
 # Building an env compiles its MuJoCo model and solves IK for the nominal posture (about a
-# second), so a test module shares one instance per id, closed when the module ends.
+# second), so a test module shares its instances (one per id and arguments). An instance holds
+# over 100 MB of MuJoCo models, so between tests a module keeps at most MAX_CACHED_ENVS of
+# them: the least recently used beyond that are closed, and made again when a test asks.
+
+#: Most envs a module's cache keeps between tests, besides those its fixtures hold.
+MAX_CACHED_ENVS = 4
+_LIVE_CACHES: list[EnvCache] = []
+
+
+class EnvCache:
+    """``cache(env_id, **kwargs)``: the module's instance of ``gym.make(env_id, **kwargs)``."""
+
+    def __init__(self) -> None:
+        self._envs: OrderedDict[tuple, object] = OrderedDict()  # least recently used first
+        self._held: Counter = Counter()
+
+    @staticmethod
+    def _key(env_id: str, kwargs: dict) -> tuple:
+        return env_id, tuple(sorted(kwargs.items()))
+
+    def __call__(self, env_id: str, **kwargs):
+        import gymnasium as gym
+
+        key = self._key(env_id, kwargs)
+        env = self._envs.pop(key) if key in self._envs else gym.make(env_id, **kwargs)
+        self._envs[key] = env
+        return env
+
+    @contextmanager
+    def held(self, env_id: str, **kwargs):
+        """The instance, kept open (not trimmed) until the block ends: for fixtures that
+        hand one instance to several tests."""
+        key = self._key(env_id, kwargs)
+        self._held[key] += 1
+        try:
+            yield self(env_id, **kwargs)
+        finally:
+            self._held[key] -= 1
+
+    def trim(self, keep: int) -> None:
+        """Close the least recently used instances that no fixture holds, down to ``keep``."""
+        free = [k for k in self._envs if not self._held[k]]
+        for key in free[: max(0, len(self._envs) - keep)]:
+            self._envs.pop(key).close()
+
+    def close(self) -> None:
+        while self._envs:
+            self._envs.popitem(last=False)[1].close()
 
 
 @pytest.fixture(scope="module")
 def env_cache():
-    """``env_cache(env_id, **kwargs)``: the module's instance of ``gym.make(env_id, **kwargs)``."""
-    import gymnasium as gym
-
+    """The module's :class:`EnvCache`; every instance is closed when the module ends."""
     import se3ds_gym  # noqa: F401  (registers the ids)
 
-    envs = {}
+    cache = EnvCache()
+    _LIVE_CACHES.append(cache)
+    yield cache
+    _LIVE_CACHES.remove(cache)
+    cache.close()
 
-    def get(env_id: str, **kwargs):
-        key = (env_id, tuple(sorted(kwargs.items())))
-        if key not in envs:
-            envs[key] = gym.make(env_id, **kwargs)
-        return envs[key]
 
-    yield get
-    for e in envs.values():
-        e.close()
+@pytest.fixture(autouse=True)
+def _bounded_env_caches():
+    yield
+    for cache in _LIVE_CACHES:
+        cache.trim(MAX_CACHED_ENVS)
 
 
 @pytest.fixture(scope="module", params=ENV_IDS)
 def env(request, env_cache):
     """Each registered id in turn (one instance per id and module)."""
-    return env_cache(request.param)
+    with env_cache.held(request.param) as e:
+        yield e
 
 
 @pytest.fixture(scope="module")
 def box_env(env_cache):
     """BoxOpening, the cheapest env; its hand starts in free space."""
-    return env_cache("se3ds_gym/BoxOpening-v0")
+    with env_cache.held("se3ds_gym/BoxOpening-v0") as e:
+        yield e
 
 
 @pytest.fixture(scope="module")
 def book_env(env_cache):
-    return env_cache("se3ds_gym/BookShelving-v0")
+    with env_cache.held("se3ds_gym/BookShelving-v0") as e:
+        yield e
 
 
 @pytest.fixture(scope="module")
 def plate_env(env_cache):
-    return env_cache("se3ds_gym/PlateMoving-v0")
+    with env_cache.held("se3ds_gym/PlateMoving-v0") as e:
+        yield e
 
 
 # ---------------------------------------------------------------- model files

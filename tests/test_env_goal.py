@@ -22,7 +22,8 @@ PLAIN_OF = dict(zip(GOAL_ENV_IDS, ENV_IDS, strict=True))
 @pytest.fixture(scope="module", params=GOAL_ENV_IDS)
 def env(request, env_cache):
     """Each goal id in turn (one instance per id and module)."""
-    return env_cache(request.param)
+    with env_cache.held(request.param) as e:
+        yield e
 
 
 def _plain_obs(u, goal_obs):
