@@ -11,7 +11,6 @@ import csv
 import importlib.util
 import os
 import re
-import site
 import subprocess
 import sys
 import textwrap
@@ -258,8 +257,8 @@ def _throwaway_venv(path: Path) -> Path:
         [str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
         capture_output=True, text=True, check=True, timeout=120,
     ).stdout.strip()  # fmt: skip
-    folders = [*site.getsitepackages(), *([site.getusersitepackages()] if site.ENABLE_USER_SITE
-                                         else [])]  # fmt: skip
+    # Every site folder this interpreter reads, those a .pth file of a nested venv adds too.
+    folders = [p for p in sys.path if p and Path(p).name in ("site-packages", "dist-packages")]
     Path(purelib, "parent-environment.pth").write_text(
         "".join(f"{f}\n" for f in folders if Path(f).is_dir())
     )
