@@ -57,7 +57,7 @@ def warped(model, pos, quat):
     s = model.scales_
     x = chart(model.attractor_quat_, quat)
     d2 = np.sum((pos - model.attractor_pos_) ** 2, axis=1) + s.w**2 * np.sum(x**2, axis=1)
-    radius = 0.35 * np.quantile(np.linalg.norm(model.samples_, axis=1), 0.9)
+    radius = 0.35 * max(np.quantile(np.linalg.norm(model.samples_, axis=1), 0.9), 0.01 * s.extent)
     b = np.exp(-0.5 * d2 / radius**2)
     rpos = pos - b[:, None] * mv.delta
     rquat = quat_multiply(quat_from_rotvec(-b[:, None] * mv.rotvec), quat)

@@ -168,7 +168,10 @@ def from_state(model, state: dict):
     if state.get("move_") is not None:
         from policies.clf.move import kernel_move
 
-        move = kernel_move(state["attractor_pos_"], q_att, state["move_"], state["samples_"])
+        move = kernel_move(
+            state["attractor_pos_"], q_att, state["move_"], state["samples_"],
+            state["scales_"].extent,
+        )  # fmt: skip
     prior = getattr(model, "prior", None)
     scalars = kernel_scalars(
         state["scales_"],

@@ -53,11 +53,13 @@ from policies.clf.kernel import Geometry, Move
 from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply, rotvec_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
 
-__all__ = ["REACH_QUANTILE", "WARP_RADIUS", "GoalMove", "goal_move", "kernel_move"]
+__all__ = ["MIN_REACH", "REACH_QUANTILE", "WARP_RADIUS", "GoalMove", "goal_move", "kernel_move"]
 
 #: The warp's radius, in quantiles :data:`REACH_QUANTILE` of the samples' distances to the goal.
 WARP_RADIUS = 0.35
 REACH_QUANTILE = 0.9
+#: Smallest reach, in extents.
+MIN_REACH = 0.01
 
 
 class GoalMove(NamedTuple):
@@ -93,16 +95,17 @@ def learned_goal(p_att, q_att, move: GoalMove):
     return p_att - move.delta, quat_multiply(quat_from_rotvec(-move.rotvec), q_att)
 
 
-def kernel_move(p_att, q_att, move: GoalMove, samples) -> Move:
+def kernel_move(p_att, q_att, move: GoalMove, samples, extent: float) -> Move:
     """The kernel's :class:`~policies.clf.kernel.Move` (the regression's frame and the warp's
-    radius, module docstring); ``samples`` (M, 6) the regression's samples."""
+    radius, module docstring); ``samples`` (M, 6) the regression's samples, ``extent`` the
+    demos' (the radius is at least :data:`MIN_REACH` of it, for samples that crowd the goal)."""
     p0, q0 = learned_goal(p_att, q_att, move)
     reach = float(np.quantile(np.linalg.norm(samples, axis=1), REACH_QUANTILE))
     return Move(
         geometry(p0, q0),
         np.ascontiguousarray(move.delta, dtype=float),
         np.ascontiguousarray(move.rotvec, dtype=float),
-        WARP_RADIUS * max(reach, 1e-300),
+        WARP_RADIUS * max(reach, MIN_REACH * extent),
     )
 
 
