@@ -39,7 +39,7 @@ CANDIDATES = {
     "default": {},
     "narrow steps 0.3": {"policies.clf.selection.NARROW_STEPS": 0.3},
     "narrow steps 0.5": {"policies.clf.selection.NARROW_STEPS": 0.5},
-    "far pull radius 0.08": {"policies.clf.fit.FAR_PULL_RADIUS": 0.08},
+    "far pull radius 0.16": {"policies.clf.fit.FAR_PULL_RADIUS": 0.16},
     "far pull radius 0.32": {"policies.clf.fit.FAR_PULL_RADIUS": 0.32},
     "orientation paths 2.5": {"policies.clf.selection.ORIENTATION_PATHS": 2.5},
 }

@@ -39,7 +39,7 @@ PULL = 20.0
 #: Pull back toward the data far from it, in 1 / (mean demo duration), and the distance from the
 #: nearest sample at which it takes over, in extents.
 FAR_PULL = 50.0
-FAR_PULL_RADIUS = 0.16
+FAR_PULL_RADIUS = 0.08
 #: The narrow residual is kept whole up to this many bandwidths from the nearest sample and
 #: fades over this many more (at most; with the wide term also at most ``RADIUS_SPACING`` /
 #: ``WIDTH_SPACING`` local spacings between demos).
