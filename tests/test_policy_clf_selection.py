@@ -31,28 +31,37 @@ def _brute_loo_errors(z, r, demo_id, h_grid, power):
     """``E(h)`` of the selection module's docstring, one prediction at a time: each sample of a
     demo is predicted by the explicit Nadaraya-Watson estimate over the other demos' samples
     only, each block damped by its agreement ``A_b^power`` (policies/clf/wide.py's docstring:
-    ``A_b = |sum_j w_j r_jb|^2 / (sum_j w_j sum_j w_j |r_jb|^2)``, 0 if 0 / 0), and the squared
-    errors are summed, each block divided by its mean squared residual over all samples."""
+    ``A_b = |sum_j w_j r_jb|^2 / (sum_j w_j sum_j w_j |r_jb|^2)``, 0 if 0 / 0), then shrunk by
+    the block's least-squares gain ``g_b = clip(sum pred . r / sum |pred|^2, 0, 1)``; the
+    squared errors are summed, each block divided by its mean squared residual over all
+    samples. Returns ``E`` (len(h_grid),) and the gains (len(h_grid), 2)."""
     blocks = (slice(0, 3), slice(3, 6))
     mean_sq = [float(np.mean(np.sum(r[:, b] ** 2, axis=1))) for b in blocks]
-    out = []
+    out, gains = [], []
     for h in h_grid:
-        total = 0.0
+        preds = [np.zeros((len(z), 3)), np.zeros((len(z), 3))]
         for d in np.unique(demo_id):
             others = np.flatnonzero(demo_id != d)
             for i in np.flatnonzero(demo_id == d):
                 d2 = np.array([float(np.dot(z[j] - z[i], z[j] - z[i])) for j in others])
                 # weights relative to the nearest other sample (the normalisation cancels)
                 w = np.exp(-(d2 - d2.min()) / (2.0 * h * h))
-                for b, norm in zip(blocks, mean_sq, strict=True):
+                for k, b in enumerate(blocks):
                     rb = r[others, b]
                     num = w @ rb
                     den = w.sum() * (w @ np.sum(rb**2, axis=1))
                     agreement = min(float(num @ num) / den, 1.0) if den > 0 else 0.0
-                    pred = agreement**power * num / w.sum()
-                    total += float(np.sum((pred - r[i, b]) ** 2)) / norm
+                    preds[k][i] = agreement**power * num / w.sum()
+        total, g_h = 0.0, []
+        for k, (b, norm) in enumerate(zip(blocks, mean_sq, strict=True)):
+            pred = preds[k]
+            pp = float(np.sum(pred * pred))
+            g = min(max(float(np.sum(pred * r[:, b])) / pp, 0.0), 1.0) if pp > 0 else 0.0
+            g_h.append(g)
+            total += float(np.sum((g * pred - r[:, b]) ** 2)) / norm
         out.append(total)
-    return np.array(out)
+        gains.append(g_h)
+    return np.array(out), np.array(gains)
 
 
 def _random_demos_in_z(seed, n_demos, n_per_demo=(18, 25, 21, 30)):
@@ -103,8 +112,9 @@ def test_wide_bandwidth_errors_match_a_brute_force_leave_one_demo_out(seed, n_de
     sel = select_wide_bandwidth(z, r, ids, extent=extent, power=power)
     grid = np.array(WIDE_BANDWIDTHS) * extent
     np.testing.assert_allclose(sel.candidates, grid, rtol=1e-15)
-    brute = _brute_loo_errors(z, r, ids, grid, power)
+    brute, brute_gains = _brute_loo_errors(z, r, ids, grid, power)
     np.testing.assert_allclose(sel.scores, brute, rtol=1e-9)
+    np.testing.assert_allclose(sel.gains, brute_gains[int(np.argmin(brute))], rtol=1e-9, atol=1e-15)
     # the chosen bandwidth is the minimiser, and not a near tie
     best = int(np.argmin(brute))
     assert sel.wide_bandwidth == grid[best]
@@ -119,14 +129,15 @@ def test_the_agreement_damping_and_the_left_out_demo_change_the_errors():
     plain = select_wide_bandwidth(z, r, ids, extent=1.0, power=0.0).scores
     damped = select_wide_bandwidth(z, r, ids, extent=1.0, power=2.0).scores
     assert np.all(np.abs(plain - damped) > 1e-6 * plain)
-    leave_one_sample = _brute_loo_errors(z, r, np.arange(len(z)), grid, 0.0)
+    leave_one_sample, _ = _brute_loo_errors(z, r, np.arange(len(z)), grid, 0.0)
     assert np.all(np.abs(leave_one_sample - plain) > 1e-3 * plain)
 
 
 def test_each_demo_is_predicted_from_the_others_only():
     # two demos on the same path: demo 0's residual is +1, demo 1's -1 (position block). Left
-    # out by demo, each is predicted by the other's, with full agreement: error 4 per sample
-    # and block; with its own samples it would be 0
+    # out by demo, each is predicted by the other's, with full agreement: the prediction points
+    # against every residual, so each block's best shrinkage is 0 and the error is the residual's
+    # own, 1 per sample and block; predicted with its own samples it would be gain 1, error 0
     n = 12
     t = np.linspace(0.0, 1.0, n)[:, None]
     z = np.concatenate([t * np.ones(6), t * np.ones(6) + 1e-3])
@@ -135,8 +146,12 @@ def test_each_demo_is_predicted_from_the_others_only():
     r[:, 3:] = r[:, :3]
     ids = np.repeat([0, 1], n)
     sel = select_wide_bandwidth(z, r, ids, extent=1.0, power=0.5)
-    # mean squared residual 1 per block: E = 2 blocks * 2n samples * |(-1) - 1|^2
-    np.testing.assert_allclose(sel.scores, 2 * 2 * n * 4.0, rtol=1e-12)
+    # mean squared residual 1 per block: E = 2 blocks * 2n samples * |0 - 1|^2
+    np.testing.assert_allclose(sel.scores, 2 * 2 * n * 1.0, rtol=1e-12)
+    np.testing.assert_array_equal(sel.gains, [0.0, 0.0])
+    brute, brute_gains = _brute_loo_errors(z, r, ids, sel.candidates, 0.5)
+    np.testing.assert_allclose(sel.scores, brute, rtol=1e-12)
+    np.testing.assert_array_equal(brute_gains, 0.0)
 
 
 def test_one_demo_gives_the_middle_of_the_grid_and_no_scores():
@@ -319,14 +334,18 @@ def test_auto_scales_are_the_selection_functions_on_the_prepared_data(auto_model
     pos, quat = np.ascontiguousarray(prep.pos[sub]), np.ascontiguousarray(prep.quat[sub])
     residual = zd_all[sub] - flow_velocity(m.flow_, w, pos, quat)
     np.testing.assert_allclose(m.wide_samples_, z_all[sub], rtol=1e-12, atol=1e-12 * extent)
-    np.testing.assert_allclose(m.wide_values_[:, :6], residual, rtol=1e-9, atol=1e-9)
     sel = select_wide_bandwidth(z_all[sub], residual, ids[sub], extent=extent, power=0.5)
+    # the stored values are the residual, each block shrunk by its chosen gain
+    np.testing.assert_allclose(m.selection_.gains, sel.gains, rtol=1e-9)
+    shrunk = residual * np.repeat(sel.gains, 3)
+    np.testing.assert_allclose(m.wide_values_[:, :6], shrunk, rtol=1e-9, atol=1e-9)
     assert m.scales_.wide_h == sel.wide_bandwidth
     np.testing.assert_allclose(m.selection_.scores, sel.scores, rtol=1e-9)
     np.testing.assert_allclose(m.selection_.candidates, sel.candidates, rtol=1e-15)
     # and the brute force agrees on the fitted data
-    brute = _brute_loo_errors(z_all[sub], residual, ids[sub], sel.candidates, 0.5)
+    brute, brute_gains = _brute_loo_errors(z_all[sub], residual, ids[sub], sel.candidates, 0.5)
     np.testing.assert_allclose(m.selection_.scores, brute, rtol=1e-8)
+    np.testing.assert_allclose(m.selection_.gains, brute_gains[np.argmin(brute)], rtol=1e-8)
     assert m.scales_.wide_h == sel.candidates[int(np.argmin(brute))]
 
 

@@ -116,6 +116,7 @@ from policies import _kernels
 from policies.clf import kernel as _kernel
 from policies.clf.file import file_schema, from_state, load_clf, save_clf
 from policies.clf.fit import fitted_state
+from policies.clf.guarantee import MAX_HORIZON
 from policies.clf.lyapunov import WSAQF
 from policies.clf.prior import SE3LPVDSPrior, flow_velocity
 from se3ds_gym.errors import SE3DSError
@@ -124,8 +125,6 @@ from se3ds_gym.validation import check_is_fitted
 
 __all__ = ["CLFSE3DS", "MAX_HORIZON", "CertificateError"]
 
-#: Largest ``convergence_horizon``, in mean demo durations (a guarantee beyond it means little).
-MAX_HORIZON = 100.0
 #: States per call of the compiled kernel in :meth:`CLFSE3DS.predict` (bounds its memory).
 PREDICT_CHUNK = 65536
 

@@ -60,6 +60,7 @@ import numpy as np
 from policies.clf.lyapunov import WSAQFParams, bound_over_ball, max_over_box
 
 __all__ = [
+    "MAX_HORIZON",
     "N_LEVELS",
     "POS_TOL_FRACTION",
     "QUAT_TOL",
@@ -78,6 +79,8 @@ POS_TOL_FRACTION = 0.01
 QUAT_TOL = 0.05
 #: The starts' box: the demos' bounding box scaled by this about its centre.
 START_SCALE = 2.0
+#: Largest ``convergence_horizon``, in mean demo durations (a guarantee beyond it means little).
+MAX_HORIZON = 100.0
 #: Number of levels of ``ln V`` with a rate of their own.
 N_LEVELS = 32
 #: Range of the rates, in 1 / (mean demo duration).

@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from policies.clf.fit import DataScales, count_params, level_bounds, model_guarantee
-from policies.clf.guarantee import N_LEVELS
+from policies.clf.guarantee import MAX_HORIZON, N_LEVELS
 from policies.clf.lyapunov import FACTOR_BOUND, MAX_CONDITION, WSAQF, WSAQFParams
 from policies.clf.move import GoalMove, learned_goal
 from policies.clf.prior import SE3LPVDSPrior, check_flow_attractor
@@ -555,8 +555,6 @@ def file_schema(cls) -> Schema:
     """The schema of a file of ``cls`` (:class:`policies.CLFSE3DS`): :data:`MEMBERS`, the
     hyperparameters (checked by the estimator's ``check_params`` too), :data:`FIELDS`, the
     prior flow and :data:`RULES` (module docstring)."""
-    from policies.clf.estimator import MAX_HORIZON
-
     params = Record((*_PARAMS, Field("convergence_horizon", Real(gt=0.0, le=MAX_HORIZON))))
     return Schema(
         members=MEMBERS,
