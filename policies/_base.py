@@ -25,7 +25,8 @@ Fitting (``fit``):
    margin ``A_k^T P + P A_k <= -2 r P``, ``r = stability_margin / T`` (``T`` the mean demo
    duration).
 
-Saving and loading: :mod:`policies._persistence`.
+Moving the goal (``with_attractor``): :mod:`policies._move`. Saving and loading:
+:mod:`policies._persistence`.
 """
 
 from __future__ import annotations
@@ -34,12 +35,13 @@ import numbers
 
 import cvxpy as cp
 import numpy as np
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, clone
 
 from policies import _kernels
-from policies._chart import chart, chart_velocity
+from policies._chart import chart, chart_velocity, chart_velocity_from_angular_velocity
 from policies._horizon import check_horizon, floor_constants
 from policies._mixture import candidate_components, fit_mixture
+from policies._move import MOVE_SIZE, build_warp, check_goal, goal_move, learned_goal
 from policies._persistence import ModelFileMixin
 from policies._sdp import MAX_MARGIN_STEP, learn_lyapunov, solve_linear_systems_joint
 from se3ds_gym.errors import NotFittedError
@@ -51,6 +53,9 @@ from se3ds_gym.validation import check_demos, check_motion
 __all__ = ["GatedLPVDS"]
 
 LYAPUNOV_OPTIONS = ("learned", "identity")
+#: Random states (each in the box and in the warp's support, on both covers) of the check a
+#: moved model passes in ``with_attractor``.
+CERTIFY_STATES = 4000
 #: Largest condition number allowed for a learned P.
 MAX_CONDITION = 100.0
 #: Subsample sizes that keep the clustering and the P program independent of N.
@@ -228,6 +233,7 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             "pos_unit_": prep.pos_unit,
             "frame_": prep.frame,
             "pos_bounds_": np.stack([pos.min(axis=0), pos.max(axis=0)]),
+            "move_": None,
             **self._initial_systems(k),
         }
         kernel = self._kernel_arrays(mixture, p_att, q_att, learned["A_pos_"], learned["A_quat_"])
@@ -314,10 +320,12 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
     @classmethod
     def _kernel_arrays(
         cls, mixture, attractor_pos, attractor_quat, a_pos, a_quat, p_pos=None, p_quat=None,
-        floor=None,
+        floor=None, warp=None,
     ) -> dict:  # fmt: skip
         """The arrays of :mod:`policies._kernels` for these parameters (``floor``: the
-        constants of :mod:`policies._horizon`; None, the default, for no floor)."""
+        constants of :mod:`policies._horizon`; None, the default, for no floor; ``warp``: the
+        :class:`policies._move.Warp` of a moved model, whose ``attractor_*`` are then the
+        learned goal; None for none)."""
         arrays = mixture.kernel_arrays()
         arrays.update(
             has_pos=bool(cls._HAS_POS),
@@ -331,27 +339,44 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
             p_pos=np.ascontiguousarray(np.eye(3) if p_pos is None else p_pos, dtype=float),
             p_quat=np.ascontiguousarray(np.eye(3) if p_quat is None else p_quat, dtype=float),
             floor=np.zeros(4) if floor is None else np.ascontiguousarray(floor, dtype=float),
+            moved=warp is not None,
+            move=np.zeros(MOVE_SIZE) if warp is None else warp.pack(),
         )
         return arrays
 
+    def _learned_goal(self):
+        """``(p*, q*)``: the goal the systems were fitted for (the attractor, unless the model
+        was moved by :meth:`with_attractor`)."""
+        move = getattr(self, "move_", None)
+        if move is None:
+            return self.attractor_pos_, self.attractor_quat_
+        return learned_goal(self.attractor_pos_, self.attractor_quat_, move)
+
     def _floor_constants(self, horizon) -> np.ndarray:
         """The floor's constants (:mod:`policies._horizon`) for ``horizon`` mean demo durations
-        (None: no floor)."""
+        (None: no floor); for a moved model, those of the learned field for the warped starts
+        (:mod:`policies._move`)."""
+        move = getattr(self, "move_", None)
         return floor_constants(
             None if horizon is None else horizon * self.time_scale_,
             p_pos=self.P_pos_ if self._HAS_POS else None,
             p_quat=self.P_quat_ if self._HAS_QUAT else None,
             pos_bounds=self.pos_bounds_,
-            attractor_pos=self.attractor_pos_,
+            attractor_pos=self._learned_goal()[0],
             dt=self.dt_,
+            pos_shift=None if move is None or not self._HAS_POS else move.delta,
         )
 
     def _build_kernel(self) -> None:
         horizon = check_horizon(getattr(self, "convergence_horizon", None))
+        move = getattr(self, "move_", None)
+        self.move_ = move
+        self.warp_ = None if move is None else build_warp(self, move)
         self.floor_ = self._floor_constants(horizon)
+        p_att, q_att = self._learned_goal()
         self._kernel = self._kernel_arrays(
-            self.mixture_, self.attractor_pos_, self.attractor_quat_, self.A_pos_, self.A_quat_,
-            self.P_pos_, self.P_quat_, self.floor_,
+            self.mixture_, p_att, q_att, self.A_pos_, self.A_quat_, self.P_pos_, self.P_quat_,
+            self.floor_, self.warp_,
         )  # fmt: skip
 
     def _gamma_raw(self, pos, quat, kernel=None):
@@ -398,7 +423,8 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
     def predict_tangent(self, pos, quat):
         """The flow of :meth:`predict` in the coordinates it is defined in: the linear velocity
         and the velocity of the orientation's tangent coordinates ``x = chart(q)`` at ``q*``
-        (:mod:`policies._chart`; ``omega = R(q*) J_l(2x) (2 xdot)``).
+        (:mod:`policies._chart`; ``omega = R(q*) J_l(2x) (2 xdot)``); for a moved model, at its
+        new goal ``attractor_quat_``.
 
         Parameters
         ----------
@@ -415,7 +441,12 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         """
         self._check_fitted()
         p, q, single = _kernels.checked_poses(pos, quat)
-        lin, xdot, _ = _kernels.evaluate(self._kernel, p, q, want_chart=True)
+        if self.warp_ is None:
+            lin, xdot, _ = _kernels.evaluate(self._kernel, p, q, want_chart=True)
+        else:  # the chart at the new goal
+            lin, ang, _ = _kernels.evaluate(self._kernel, p, q)
+            q_att = self.attractor_quat_
+            xdot = chart_velocity_from_angular_velocity(q_att, chart(q_att, q), ang)
         if single:
             return lin[0], xdot[0]
         return lin, xdot
@@ -438,3 +469,77 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         p, q, single = _kernels.checked_poses(pos, quat)
         g = self._gamma_raw(p, q)
         return g[0] if single else g
+
+    # ------------------------------------------------------------------ moving the goal
+    def with_attractor(self, pos, quat):
+        """A new fitted model whose goal is the pose ``(pos, quat)``; this one is left as it is.
+
+        The learned field is carried to the new goal by a diffeomorphism of the state space
+        that is the identity away from the goal (near the demos' starts, for a move small
+        against the demos' reach), a rigid motion near it, and smooth in between: the moved
+        field is the learned one pulled back, ``Dphi^{-1} f(phi(s))`` (:mod:`policies._move` has
+        the design and the proof). So it is globally asymptotically stable at the new goal with
+        the learned rate and, with a ``convergence_horizon``, every start in the demos' box
+        scaled by 2, any orientation, is within the floor's tolerance of the new goal within
+        the horizon (the floor's constants are computed again for the warped starts). The
+        moved model is checked with :func:`policies.check_stability` (states in the box and in
+        the warp's support) before it is returned. A model moved twice keeps the field of the
+        fit (the second move replaces the first); moving back to the fitted goal gives the
+        fitted model. Its file saves and loads like any other. How far a goal may move before
+        the reproduction suffers: BENCHMARKS.md ("Moving the goal").
+
+        A model without an orientation block keeps ``quat`` as its reference orientation
+        (``attractor_quat_``, unused); one without a position block keeps ``pos``
+        (``attractor_pos_``).
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,)
+            New goal position, the demos' unit and frame.
+        quat : array_like, shape (4,)
+            New goal orientation, unit quaternion wxyz (``quat`` and ``-quat`` give the same
+            model).
+
+        Returns
+        -------
+        same class as self
+
+        Raises
+        ------
+        ValueError
+            A pose of the wrong shape, not finite or not a unit quaternion, a goal position
+            outside the demos' box scaled by 2 about its centre (where the guarantee is
+            stated), or a horizon the demos' step cannot guarantee from the warped starts.
+        CertificateError
+            The moved model failed :func:`policies.check_stability`.
+        """
+        import copy
+
+        from policies.clf.estimator import CertificateError
+        from policies.stability import check_stability
+
+        self._check_fitted()
+        p_new, q_new = check_goal(self.pos_bounds_, pos, quat)
+        p0, q0 = self._learned_goal()
+        move = goal_move(p0, q0, p_new, q_new)
+        moved = clone(self)
+        for name, value in vars(self).items():
+            if name.endswith("_") and not name.startswith("_"):
+                setattr(moved, name, copy.deepcopy(value))
+        moved.attractor_pos_, moved.attractor_quat_ = p_new, q_new
+        moved.move_ = move
+        if not (np.any(move.delta) or np.any(move.rotvec)):
+            moved.move_ = None  # the fitted goal itself: the fitted model
+            moved.attractor_pos_, moved.attractor_quat_ = p0.copy(), q0.copy()
+        try:
+            moved._build_kernel()
+        except ValueError as exc:  # the horizon floor, from the warped starts
+            raise ValueError(f"with_attractor: {exc}") from None
+        if moved.move_ is not None:
+            report = check_stability(moved, n_states=CERTIFY_STATES, random_state=0)
+            if not report.passed:
+                raise CertificateError(
+                    f"{type(self).__name__}.with_attractor: the moved model fails "
+                    f"check_stability ({report})"
+                )
+        return moved

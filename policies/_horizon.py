@@ -85,8 +85,9 @@ def check_horizon(value):
     return float(value)
 
 
-def _limits(p, pos_bounds, attractor_pos, block: str) -> tuple[float, float]:
-    """``(V_max, V_tol)`` of a block."""
+def _limits(p, pos_bounds, attractor_pos, block: str, pos_shift=None) -> tuple[float, float]:
+    """``(V_max, V_tol)`` of a block (``pos_shift``: the starts also shifted by ``-pos_shift``,
+    the warped starts of a moved model, :mod:`policies._move`)."""
     eig = np.linalg.eigvalsh(p)
     if block == "orientation":
         return float(eig.max()) * (0.5 * math.pi) ** 2, float(eig.min()) * QUAT_TOL**2
@@ -95,6 +96,8 @@ def _limits(p, pos_bounds, attractor_pos, block: str) -> tuple[float, float]:
     corners = np.array(
         [centre + np.array(s) * side for s in itertools.product((-1.0, 1.0), repeat=3)]
     )
+    if pos_shift is not None:  # V is convex: its largest value on the hull is at a corner
+        corners = np.concatenate([corners, corners - np.asarray(pos_shift, dtype=float)])
     e = corners - attractor_pos
     v_max = float(np.einsum("bi,ij,bj->b", e, p, e).max())
     return v_max, float(eig.min()) * (POS_TOL_FRACTION * float(side.max())) ** 2
@@ -140,10 +143,14 @@ def _block(v_max: float, v_tol: float, horizon_s: float, dt: float, what: str):
     return hi, v_s(hi)
 
 
-def floor_constants(horizon_s, *, p_pos, p_quat, pos_bounds, attractor_pos, dt) -> np.ndarray:
+def floor_constants(
+    horizon_s, *, p_pos, p_quat, pos_bounds, attractor_pos, dt, pos_shift=None
+) -> np.ndarray:
     """``[k_pos, V_s_pos, k_quat, V_s_quat]`` of the floor for a horizon of ``horizon_s``
     seconds and a step of ``dt`` s (None: the floor is off, all zeros). ``p_pos`` / ``p_quat``
-    None for a model without that block.
+    None for a model without that block. ``pos_shift`` (3,): the starts are the convex hull of
+    the box scaled by 2 and that box shifted by ``-pos_shift`` (a moved model's warped starts,
+    :mod:`policies._move`); None: the box.
 
     Raises
     ------
@@ -155,19 +162,22 @@ def floor_constants(horizon_s, *, p_pos, p_quat, pos_bounds, attractor_pos, dt) 
         return out
     for i, p, block in ((0, p_pos, "position"), (2, p_quat, "orientation")):
         if p is not None:
-            v_max, v_tol = _limits(p, pos_bounds, attractor_pos, block)
+            v_max, v_tol = _limits(p, pos_bounds, attractor_pos, block, pos_shift)
             out[i : i + 2] = _block(v_max, v_tol, horizon_s, dt, f"the {block}")
     return out
 
 
-def guaranteed_time(constants, *, p_pos, p_quat, pos_bounds, attractor_pos) -> float:
-    """The bound ``t(k)`` (s) the constants give, worst block (inf without a floor)."""
+def guaranteed_time(
+    constants, *, p_pos, p_quat, pos_bounds, attractor_pos, pos_shift=None
+) -> float:
+    """The bound ``t(k)`` (s) the constants give, worst block (inf without a floor);
+    ``pos_shift`` as in :func:`floor_constants`."""
     out = 0.0
     for i, p, block in ((0, p_pos, "position"), (2, p_quat, "orientation")):
         if p is None:
             continue
         if not constants[i] > 0:
             return math.inf
-        v_max, v_tol = _limits(p, pos_bounds, attractor_pos, block)
+        v_max, v_tol = _limits(p, pos_bounds, attractor_pos, block, pos_shift)
         out = max(out, _time(constants[i], constants[i + 1], v_max, v_tol))
     return out

@@ -2,9 +2,11 @@
 chart velocity and the world angular velocity, for one state or a batch.
 
 One kernel serves the three models: ``has_pos`` / ``has_quat`` say which blocks the mixture and
-the systems have. The math is that of :mod:`policies._mixture` (mirrored posterior) and
-:mod:`policies._chart` (chart and left Jacobian); ``tests/test_policy_kernels.py`` checks the
-kernel against independent numpy computations.
+the systems have; a model moved to a new goal evaluates the learned field at the warped pose and
+pushes it forward (:func:`_moved_state`, the math of :mod:`policies._move`). The math is that of
+:mod:`policies._mixture` (mirrored posterior) and :mod:`policies._chart` (chart and left
+Jacobian); ``tests/test_policy_kernels.py`` and ``tests/test_policy_move.py`` check the kernel
+against independent numpy computations.
 """
 
 from __future__ import annotations
@@ -240,6 +242,139 @@ def _state(
         ang[i, 0], ang[i, 1], ang[i, 2] = 0.0, 0.0, 0.0
 
 
+@numba.njit(cache=True, inline="always")
+def _moved_state(
+    i,
+    pos,
+    quat,
+    pos_w,
+    quat_w,
+    mv,
+    has_pos,
+    has_quat,
+    means_pos,
+    frames,
+    precision,
+    log_norm,
+    a_pos,
+    p_att,
+    a_quat,
+    q_att,
+    basis_att,
+    r_att,
+    p_pos,
+    p_quat,
+    floor,
+    lin,
+    ang,
+    gam,
+    want_gamma,
+    want_chart,
+    logs,
+):  # pragma: no cover - compiled
+    """A moved model's state ``i`` (:mod:`policies._move`): the learned field at the warped pose
+    ``phi(s)`` (written to ``pos_w[i]``, ``quat_w[i]``), pushed forward by ``Dphi^{-1}``.
+
+    ``mv`` is :meth:`policies._move.Warp.pack`: ``p'`` [0:3], ``q'`` [3:7], ``B(q')`` [7:19]
+    (row major 4 x 3), ``R(q')`` [19:28], ``delta`` [28:31], ``rho`` [31:34], ``|rho|`` [34],
+    ``w`` [35], ``r0`` [36], ``r1`` [37]."""
+    e0 = pos[i, 0] - mv[0]
+    e1 = pos[i, 1] - mv[1]
+    e2 = pos[i, 2] - mv[2]
+    q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+    d2 = 0.0
+    if has_pos:
+        d2 += e0 * e0 + e1 * e1 + e2 * e2
+    c = 1.0
+    y0 = 0.0
+    y1 = 0.0
+    y2 = 0.0
+    if has_quat:
+        c = q0 * mv[3] + q1 * mv[4] + q2 * mv[5] + q3 * mv[6]
+        y0 = q0 * mv[7] + q1 * mv[10] + q2 * mv[13] + q3 * mv[16]
+        y1 = q0 * mv[8] + q1 * mv[11] + q2 * mv[14] + q3 * mv[17]
+        y2 = q0 * mv[9] + q1 * mv[12] + q2 * mv[15] + q3 * mv[18]
+        d2 += mv[35] * mv[35] * max(1.0 - c * c, 0.0)
+    d = math.sqrt(d2)
+    r0 = mv[36]
+    r1 = mv[37]
+    if d >= r1:  # the identity: the learned field
+        _state(
+            i, pos, quat, has_pos, has_quat, means_pos, frames, precision, log_norm, a_pos,
+            p_att, a_quat, q_att, basis_att, r_att, p_pos, p_quat, floor, lin, ang, gam,
+            want_gamma, want_chart, logs,
+        )  # fmt: skip
+        return
+    b = 1.0
+    k = 0.0
+    if d > r0:
+        u = (d - r0) / (r1 - r0)
+        b = 1.0 - u * u * (3.0 - 2.0 * u)
+        k = -6.0 * u * (1.0 - u) / ((r1 - r0) * d)
+    dx, dy, dz = mv[28], mv[29], mv[30]
+    rx, ry, rz = mv[31], mv[32], mv[33]
+    rn = mv[34]
+    pos_w[i, 0] = pos[i, 0] - b * dx
+    pos_w[i, 1] = pos[i, 1] - b * dy
+    pos_w[i, 2] = pos[i, 2] - b * dz
+    # Exp(-b rho) q: half angle b |rho| / 2 about -rho
+    sh = 0.0
+    ch = 1.0
+    nx = 0.0
+    ny = 0.0
+    nz = 0.0
+    if rn > 0.0:
+        sh = math.sin(0.5 * b * rn)
+        ch = math.cos(0.5 * b * rn)
+        nx, ny, nz = rx / rn, ry / rn, rz / rn
+    a0, a1, a2, a3 = ch, -sh * nx, -sh * ny, -sh * nz
+    quat_w[i, 0] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3
+    quat_w[i, 1] = a0 * q1 + a1 * q0 + a2 * q3 - a3 * q2
+    quat_w[i, 2] = a0 * q2 - a1 * q3 + a2 * q0 + a3 * q1
+    quat_w[i, 3] = a0 * q3 + a1 * q2 - a2 * q1 + a3 * q0
+    _state(
+        i, pos_w, quat_w, has_pos, has_quat, means_pos, frames, precision, log_norm, a_pos,
+        p_att, a_quat, q_att, basis_att, r_att, p_pos, p_quat, floor, lin, ang, gam,
+        want_gamma, want_chart, logs,
+    )  # fmt: skip
+    # R_b^T omega_z: omega_z turned by +b rho (Rodrigues; cos = 1 - 2 sh^2, sin = 2 sh ch)
+    wx, wy, wz = ang[i, 0], ang[i, 1], ang[i, 2]
+    cs = 1.0 - 2.0 * sh * sh
+    sn = 2.0 * sh * ch
+    cx = ny * wz - nz * wy
+    cy = nz * wx - nx * wz
+    cz = nx * wy - ny * wx
+    nd = (nx * wx + ny * wy + nz * wz) * (1.0 - cs)
+    ox = wx * cs + cx * sn + nx * nd
+    oy = wy * cs + cy * sn + ny * nd
+    oz = wz * cs + cz * sn + nz * nd
+    vx, vy, vz = lin[i, 0], lin[i, 1], lin[i, 2]
+    if k != 0.0:
+        gpx = 0.0
+        gpy = 0.0
+        gpz = 0.0
+        if has_pos:
+            gpx, gpy, gpz = k * e0, k * e1, k * e2
+        gtx = 0.0
+        gty = 0.0
+        gtz = 0.0
+        if has_quat:
+            f = 0.5 * mv[35] * mv[35] * k * c
+            gtx = f * (mv[19] * y0 + mv[20] * y1 + mv[21] * y2)
+            gty = f * (mv[22] * y0 + mv[23] * y1 + mv[24] * y2)
+            gtz = f * (mv[25] * y0 + mv[26] * y1 + mv[27] * y2)
+        den = 1.0 - (gpx * dx + gpy * dy + gpz * dz) - (gtx * rx + gty * ry + gtz * rz)
+        lam = (gpx * vx + gpy * vy + gpz * vz + gtx * ox + gty * oy + gtz * oz) / den
+        vx += lam * dx
+        vy += lam * dy
+        vz += lam * dz
+        ox += lam * rx
+        oy += lam * ry
+        oz += lam * rz
+    lin[i, 0], lin[i, 1], lin[i, 2] = vx, vy, vz
+    ang[i, 0], ang[i, 1], ang[i, 2] = ox, oy, oz
+
+
 @numba.njit(cache=True)
 def _serial(
     pos,
@@ -265,34 +400,69 @@ def _serial(
     want_gamma,
     want_chart,
     logs,
+    moved,
+    mv,
+    pos_w,
+    quat_w,
 ):  # pragma: no cover - compiled
     for i in range(pos.shape[0]):
-        _state(
-            i,
-            pos,
-            quat,
-            has_pos,
-            has_quat,
-            means_pos,
-            frames,
-            precision,
-            log_norm,
-            a_pos,
-            p_att,
-            a_quat,
-            q_att,
-            basis_att,
-            r_att,
-            p_pos,
-            p_quat,
-            floor,
-            lin,
-            ang,
-            gam,
-            want_gamma,
-            want_chart,
-            logs,
-        )
+        if moved:
+            _moved_state(
+                i,
+                pos,
+                quat,
+                pos_w,
+                quat_w,
+                mv,
+                has_pos,
+                has_quat,
+                means_pos,
+                frames,
+                precision,
+                log_norm,
+                a_pos,
+                p_att,
+                a_quat,
+                q_att,
+                basis_att,
+                r_att,
+                p_pos,
+                p_quat,
+                floor,
+                lin,
+                ang,
+                gam,
+                want_gamma,
+                want_chart,
+                logs,
+            )
+        else:
+            _state(
+                i,
+                pos,
+                quat,
+                has_pos,
+                has_quat,
+                means_pos,
+                frames,
+                precision,
+                log_norm,
+                a_pos,
+                p_att,
+                a_quat,
+                q_att,
+                basis_att,
+                r_att,
+                p_pos,
+                p_quat,
+                floor,
+                lin,
+                ang,
+                gam,
+                want_gamma,
+                want_chart,
+                logs,
+            )
 
 
 @numba.njit(cache=True, parallel=True)
@@ -320,34 +490,69 @@ def _parallel(
     want_gamma,
     want_chart,
     logs,
+    moved,
+    mv,
+    pos_w,
+    quat_w,
 ):  # pragma: no cover - compiled
     for i in numba.prange(pos.shape[0]):
-        _state(
-            i,
-            pos,
-            quat,
-            has_pos,
-            has_quat,
-            means_pos,
-            frames,
-            precision,
-            log_norm,
-            a_pos,
-            p_att,
-            a_quat,
-            q_att,
-            basis_att,
-            r_att,
-            p_pos,
-            p_quat,
-            floor,
-            lin,
-            ang,
-            gam,
-            want_gamma,
-            want_chart,
-            logs,
-        )
+        if moved:
+            _moved_state(
+                i,
+                pos,
+                quat,
+                pos_w,
+                quat_w,
+                mv,
+                has_pos,
+                has_quat,
+                means_pos,
+                frames,
+                precision,
+                log_norm,
+                a_pos,
+                p_att,
+                a_quat,
+                q_att,
+                basis_att,
+                r_att,
+                p_pos,
+                p_quat,
+                floor,
+                lin,
+                ang,
+                gam,
+                want_gamma,
+                want_chart,
+                logs,
+            )
+        else:
+            _state(
+                i,
+                pos,
+                quat,
+                has_pos,
+                has_quat,
+                means_pos,
+                frames,
+                precision,
+                log_norm,
+                a_pos,
+                p_att,
+                a_quat,
+                q_att,
+                basis_att,
+                r_att,
+                p_pos,
+                p_quat,
+                floor,
+                lin,
+                ang,
+                gam,
+                want_gamma,
+                want_chart,
+                logs,
+            )
 
 
 @numba.njit(cache=True)
@@ -406,7 +611,8 @@ def evaluate(
 ):
     """Twist (and optionally gamma) of a fitted model at a batch of states; with ``want_chart``
     the second output is the orientation's chart velocity ``xdot`` (1/s, :mod:`policies._chart`)
-    instead of the angular velocity.
+    instead of the angular velocity (not for a moved model: ValueError). A moved model's gamma
+    is the learned gates' at the warped poses (:mod:`policies._move`).
 
     The batch is evaluated in chunks of :data:`CHUNK_STATES` states, so that the kernel's
     scratch (``2 K`` doubles per state) does not grow with the batch; every state is computed
@@ -419,8 +625,10 @@ def evaluate(
         The model's kernel arrays (``has_pos``, ``has_quat``, mixture arrays from
         :meth:`policies._mixture.Mixture.kernel_arrays`, ``a_pos`` (K, 3, 3), ``p_att`` (3,),
         ``a_quat`` (K, 3, 3), ``q_att`` (4,), ``basis_att`` (4, 3), ``r_att`` (3, 3), ``p_pos``,
-        ``p_quat`` (3, 3) and ``floor`` (4,): the constants of :mod:`policies._horizon`, zeros
-        for no floor).
+        ``p_quat`` (3, 3), ``floor`` (4,): the constants of :mod:`policies._horizon`, zeros
+        for no floor, ``moved`` (bool) and ``move`` (:data:`policies._move.MOVE_SIZE`,): the
+        warp of a model moved to a new goal (:meth:`policies._move.Warp.pack`; the systems'
+        ``p_att`` and ``q_att`` are then the learned goal's), zeros otherwise).
     pos : ndarray, shape (B, 3), float64, C-contiguous
     quat : ndarray, shape (B, 4), unit wxyz, float64, C-contiguous
 
@@ -436,13 +644,19 @@ def evaluate(
     ang = np.empty((b, 3))
     gam = np.empty((b, k) if want_gamma else (1, k))
     fn = _parallel if b >= _PARALLEL_MIN_BATCH else _serial
+    moved = bool(arrays["moved"])
+    if moved and want_chart:
+        raise ValueError("evaluate: a moved model's chart velocity is not computed here")
+    rows = min(b, CHUNK_STATES) if moved else 1
+    pos_w, quat_w = np.empty((rows, 3)), np.empty((rows, 4))
     if b <= CHUNK_STATES:  # one call (the arguments spelled out: the latency of one state)
         fn(
             pos, quat, arrays["has_pos"], arrays["has_quat"], arrays["means_pos"],
             arrays["frames"], arrays["precision"], arrays["log_norm"], arrays["a_pos"],
             arrays["p_att"], arrays["a_quat"], arrays["q_att"], arrays["basis_att"],
             arrays["r_att"], arrays["p_pos"], arrays["p_quat"], arrays["floor"], lin, ang, gam,
-            want_gamma, bool(want_chart), np.empty((b, 2 * k)),
+            want_gamma, bool(want_chart), np.empty((b, 2 * k)), moved, arrays["move"], pos_w,
+            quat_w,
         )  # fmt: skip
         return lin, ang, (gam if want_gamma else None)
     model = (
@@ -455,9 +669,10 @@ def evaluate(
     for s in range(0, b, CHUNK_STATES):
         e = min(s + CHUNK_STATES, b)
         g = gam[s:e] if want_gamma else gam
+        w = e - s if moved else 1
         fn(
             pos[s:e], quat[s:e], *model, lin[s:e], ang[s:e], g, want_gamma, bool(want_chart),
-            logs,
+            logs, moved, arrays["move"], pos_w[:w], quat_w[:w],
         )  # fmt: skip
     return lin, ang, (gam if want_gamma else None)
 

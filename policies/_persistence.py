@@ -13,13 +13,21 @@ against the kind's schema (:meth:`ModelFileMixin.file_schema`) before anything i
 restores exactly these and re-checks that they describe a stable model
 (:mod:`policies._validity`), that ``n_params`` is the model's count, and that the model's
 twist is finite on its demos' box scaled by 100
-(:func:`se3ds_gym.model_schema.check_finite_predictions`). The layout is file version 1
-(unchanged since the first release).
+(:func:`se3ds_gym.model_schema.check_finite_predictions`).
+
+A model moved to a new goal (``with_attractor``, :mod:`policies._move`) adds the header field
+``moved`` (true) and the members ``move_delta`` (3,) and ``move_rotvec`` (3,) (its
+:class:`policies._move.GoalMove`; the attractor arrays hold the new goal); the warp is derived
+again from them and the fitted state, the goal must lie in the demos' box scaled by 2, and the
+loaded model must pass :func:`policies.check_stability` as ``with_attractor`` requires. Every
+other file has neither (a missing ``moved`` reads as false), so the layout is file version 1,
+unchanged since the first release: older files load as they did.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from policies._mixture import Mixture
+from policies._move import GoalMove, goal_outside
 from policies._validity import check_loaded_model
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import load_model_file, save_model_file
@@ -192,13 +201,41 @@ def _hyperparameters(cls) -> Validated:
     return Validated(check, f"valid {cls.__name__} hyperparameters")
 
 
+def _moved(meta) -> bool:
+    return bool(meta["moved"])
+
+
+#: The members of a moved model (:mod:`policies._move`).
+MOVE_ARRAYS: tuple[Member, ...] = (
+    Member("move_delta", (3,), POSITION, when=_moved),
+    Member("move_rotvec", (3,), Real(ge=-math.pi, le=math.pi), when=_moved),
+)
+#: The header field that says whether the file has them (absent: false).
+MOVE_FIELD = Field("moved", Bool(), default=False)
+
+
+def _move_within_bounds(c: CheckedFile) -> str | None:
+    if not c.meta["moved"]:
+        return None
+    angle = float(np.linalg.norm(c.arrays["move_rotvec"]))
+    if not angle <= math.pi * (1 + 1e-9):
+        return (
+            f"{c.member_label('move_rotvec')} has norm {angle:.6g}, must be <= pi (the shorter "
+            "rotation)"
+        )
+    problem = goal_outside(c.arrays["pos_bounds"], c.arrays["attractor_pos"])
+    if problem:
+        return f"{c.member_label('attractor_pos')} of a moved model: {problem}"
+    return None
+
+
 @functools.cache
 def _schema(cls) -> Schema:
     return Schema(
-        members=cls._learned_arrays(),
-        fields=(Field("params", _hyperparameters(cls)), *LEARNED_META),
+        members=(*cls._learned_arrays(), *MOVE_ARRAYS),
+        fields=(Field("params", _hyperparameters(cls)), *LEARNED_META, MOVE_FIELD),
         dims={"d": 3 * len(cls._blocks())},
-        rules=(Rule(_dt_within_time_scale),),
+        rules=(Rule(_dt_within_time_scale), Rule(_move_within_bounds)),
     )
 
 
@@ -245,6 +282,9 @@ class ModelFileMixin:
                 out[s.name] = getattr(self.mixture_, s.name)
             else:
                 out[s.name] = getattr(self, s.name + "_")
+        move = getattr(self, "move_", None)
+        if move is not None:
+            out["move_delta"], out["move_rotvec"] = move.delta, move.rotvec
         return out
 
     def _meta(self) -> dict:
@@ -256,6 +296,8 @@ class ModelFileMixin:
         }
         for f in LEARNED_META:
             meta[f.name] = f.encode(getattr(self, f.attr))
+        if getattr(self, "move_", None) is not None:  # absent otherwise: files as before
+            meta[MOVE_FIELD.name] = True
         return meta
 
     def save(self, path) -> Path:
@@ -371,6 +413,12 @@ class ModelFileMixin:
             model.mixture_ = Mixture(**mixture)
             for f in LEARNED_META:
                 setattr(model, f.attr, f.decode(meta[f.name]))
+            model.move_ = None
+            if meta[MOVE_FIELD.name]:
+                model.move_ = GoalMove(
+                    arrays["move_delta"].astype(np.float64),
+                    arrays["move_rotvec"].astype(np.float64),
+                )
             check_loaded_model(model, checked)
             count = model._count_params()
             if count != model.n_params_:
@@ -389,4 +437,14 @@ class ModelFileMixin:
                 f"{path}: inconsistent {cls.__name__} model file ({exc})"
             ) from None
         check_finite_predictions(model.predict, model.pos_bounds_, path, what=checked.where())
+        if model.move_ is not None:
+            from policies._base import CERTIFY_STATES
+            from policies.stability import check_stability
+
+            report = check_stability(model, n_states=CERTIFY_STATES, random_state=0)
+            if not report.passed:
+                raise ModelFileError(
+                    f"{path}: {checked.where()}, moved to a new goal, fails check_stability "
+                    f"({report})"
+                )
         return model

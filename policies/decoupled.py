@@ -75,6 +75,9 @@ class DecoupledSE3DS(BaseEstimator):
         Position unit and frame of the demos.
     solver_status_ : dict of str to str
         Both models' statuses, keys prefixed ``position/`` and ``orientation/``.
+    move_ : tuple of (GoalMove or None)
+        The position and the orientation model's moves from their fitted goals
+        (:meth:`with_attractor`); ``(None, None)`` for a fitted model.
     """
 
     def __init__(self, position_model=None, orientation_model=None):
@@ -124,6 +127,7 @@ class DecoupledSE3DS(BaseEstimator):
         self.pos_bounds_ = pm.pos_bounds_
         self.pos_unit_ = pm.pos_unit_
         self.frame_ = pm.frame_
+        self.move_ = (pm.move_, qm.move_)
         self.solver_status_ = {
             **{f"position/{k}": v for k, v in pm.solver_status_.items()},
             **{f"orientation/{k}": v for k, v in qm.solver_status_.items()},
@@ -165,6 +169,38 @@ class DecoupledSE3DS(BaseEstimator):
         gp = self.position_model_.gamma(pos, quat)
         gq = self.orientation_model_.gamma(pos, quat)
         return np.concatenate([gp, gq], axis=-1)
+
+    def with_attractor(self, pos, quat):
+        """A new fitted model whose goal is the pose ``(pos, quat)``; this one is left as it is.
+
+        Each model is moved by its own ``with_attractor`` (:meth:`policies.LPVDS.with_attractor`,
+        :mod:`policies._move`): the position model's field warped in position only, the
+        orientation model's in orientation only, each with its own guarantee at the new goal.
+
+        Parameters
+        ----------
+        pos : array_like, shape (3,)
+            New goal position, the demos' unit and frame.
+        quat : array_like, shape (4,)
+            New goal orientation, unit quaternion wxyz.
+
+        Returns
+        -------
+        DecoupledSE3DS
+
+        Raises
+        ------
+        ValueError, CertificateError
+            As :meth:`policies.LPVDS.with_attractor` (a bad goal, named).
+        """
+        self._check_fitted()
+        pm = self.position_model_.with_attractor(pos, quat)
+        qm = self.orientation_model_.with_attractor(pos, quat)
+        model = clone(self)
+        model.position_model_ = pm
+        model.orientation_model_ = qm
+        model._finish()
+        return model
 
     def save(self, path) -> Path:
         """Write both models to one versioned ``.npz`` model file; returns the path written."""

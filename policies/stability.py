@@ -12,7 +12,11 @@ Both work for :class:`policies.LPVDS`, :class:`policies.QuaternionDS`,
 reported as ``None``. The Lyapunov functions are those of the proof in :mod:`policies._chart`:
 ``V_p = (p - p*)^T P_p (p - p*)`` and ``V_q = x^T P_q x`` with ``x = chart(q)``. The orientation
 decrease is measured independently of the kernel's forward map: the predicted angular velocity is
-converted back to a chart velocity with the inverse Jacobian.
+converted back to a chart velocity with the inverse Jacobian. For a model moved to a new goal
+(``with_attractor``, :mod:`policies._move`) they are ``V o phi``, with ``phi`` the warp onto the
+fitted goal: the velocity of the warped pose is the warp's Jacobian applied to the predicted
+twist (numpy, independent of the kernel's inverse), and ``check_stability`` samples as many
+states again in the warp's support, where the field differs from the fitted one.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from policies._chart import chart, chart_velocity_from_angular_velocity
+from policies._move import support_poses
 from se3ds_gym.demonstration import POS_UNITS
 from se3ds_gym.kinematics import integrate_pose
 from se3ds_gym.quaternion import quat_normalize
@@ -148,6 +153,17 @@ def random_poses(model, n: int, *, scale: float, rng: np.random.Generator):
     return pos, quat
 
 
+def _fitted_frame(part, pos, quat, lin, ang, p_next, q_next):
+    """States, twists and next states in the frame of the fitted field: through the warp of a
+    moved model (``((p_z, q_z, v_z, omega_z), (p_z', q_z'))``), unchanged otherwise."""
+    warp = getattr(part, "warp_", None)
+    if warp is None:
+        return (pos, quat, lin, ang), (p_next, q_next)
+    pz, qz = warp.apply(pos, quat)
+    vz, wz = warp.forward(pos, quat, lin, ang)
+    return (pz, qz, vz, wz), warp.apply(p_next, q_next)
+
+
 def check_stability(
     model,
     *,
@@ -162,7 +178,8 @@ def check_stability(
     ----------
     model : fitted policy of this package
     n_states : int
-        Number of random poses (each is also evaluated at ``-q``, so ``2 n_states`` states).
+        Number of random poses (each is also evaluated at ``-q``, so ``2 n_states`` states);
+        for a model moved to a new goal, as many again in each warp's support.
     scale : float
         Positions are drawn uniformly in the demos' bounding box scaled by this about its centre.
     dt : float, optional
@@ -177,6 +194,13 @@ def check_stability(
     rng = np.random.default_rng(random_state)
     dt = float(model.dt_ if dt is None else dt)
     pos, quat = random_poses(model, n_states, scale=scale, rng=rng)
+    pm, qm = _parts(model)
+    for part in {id(m): m for m in (pm, qm) if m is not None}.values():
+        warp = getattr(part, "warp_", None)
+        if warp is not None:  # as many states again where the warp bends the field
+            ps, qs = support_poses(warp, n_states, rng, pos, quat)
+            pos, quat = np.concatenate([pos, ps]), np.concatenate([quat, qs])
+    n_drawn = pos.shape[0]
     v1, w1 = model.predict(pos, quat)
     v2, w2 = model.predict(pos, -quat)
     cover = float(max(np.abs(v1 - v2).max(), np.abs(w1 - w2).max()))
@@ -185,24 +209,26 @@ def check_stability(
     lin = np.concatenate([v1, v2])
     ang = np.concatenate([w1, w2])
     p_next, q_next = integrate_pose(pos, quat, lin, ang, dt)
-    pm, qm = _parts(model)
     blocks = {}
     if pm is not None:
-        e = pos - pm.attractor_pos_
+        (pz, _, vz, _), (pz1, _) = _fitted_frame(pm, pos, quat, lin, ang, p_next, q_next)
+        p_att = pm._learned_goal()[0]
+        e = pz - p_att
         pmat = pm.P_pos_
         v = np.einsum("bi,ij,bj->b", e, pmat, e)
-        vdot = 2.0 * np.einsum("bi,ij,bj->b", e, pmat, lin)
-        e1 = p_next - pm.attractor_pos_
+        vdot = 2.0 * np.einsum("bi,ij,bj->b", e, pmat, vz)
+        e1 = pz1 - p_att
         v_next = np.einsum("bi,ij,bj->b", e1, pmat, e1)
         blocks["position"] = (pm.A_pos_, pmat, v, vdot, v_next)
     if qm is not None:
-        q_att = qm.attractor_quat_
-        x = chart(q_att, quat)
-        xdot = chart_velocity_from_angular_velocity(q_att, x, ang)
+        (_, qz, _, wz), (_, qz1) = _fitted_frame(qm, pos, quat, lin, ang, p_next, q_next)
+        q_att = qm._learned_goal()[1]
+        x = chart(q_att, qz)
+        xdot = chart_velocity_from_angular_velocity(q_att, x, wz)
         pmat = qm.P_quat_
         v = np.einsum("bi,ij,bj->b", x, pmat, x)
         vdot = 2.0 * np.einsum("bi,ij,bj->b", x, pmat, xdot)
-        x1 = chart(q_att, q_next)
+        x1 = chart(q_att, qz1)
         v_next = np.einsum("bi,ij,bj->b", x1, pmat, x1)
         blocks["orientation"] = (qm.A_quat_, pmat, v, vdot, v_next)
     out = {}
@@ -218,7 +244,7 @@ def check_stability(
     return StabilityReport(
         position=out.get("position"),
         orientation=out.get("orientation"),
-        n_states=2 * n_states,
+        n_states=2 * n_drawn,
         dt=dt,
         max_cover_difference=cover,
         passed=bool(ok),
