@@ -528,8 +528,9 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
                 setattr(moved, name, copy.deepcopy(value))
         moved.attractor_pos_, moved.attractor_quat_ = p_new, q_new
         moved.move_ = move
-        if not (np.any(move.delta) or np.any(move.rotvec)):
-            moved.move_ = None  # the fitted goal itself: the fitted model
+        extent = float(np.linalg.norm(np.diff(self.pos_bounds_, axis=0)))
+        if np.linalg.norm(move.delta) <= 1e-12 * extent and np.linalg.norm(move.rotvec) <= 1e-12:
+            moved.move_ = None  # the fitted goal itself (up to rounding): the fitted model
             moved.attractor_pos_, moved.attractor_quat_ = p0.copy(), q0.copy()
         try:
             moved._build_kernel()

@@ -277,55 +277,55 @@ def _moved_state(
 
     ``mv`` is :meth:`policies._move.Warp.pack`: ``p'`` [0:3], ``q'`` [3:7], ``B(q')`` [7:19]
     (row major 4 x 3), ``R(q')`` [19:28], ``delta`` [28:31], ``rho`` [31:34], ``|rho|`` [34],
-    ``w`` [35], ``r0`` [36], ``r1`` [37]."""
+    ``r0_p``, ``r1_p`` [35:37], ``r0_q``, ``r1_q`` [37:39] (``inf`` for a block not moved)."""
     e0 = pos[i, 0] - mv[0]
     e1 = pos[i, 1] - mv[1]
     e2 = pos[i, 2] - mv[2]
     q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-    d2 = 0.0
-    if has_pos:
-        d2 += e0 * e0 + e1 * e1 + e2 * e2
-    c = 1.0
-    y0 = 0.0
-    y1 = 0.0
-    y2 = 0.0
-    if has_quat:
-        c = q0 * mv[3] + q1 * mv[4] + q2 * mv[5] + q3 * mv[6]
-        y0 = q0 * mv[7] + q1 * mv[10] + q2 * mv[13] + q3 * mv[16]
-        y1 = q0 * mv[8] + q1 * mv[11] + q2 * mv[14] + q3 * mv[17]
-        y2 = q0 * mv[9] + q1 * mv[12] + q2 * mv[15] + q3 * mv[18]
-        d2 += mv[35] * mv[35] * max(1.0 - c * c, 0.0)
-    d = math.sqrt(d2)
-    r0 = mv[36]
-    r1 = mv[37]
-    if d >= r1:  # the identity: the learned field
+    d_p = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    c = q0 * mv[3] + q1 * mv[4] + q2 * mv[5] + q3 * mv[6]
+    d_q = math.sqrt(max(1.0 - c * c, 0.0))
+    warp_p = has_pos and d_p < mv[36]
+    warp_q = has_quat and d_q < mv[38]
+    if not (warp_p or warp_q):  # the identity: the learned field
         _state(
             i, pos, quat, has_pos, has_quat, means_pos, frames, precision, log_norm, a_pos,
             p_att, a_quat, q_att, basis_att, r_att, p_pos, p_quat, floor, lin, ang, gam,
             want_gamma, want_chart, logs,
         )  # fmt: skip
         return
-    b = 1.0
-    k = 0.0
-    if d > r0:
-        u = (d - r0) / (r1 - r0)
-        b = 1.0 - u * u * (3.0 - 2.0 * u)
-        k = -6.0 * u * (1.0 - u) / ((r1 - r0) * d)
+    # position: p - b_p delta, and k_p = beta'(d_p) / d_p
+    b_p = 0.0
+    k_p = 0.0
+    if warp_p:
+        b_p = 1.0
+        if d_p > mv[35]:
+            u = (d_p - mv[35]) / (mv[36] - mv[35])
+            b_p = 1.0 - u * u * (3.0 - 2.0 * u)
+            k_p = -6.0 * u * (1.0 - u) / ((mv[36] - mv[35]) * d_p)
     dx, dy, dz = mv[28], mv[29], mv[30]
+    pos_w[i, 0] = pos[i, 0] - b_p * dx
+    pos_w[i, 1] = pos[i, 1] - b_p * dy
+    pos_w[i, 2] = pos[i, 2] - b_p * dz
+    # orientation: Exp(-b_q rho) q (half angle b_q |rho| / 2 about -rho), k_q = beta'(d_q) / d_q
+    b_q = 0.0
+    k_q = 0.0
+    if warp_q:
+        b_q = 1.0
+        if d_q > mv[37]:
+            u = (d_q - mv[37]) / (mv[38] - mv[37])
+            b_q = 1.0 - u * u * (3.0 - 2.0 * u)
+            k_q = -6.0 * u * (1.0 - u) / ((mv[38] - mv[37]) * d_q)
     rx, ry, rz = mv[31], mv[32], mv[33]
     rn = mv[34]
-    pos_w[i, 0] = pos[i, 0] - b * dx
-    pos_w[i, 1] = pos[i, 1] - b * dy
-    pos_w[i, 2] = pos[i, 2] - b * dz
-    # Exp(-b rho) q: half angle b |rho| / 2 about -rho
     sh = 0.0
     ch = 1.0
     nx = 0.0
     ny = 0.0
     nz = 0.0
-    if rn > 0.0:
-        sh = math.sin(0.5 * b * rn)
-        ch = math.cos(0.5 * b * rn)
+    if rn > 0.0 and b_q > 0.0:
+        sh = math.sin(0.5 * b_q * rn)
+        ch = math.cos(0.5 * b_q * rn)
         nx, ny, nz = rx / rn, ry / rn, rz / rn
     a0, a1, a2, a3 = ch, -sh * nx, -sh * ny, -sh * nz
     quat_w[i, 0] = a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3
@@ -337,42 +337,29 @@ def _moved_state(
         p_att, a_quat, q_att, basis_att, r_att, p_pos, p_quat, floor, lin, ang, gam,
         want_gamma, want_chart, logs,
     )  # fmt: skip
-    # R_b^T omega_z: omega_z turned by +b rho (Rodrigues; cos = 1 - 2 sh^2, sin = 2 sh ch)
-    wx, wy, wz = ang[i, 0], ang[i, 1], ang[i, 2]
-    cs = 1.0 - 2.0 * sh * sh
-    sn = 2.0 * sh * ch
-    cx = ny * wz - nz * wy
-    cy = nz * wx - nx * wz
-    cz = nx * wy - ny * wx
-    nd = (nx * wx + ny * wy + nz * wz) * (1.0 - cs)
-    ox = wx * cs + cx * sn + nx * nd
-    oy = wy * cs + cy * sn + ny * nd
-    oz = wz * cs + cz * sn + nz * nd
-    vx, vy, vz = lin[i, 0], lin[i, 1], lin[i, 2]
-    if k != 0.0:
-        gpx = 0.0
-        gpy = 0.0
-        gpz = 0.0
-        if has_pos:
-            gpx, gpy, gpz = k * e0, k * e1, k * e2
-        gtx = 0.0
-        gty = 0.0
-        gtz = 0.0
-        if has_quat:
-            f = 0.5 * mv[35] * mv[35] * k * c
-            gtx = f * (mv[19] * y0 + mv[20] * y1 + mv[21] * y2)
-            gty = f * (mv[22] * y0 + mv[23] * y1 + mv[24] * y2)
-            gtz = f * (mv[25] * y0 + mv[26] * y1 + mv[27] * y2)
-        den = 1.0 - (gpx * dx + gpy * dy + gpz * dz) - (gtx * rx + gty * ry + gtz * rz)
-        lam = (gpx * vx + gpy * vy + gpz * vz + gtx * ox + gty * oy + gtz * oz) / den
-        vx += lam * dx
-        vy += lam * dy
-        vz += lam * dz
-        ox += lam * rx
-        oy += lam * ry
-        oz += lam * rz
-    lin[i, 0], lin[i, 1], lin[i, 2] = vx, vy, vz
-    ang[i, 0], ang[i, 1], ang[i, 2] = ox, oy, oz
+    if k_p != 0.0:  # v = v_z + delta (g_p . v_z) / (1 - g_p . delta), g_p = k_p e
+        vx, vy, vz = lin[i, 0], lin[i, 1], lin[i, 2]
+        lam = k_p * (e0 * vx + e1 * vy + e2 * vz) / (1.0 - k_p * (e0 * dx + e1 * dy + e2 * dz))
+        lin[i, 0], lin[i, 1], lin[i, 2] = vx + lam * dx, vy + lam * dy, vz + lam * dz
+    if sh != 0.0:  # w_r = R_b^T omega_z: omega_z turned by +b_q rho (Rodrigues)
+        wx, wy, wz = ang[i, 0], ang[i, 1], ang[i, 2]
+        cs = 1.0 - 2.0 * sh * sh
+        sn = 2.0 * sh * ch
+        nd = (nx * wx + ny * wy + nz * wz) * (1.0 - cs)
+        ang[i, 0] = wx * cs + (ny * wz - nz * wy) * sn + nx * nd
+        ang[i, 1] = wy * cs + (nz * wx - nx * wz) * sn + ny * nd
+        ang[i, 2] = wz * cs + (nx * wy - ny * wx) * sn + nz * nd
+    if k_q != 0.0:  # omega = w_r + rho (g_q . w_r) / (1 - g_q . rho), g_q = k_q c R(q') y / 2
+        y0 = q0 * mv[7] + q1 * mv[10] + q2 * mv[13] + q3 * mv[16]
+        y1 = q0 * mv[8] + q1 * mv[11] + q2 * mv[14] + q3 * mv[17]
+        y2 = q0 * mv[9] + q1 * mv[12] + q2 * mv[15] + q3 * mv[18]
+        f = 0.5 * k_q * c
+        gx = f * (mv[19] * y0 + mv[20] * y1 + mv[21] * y2)
+        gy = f * (mv[22] * y0 + mv[23] * y1 + mv[24] * y2)
+        gz = f * (mv[25] * y0 + mv[26] * y1 + mv[27] * y2)
+        ox, oy, oz = ang[i, 0], ang[i, 1], ang[i, 2]
+        lam = (gx * ox + gy * oy + gz * oz) / (1.0 - (gx * rx + gy * ry + gz * rz))
+        ang[i, 0], ang[i, 1], ang[i, 2] = ox + lam * rx, oy + lam * ry, oz + lam * rz
 
 
 @numba.njit(cache=True)

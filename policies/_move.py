@@ -12,100 +12,109 @@ pulled back by ``phi``::
     F(s) = Dphi(s)^{-1} f(phi(s)).
 
 With ``delta = p' - p*`` and the world-frame rotation vector ``rho`` (``|rho| <= pi``) of
-``q' = Exp(rho) q*``::
+``q' = Exp(rho) q*``, each block is warped on its own::
 
-    d(p, q)^2 = |p - p'|^2 + w^2 (1 - (q . q')^2)             (distance to the new goal)
-    b = beta(d):  1 for d <= r0,   0 for d >= r1,   1 - S((d - r0) / (r1 - r0)) between,
-                  S(u) = 3 u^2 - 2 u^3
-    phi(p, q) = (p - b delta,  Exp(-b rho) q).
+    phi(p, q) = (p - b_p(p) delta,  Exp(-b_q(q) rho) q),
+    b_p = beta(|p - p'|; r0_p, r1_p),     b_q = beta(sqrt(1 - (q . q')^2); r0_q, r1_q),
+    beta(d; r0, r1) = 1 for d <= r0,   0 for d >= r1,   1 - S((d - r0) / (r1 - r0)) between,
+    S(u) = 3 u^2 - 2 u^3.
 
-``1 - (q . q')^2`` is ``sin^2`` of half the rotation angle between ``q`` and ``q'``: a smooth
-function of the rotation (a model without a position block has ``d^2 = 1 - (q . q')^2``, one
-without an orientation block ``d = |p - p'|``, and it moves only the blocks it has). ``beta`` is
-C^1 with a Lipschitz derivative, ``|beta'| <= 1.5 / (r1 - r0)``, so ``b`` is C^1 on the whole
-state space (``d`` is smooth where ``d > 0``, and ``b`` is constant near ``d = 0``). Inside the
-flat top ``d <= r0`` the warp is the rigid motion ``(p - delta, Exp(-rho) q)``, which takes the
-new goal to ``(p*, q*)``: the last part of every approach is the learned one, translated and
-turned; beyond ``r1`` it is the identity: there the field is exactly the learned one.
+``sqrt(1 - (q . q')^2)`` is ``sin`` of half the rotation angle between ``q`` and ``q'``, its
+square a smooth function of the rotation. ``beta`` is C^1 with a Lipschitz derivative and
+``|beta'| <= 1.5 / (r1 - r0)``; ``b_p`` and ``b_q`` are C^1 (constant near ``d = 0``, and the
+distances are smooth where they are positive). A model without a position block has no
+``b_p`` (and ``delta`` is not used), one without an orientation block no ``b_q``. Inside the
+flat tops (``d <= r0``) the warp is the rigid motion ``(p - delta, Exp(-rho) q)``, which takes
+the new goal to ``(p*, q*)``: the end of every approach is the learned one, translated and
+turned; beyond ``r1`` it is the identity, and the field is the learned one.
 
-The radii (:func:`build_warp`): ``w`` and the reach ``R`` come from the mixture (the largest
-distance of a component mean to the learned goal, in position and in ``sin`` of the half
-angle, ``w`` making the two equal); ``r0`` is :data:`FLAT_TOP` times the radius of the horizon
-floor's tolerance set (:mod:`policies._horizon`) in this metric; ``r1`` is
-:data:`SUPPORT` ``R`` or, for a large move, ``r0 + 1.5 M / (1 - kappa)`` with
-``M = sqrt(|delta|^2 + (w |rho| / 2)^2)`` the move's size and ``kappa`` =
-:data:`MIN_DETERMINANT`, whichever is larger. The demos' starts lie beyond ``R``, so a move
-small enough for ``r1 = SUPPORT R`` leaves the field at the starts exactly as it was learned;
-a larger move spreads the bend over a larger ball (BENCHMARKS.md, "Moving the goal", measures
-what that costs).
+Each block warped by its own distance keeps the blocks' Lyapunov functions apart, as in the
+fitted model (``W_p`` below depends on ``p`` only, ``W_q`` on ``q`` only): a fast position step
+cannot raise the orientation's ``W_q``. (A single weight of a joint pose distance couples them:
+measured, one Euler step of a fast position through the band raised ``W_q`` at 8 of 400 000
+sampled states.)
+
+The radii (:func:`build_warp`), per block: the reach ``R`` is the largest distance of a data
+component's mean to the learned goal (in position, demo units; in ``sin`` of the half angle, at
+least :data:`MIN_ORIENTATION_REACH`), ``r0`` is :data:`FLAT_TOP` times the horizon floor's
+tolerance (:mod:`policies._horizon`: ``POS_TOL_FRACTION`` of the box's largest side,
+``sin(QUAT_TOL)``), and ``r1`` is :data:`SUPPORT` ``R`` or, for a large move,
+``r0 + 1.5 M / (1 - kappa)`` with ``M = |delta|`` (position) or ``|rho| / 2`` (orientation)
+and ``kappa`` = :data:`MIN_DETERMINANT`, whichever is larger. The demos' starts lie about ``R``
+from the goal, so a small move leaves the field at most starts as it was learned; a move the
+bound makes larger spreads the bend over a larger ball (BENCHMARKS.md, "Moving the goal",
+measures both).
 
 Jacobian
 --------
 Take the coordinates ``(dp, dtheta)`` of a tangent vector at ``(p, q)``, ``dtheta`` the
 world-frame rotation increment (``q -> Exp(dtheta) q``), in which a twist ``(v, omega)`` is the
 velocity. All rotations ``Exp(-t rho)`` share one axis, so ``Exp(-(b + db) rho) =
-Exp(-db rho) Exp(-b rho)`` and, with ``R_b`` the rotation matrix of ``Exp(-b rho)``::
+Exp(-db rho) Exp(-b rho)`` and, with ``R_b`` the rotation matrix of ``Exp(-b_q rho)``::
 
-    Dphi = D - u g^T,   D = diag(I, R_b),   u = (delta, rho),   g = (g_p, g_theta) = grad b,
-    g_p = beta'(d) (p - p') / d,   g_theta = beta'(d) w^2 (q . q') R(q') y / (2 d),
-    y = B(q')^T q                                  (the tangent coordinates of q at q', unscaled)
+    Dphi = diag(I - delta g_p^T,  R_b - rho g_q^T),
+    g_p = grad b_p = beta'(d_p) (p - p') / d_p,
+    g_q = grad b_q = beta'(d_q) (q . q') R(q') y / (2 d_q),      y = B(q')^T q
 
-(``d (1 - (q . q')^2) = (q . q') (R(q') y) . dtheta``). ``D`` is a rotation that fixes ``u``
-(``R_b rho = rho``), so ``det Dphi = 1 - g . u`` and, by Sherman-Morrison, the moved twist is::
+(``d (1 - (q . q')^2) = (q . q') (R(q') y) . dtheta``; ``|y| = d_q``, so ``|g_q| <= |beta'| / 2``).
+``R_b`` fixes ``rho``, so ``R_b - rho g_q^T = R_b (I - rho g_q^T)``; the determinants are
+``1 - g_p . delta`` and ``1 - g_q . rho``, and by Sherman-Morrison the moved twist is::
 
-    (v, omega) = (v_z, R_b^T omega_z) + lam (delta, rho),
-    lam = (g_p . v_z + g_theta . R_b^T omega_z) / (1 - g . u),
+    v     = v_z + delta (g_p . v_z) / (1 - g_p . delta),
+    omega = w_r + rho (g_q . w_r) / (1 - g_q . rho),      w_r = R_b^T omega_z,
 
 with ``(v_z, omega_z) = f(phi(p, q))`` the learned model's twist at the warped pose. Bound:
-``|(p - p') . delta| <= |p - p'| |delta|`` and ``w^2 |q . q'| |y| |rho| / 2 <=
-w sin(a) w |rho| / 2`` (``a`` the half angle, ``|y| = sin a``), so by Cauchy-Schwarz
-``|g . u| <= |beta'(d)| M <= 1.5 M / (r1 - r0) <= 1 - kappa``: ``det Dphi >= kappa > 0``
-everywhere, and the pushforward amplifies no velocity by more than ``1 / kappa``.
+``|g_p . delta| <= 1.5 |delta| / (r1_p - r0_p)`` and ``|g_q . rho| <= 1.5 (|rho| / 2) /
+(r1_q - r0_q)``, both at most ``1 - kappa`` by the choice of ``r1``: each determinant is at
+least ``kappa > 0`` everywhere, and the pushforward amplifies no velocity by more than
+``1 / kappa``.
 
 ``phi`` is a diffeomorphism
 ---------------------------
-``phi`` is C^1 and, by the bound, a local diffeomorphism. With a position block it is the
-identity where ``|p - p'| >= r1`` (there ``d >= r1``), hence proper; on SO(3) alone the space is
-compact. The warps ``phi_t`` of the moves ``(t delta, t rho)``, ``t in [0, 1]``, with the same
-radii, satisfy the same bound (``M`` scales with ``t``) and are the identity outside one compact
-set: a proper homotopy of local diffeomorphisms with positive Jacobian from the identity. So
-``deg phi = 1`` and, the Jacobian being positive, every point has exactly ``deg phi = 1``
-preimage: ``phi`` is a bijection, and its inverse is C^1 (inverse function theorem).
+``phi`` is a product of a map of R^3 and a map of SO(3). Position: ``p - b_p(p) delta = z``
+means ``p = z + t delta`` with ``t = b_p(z + t delta)``; ``t -> b_p(z + t delta)`` has derivative
+``g_p . delta``, at most ``1 - kappa`` in magnitude, so it is a contraction of ``[0, 1]`` and
+has exactly one fixed point: every ``z`` has exactly one preimage. Orientation: ``Exp(-b_q(q)
+rho) q = z`` means ``q = Exp(t rho) z`` with ``t = b_q(Exp(t rho) z)``, whose derivative in ``t``
+is ``g_q . rho``: the same argument. So ``phi`` is a C^1 bijection with a Jacobian determinant of
+at least ``kappa^2 > 0``; its inverse is C^1 (inverse function theorem).
 
 Stability
 ---------
 ``Dphi F = f o phi``, so ``phi`` maps every solution of ``s' = F(s)`` onto a solution of
 ``z' = f(z)``. Each block's Lyapunov function of the learned model (:mod:`policies._chart`:
 ``V_p = (p - p*)^T P_p (p - p*)``, ``V_q = x^T P_q x`` with ``x = chart_{q*}(q)``) gives
-``W = V o phi``, with ``dW/dt = dV/dt (phi(s)) <= -2 r W`` (the LMI margin) and, with a horizon,
-``<= -psi(W)`` (the floor's rate, :mod:`policies._horizon`). ``W`` is continuous, zero only at
-``(p', +-q')`` (``phi`` is a bijection and ``V`` is zero only at ``(p*, +-q*)``), and radially
-unbounded (``W = V`` where ``|p - p'| >= r1``): the moved field is globally asymptotically stable
-at the new goal, with the learned rate. The learned field is discontinuous only on the rotations
-by pi from ``q*`` (point 3 of :mod:`policies._chart`); the moved one on the preimage of that set,
-a C^1 surface, and a C^1 diffeomorphism maps Filippov solutions onto Filippov solutions (the
-set-valued field transforms linearly through ``Dphi``), so the argument there carries over.
-Both covers: ``b``, ``g`` and ``phi`` depend on ``q`` through ``(q . q')^2``, ``(q . q') y`` and
-``Exp(-b rho) q``, so ``q`` and ``-q`` give the same twist.
+``W_p(p) = V_p(p - b_p delta)`` and ``W_q(q) = V_q(Exp(-b_q rho) q)``, with
+``dW/dt = dV/dt (phi(s)) <= -2 r W`` (the LMI margin) and, with a horizon, ``<= -psi(W)`` (the
+floor's rate, :mod:`policies._horizon`). Each ``W`` is continuous, zero only at the new goal's
+block (``phi`` is a bijection) and ``W_p`` is radially unbounded (``W_p = V_p`` where
+``|p - p'| >= r1_p``): the moved field is globally asymptotically stable at the new goal, with
+the learned rate. The learned field is discontinuous only on the rotations by pi from ``q*``
+(point 3 of :mod:`policies._chart`); the moved one on the preimage of that set, a C^1 surface,
+and a C^1 diffeomorphism maps Filippov solutions onto Filippov solutions (the set-valued field
+transforms linearly through ``Dphi``), so the argument there carries over. Both covers: ``b_q``,
+``g_q`` and ``phi`` depend on ``q`` through ``(q . q')^2``, ``(q . q') y`` and
+``Exp(-b_q rho) q``, so ``q`` and ``-q`` give the same twist.
 
-Time to converge. A start in the demos' box scaled by 2 with any orientation is mapped to a
-position ``p - b delta`` in the convex hull of that box and the box shifted by ``-delta``
-(``b in [0, 1]``), any orientation; the floor's constants are computed for the largest ``V`` over
-that set (its corners), so ``W`` falls into the floor's tolerance ``V <= V_tol`` within the
-horizon. ``phi`` maps the flat top ``d <= r0`` onto the ball of radius ``r0`` about
-``(p*, q*)`` in the same metric (rigidly), and, being a bijection, nothing else onto it; the
-floor's tolerance set lies in that ball (``r0`` covers it), so a state with ``W <= V_tol`` lies in
-the flat top, where ``p - p' = p_z - p*`` and ``chart_{q'}(q) = chart_{q*}(q_z)``: it is within
-the same tolerance of the new goal. The moved model's guarantee is the learned one's, at the new
-goal.
+Time to converge. A start in the demos' box scaled by 2 is mapped to a position ``p - b_p
+delta`` in the convex hull of that box and the box shifted by ``-delta`` (``b_p in [0, 1]``),
+any orientation to some orientation; the floor's constants are computed for the largest ``V_p``
+over that set (its corners; ``V_q`` is bounded over all rotations anyway), so each ``W`` falls
+into the floor's tolerance ``V <= V_tol`` within the horizon. ``phi`` maps each flat top onto the
+ball of radius ``r0`` about the learned goal's block (rigidly) and, being a bijection, nothing
+else onto it; the floor's tolerance set lies in that ball (``r0`` covers the tolerance), so a
+block with ``W <= V_tol`` lies in its flat top, where ``p - p' = p_z - p*`` and
+``chart_{q'}(q) = chart_{q*}(q_z)``: it is within the same tolerance of the new goal. The moved
+model's guarantee is the learned one's, at the new goal (the floor's position speed ``k`` is that
+of the warped starts, larger when the new goal lies farther from the box's far corners).
 
-Euler steps. Where a step starts and ends in the flat top or beyond ``r1``, ``phi`` is a rigid
-motion or the identity, and one explicit Euler step of ``F`` is exactly the image of one of
+Euler steps. Where a block's step starts and ends in its flat top or beyond its ``r1``, that
+block's warp is a rigid motion or the identity, and the step is exactly the image of a step of
 ``f`` (``Exp(-rho) Exp(h R_b^T omega_z) q = Exp(h omega_z) Exp(-rho) q``): the learned model's
-one-step certificate holds there. In between, the decrease of ``W`` over one step differs from
-the learned one by a term of order ``h^2`` times the warp's curvature; ``with_attractor`` checks
-the one-step decrease on states sampled in the whole support (:func:`policies.check_stability`
-samples it for a moved model) and refuses a model that fails.
+one-step certificate holds there. In the bands, the decrease of ``W`` over one step differs from
+the learned one by a term of order ``h^2`` times the warp's curvature and that block's speed;
+``with_attractor`` checks the one-step decrease on states sampled in the whole support
+(:func:`policies.check_stability` samples it for a moved model) and refuses a model that fails.
 """
 
 from __future__ import annotations
@@ -145,19 +154,19 @@ __all__ = [
     "support_poses",
 ]
 
-#: The warp's support ``r1``, in reaches ``R`` (the farthest component mean's distance to the
-#: goal), unless the move needs a larger one.
+#: Each block's warp support ``r1``, in reaches ``R`` (the farthest component mean's distance to
+#: the goal), unless the move needs a larger one.
 SUPPORT = 0.75
-#: Smallest Jacobian determinant of the warp (``1 - g . u >= MIN_DETERMINANT``): the pushforward
-#: amplifies no velocity by more than ``1 / MIN_DETERMINANT``.
+#: Smallest Jacobian determinant of each block's warp (``1 - g . u >= MIN_DETERMINANT``): the
+#: pushforward amplifies no velocity by more than ``1 / MIN_DETERMINANT``.
 MIN_DETERMINANT = 0.5
-#: The flat top ``r0``, in radii of the horizon floor's tolerance set.
+#: Each block's flat top ``r0``, in the horizon floor's tolerances.
 FLAT_TOP = 2.0
-#: Smallest orientation reach (``sin`` of the half angle) the metric's ``w`` is taken for: demos
-#: that hardly turn do not make every small rotation count as a large distance.
+#: Smallest orientation reach (``sin`` of the half angle): demos that hardly turn still get an
+#: orientation warp of a useful size.
 MIN_ORIENTATION_REACH = math.sin(0.1)
 #: Entries of :meth:`Warp.pack` (the kernel's array).
-MOVE_SIZE = 38
+MOVE_SIZE = 39
 
 
 class GoalMove(NamedTuple):
@@ -199,10 +208,11 @@ class Warp:
     delta, rotvec : ndarray, shape (3,)
         The move of the blocks the model has (zero for a block it does not have).
     has_pos, has_quat : bool
-    scale : float
-        ``w``, demo units per unit of ``sin`` of the half angle.
-    inner, outer : float
-        ``r0`` and ``r1``, demo units (or ``sin`` of the half angle without a position block).
+    pos_inner, pos_outer : float
+        ``r0_p`` and ``r1_p``, demo units (unused without a position block).
+    quat_inner, quat_outer : float
+        ``r0_q`` and ``r1_q``, in ``sin`` of the half angle (unused without an orientation
+        block).
     """
 
     goal_pos: np.ndarray
@@ -211,67 +221,55 @@ class Warp:
     rotvec: np.ndarray
     has_pos: bool
     has_quat: bool
-    scale: float
-    inner: float
-    outer: float
+    pos_inner: float
+    pos_outer: float
+    quat_inner: float
+    quat_outer: float
 
-    @property
-    def size(self) -> float:
-        """``M = sqrt(|delta|^2 + (w |rho| / 2)^2)``, the move's size in the metric."""
-        return float(
-            math.hypot(np.linalg.norm(self.delta), self.scale * np.linalg.norm(self.rotvec) / 2)
-        )
-
-    def distance(self, pos, quat):
-        """``d`` (B,) to the new goal, ``c = q . q'`` (B,) and ``y = B(q')^T q`` (B, 3)."""
-        d2 = np.zeros(len(pos))
-        c = np.ones(len(pos))
-        y = np.zeros((len(pos), 3))
+    def weights(self, pos, quat):
+        """``b_p``, ``b_q`` (B,) and their gradients ``g_p``, ``g_q`` (B, 3) at poses (B, 3),
+        (B, 4) (``g_q`` with respect to world-frame rotation increments); ones and zeros for a
+        block the warp does not move."""
+        n = len(pos)
+        b_p, b_q = np.ones(n), np.ones(n)
+        g_p, g_q = np.zeros((n, 3)), np.zeros((n, 3))
         if self.has_pos:
-            d2 = d2 + np.sum((pos - self.goal_pos) ** 2, axis=1)
+            e = pos - self.goal_pos
+            d = np.linalg.norm(e, axis=1)
+            b_p, k = _profile(d, self.pos_inner, self.pos_outer)
+            g_p = k[:, None] * e
         if self.has_quat:
             c = quat @ self.goal_quat
             y = quat @ s3_tangent_basis(self.goal_quat)
-            d2 = d2 + self.scale**2 * np.maximum(1.0 - c * c, 0.0)
-        return np.sqrt(d2), c, y
-
-    def weight(self, pos, quat):
-        """``b`` (B,) and its gradient ``(g_p (B, 3), g_theta (B, 3))`` at poses (B, 3), (B, 4)
-        (``g_theta`` with respect to world-frame rotation increments)."""
-        d, c, y = self.distance(pos, quat)
-        width = self.outer - self.inner
-        u = np.clip((d - self.inner) / width, 0.0, 1.0)
-        b = 1.0 - u * u * (3.0 - 2.0 * u)
-        slope = -6.0 * u * (1.0 - u) / width
-        k = np.where(d > 0, slope / np.where(d > 0, d, 1.0), 0.0)
-        g_p = k[:, None] * (pos - self.goal_pos) if self.has_pos else np.zeros((len(d), 3))
-        g_t = np.zeros((len(d), 3))
-        if self.has_quat:
-            g_t = (0.5 * self.scale**2 * k * c)[:, None] * (y @ matrix_from_quat(self.goal_quat).T)
-        return b, g_p, g_t
+            d = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+            b_q, k = _profile(d, self.quat_inner, self.quat_outer)
+            g_q = (0.5 * k * c)[:, None] * (y @ matrix_from_quat(self.goal_quat).T)
+        return b_p, b_q, g_p, g_q
 
     def apply(self, pos, quat):
         """``phi``: the warped poses (B, 3), (B, 4) (where the learned field is evaluated)."""
-        b = self.weight(pos, quat)[0]
+        b_p, b_q, _, _ = self.weights(pos, quat)
         return (
-            pos - b[:, None] * self.delta,
-            quat_multiply(quat_from_rotvec(-b[:, None] * self.rotvec), quat),
+            pos - b_p[:, None] * self.delta,
+            quat_multiply(quat_from_rotvec(-b_q[:, None] * self.rotvec), quat),
         )
 
     def forward(self, pos, quat, lin, ang):
         """``Dphi`` applied to twists (B, 3), (B, 3) at poses (B, 3), (B, 4): the velocity of the
-        warped pose, ``(v - delta (g . s), R_b omega - rho (g . s))``."""
-        b, g_p, g_t = self.weight(pos, quat)
-        rate = np.sum(g_p * lin, axis=1) + np.sum(g_t * ang, axis=1)
-        r_b = matrix_from_quat(quat_from_rotvec(-b[:, None] * self.rotvec))
+        warped pose, ``(v - delta (g_p . v), R_b omega - rho (g_q . omega))``."""
+        _, b_q, g_p, g_q = self.weights(pos, quat)
+        r_b = matrix_from_quat(quat_from_rotvec(-b_q[:, None] * self.rotvec))
         return (
-            lin - rate[:, None] * self.delta,
-            np.einsum("bij,bj->bi", r_b, ang) - rate[:, None] * self.rotvec,
+            lin - np.sum(g_p * lin, axis=1)[:, None] * self.delta,
+            np.einsum("bij,bj->bi", r_b, ang) - np.sum(g_q * ang, axis=1)[:, None] * self.rotvec,
         )
 
     def pack(self) -> np.ndarray:
         """The kernel's array (:data:`MOVE_SIZE`,): ``p'`` (3), ``q'`` (4), ``B(q')`` (12, row
-        major), ``R(q')`` (9), ``delta`` (3), ``rho`` (3), ``|rho|``, ``w``, ``r0``, ``r1``."""
+        major), ``R(q')`` (9), ``delta`` (3), ``rho`` (3), ``|rho|``, ``r0_p``, ``r1_p``,
+        ``r0_q``, ``r1_q``; a radius of a block the warp does not move is ``inf`` (the
+        identity)."""
+        inf = math.inf
         out = np.concatenate(
             [
                 self.goal_pos,
@@ -280,11 +278,21 @@ class Warp:
                 matrix_from_quat(self.goal_quat).ravel(),
                 self.delta,
                 self.rotvec,
-                [np.linalg.norm(self.rotvec), self.scale, self.inner, self.outer],
+                [np.linalg.norm(self.rotvec)],
+                [self.pos_inner, self.pos_outer] if self.has_pos else [inf, inf],
+                [self.quat_inner, self.quat_outer] if self.has_quat else [inf, inf],
             ]
         )
-        assert out.shape == (MOVE_SIZE,)
         return np.ascontiguousarray(out, dtype=np.float64)
+
+
+def _profile(d, inner, outer):
+    """``beta(d)`` and ``beta'(d) / d`` (zero where ``beta'`` is)."""
+    width = outer - inner
+    u = np.clip((d - inner) / width, 0.0, 1.0)
+    b = 1.0 - u * u * (3.0 - 2.0 * u)
+    slope = -6.0 * u * (1.0 - u) / width
+    return b, np.where(slope != 0.0, slope / np.where(d > 0, d, 1.0), 0.0)
 
 
 def _reach(mixture, n_data, p_att, q_att, has_pos, has_quat):
@@ -299,6 +307,13 @@ def _reach(mixture, n_data, p_att, q_att, has_pos, has_quat):
     return a, max(e, MIN_ORIENTATION_REACH)
 
 
+def _radii(reach, tolerance, size):
+    """``(r0, r1)`` of a block (module docstring)."""
+    inner = FLAT_TOP * tolerance
+    outer = max(SUPPORT * reach, inner + 1.5 * size / (1.0 - MIN_DETERMINANT), 2.0 * inner)
+    return float(inner), float(outer)
+
+
 def build_warp(model, move: GoalMove) -> Warp:
     """The warp of ``model`` (a fitted :class:`policies._base.GatedLPVDS` whose
     ``attractor_pos_`` / ``attractor_quat_`` hold the new goal) for ``move``; a function of the
@@ -308,22 +323,13 @@ def build_warp(model, move: GoalMove) -> Warp:
     n_data = model.n_components_ - int(model.background_)
     a, e = _reach(model.mixture_, n_data, p_att, q_att, has_pos, has_quat)
     lo, hi = model.pos_bounds_
-    side = float(np.max(hi - lo))
-    if has_pos and has_quat:
-        scale = max(a, 1e-12 * max(side, 1e-300)) / e
-        reach = math.hypot(a, scale * e)
-    elif has_pos:
-        scale, reach = 1.0, max(a, 1e-12 * max(side, 1e-300))
-    else:
-        scale, reach = 1.0, e
-    tol2 = (POS_TOL_FRACTION * side) ** 2 if has_pos else 0.0
-    if has_quat:
-        tol2 += (scale * math.sin(QUAT_TOL)) ** 2
-    inner = FLAT_TOP * math.sqrt(tol2)
+    tol_p = POS_TOL_FRACTION * float(np.max(hi - lo))
     delta = np.asarray(move.delta, float) * has_pos
     rotvec = np.asarray(move.rotvec, float) * has_quat
-    size = math.hypot(float(np.linalg.norm(delta)), scale * float(np.linalg.norm(rotvec)) / 2)
-    outer = max(SUPPORT * reach, inner + 1.5 * size / (1.0 - MIN_DETERMINANT), 2.0 * inner)
+    pos_r = _radii(max(a, tol_p), tol_p, float(np.linalg.norm(delta))) if has_pos else (0, 0)
+    quat_r = (
+        _radii(e, math.sin(QUAT_TOL), 0.5 * float(np.linalg.norm(rotvec))) if has_quat else (0, 0)
+    )
     return Warp(
         goal_pos=np.asarray(model.attractor_pos_, float),
         goal_quat=np.asarray(model.attractor_quat_, float),
@@ -331,9 +337,10 @@ def build_warp(model, move: GoalMove) -> Warp:
         rotvec=rotvec,
         has_pos=has_pos,
         has_quat=has_quat,
-        scale=float(scale),
-        inner=float(inner),
-        outer=float(outer),
+        pos_inner=float(pos_r[0]),
+        pos_outer=float(pos_r[1]),
+        quat_inner=float(quat_r[0]),
+        quat_outer=float(quat_r[1]),
     )
 
 
@@ -369,17 +376,17 @@ def goal_outside(pos_bounds, p) -> str | None:
 
 def support_poses(warp: Warp, n: int, rng: np.random.Generator, pos, quat):
     """``n`` random poses (n, 3), (n, 4) in the warp's support: positions uniform in the ball
-    of radius ``r1`` about ``p'`` and orientations ``q' Exp(x)`` with ``|x|`` uniform up to the
-    half angle where ``w sin |x| = r1`` (both covers); for a block the warp does not move, the
+    of radius ``r1_p`` about ``p'`` and orientations ``q' Exp(x)`` with ``|x|`` uniform up to the
+    half angle whose ``sin`` is ``r1_q`` (both covers); for a block the warp does not move, the
     first ``n`` of ``pos`` / ``quat`` (the caller's samples of the whole box)."""
     pos_out, quat_out = np.array(pos[:n], dtype=float), np.array(quat[:n], dtype=float)
     n = pos_out.shape[0]
     if warp.has_pos:
         u = rng.normal(size=(n, 3))
         u /= np.linalg.norm(u, axis=1, keepdims=True)
-        pos_out = warp.goal_pos + warp.outer * rng.uniform(0, 1, (n, 1)) ** (1 / 3) * u
+        pos_out = warp.goal_pos + warp.pos_outer * rng.uniform(0, 1, (n, 1)) ** (1 / 3) * u
     if warp.has_quat:
-        top = math.asin(min(1.0, warp.outer / warp.scale))
+        top = math.asin(min(1.0, warp.quat_outer))
         a = rng.normal(size=(n, 3))
         a *= (top * rng.uniform(0, 1, n) / np.linalg.norm(a, axis=1))[:, None]
         quat_out = quat_from_chart(warp.goal_quat, a)
@@ -388,5 +395,13 @@ def support_poses(warp: Warp, n: int, rng: np.random.Generator, pos, quat):
 
 
 def min_determinant_bound(warp: Warp) -> float:
-    """The lower bound ``1 - 1.5 M / (r1 - r0)`` of ``det Dphi`` (module docstring)."""
-    return 1.0 - 1.5 * warp.size / (warp.outer - warp.inner)
+    """The lower bound of each block's ``det Dphi`` (module docstring): ``1 - 1.5 M /
+    (r1 - r0)``, the smaller of the blocks'."""
+    out = 1.0
+    if warp.has_pos:
+        size = float(np.linalg.norm(warp.delta))
+        out = min(out, 1.0 - 1.5 * size / (warp.pos_outer - warp.pos_inner))
+    if warp.has_quat:
+        size = 0.5 * float(np.linalg.norm(warp.rotvec))
+        out = min(out, 1.0 - 1.5 * size / (warp.quat_outer - warp.quat_inner))
+    return out
