@@ -242,6 +242,100 @@ def _state(
         ang[i, 0], ang[i, 1], ang[i, 2] = 0.0, 0.0, 0.0
 
 
+#: Blends of a moved model's twist toward the pulled-back contraction tried before the
+#: contraction itself (weights 1 - 2^-j of the contraction, j = 1 .. MOVE_BLENDS), and the
+#: halvings of the contraction's speed after it (:mod:`policies._move`, "Euler steps").
+MOVE_BLENDS = 4
+MOVE_HALVINGS = 60
+#: The share of the fitted step's decrease of ``V`` a moved model's step must give ``W``.
+MOVE_STEP_SHARE = 0.5
+
+
+@numba.njit(cache=True, inline="always")
+def _beta(d, r0, r1):  # pragma: no cover - compiled
+    """``beta(d)`` of :mod:`policies._move` and ``beta'(d) / d``."""
+    if d >= r1:
+        return 0.0, 0.0
+    if d <= r0:
+        return 1.0, 0.0
+    u = (d - r0) / (r1 - r0)
+    return 1.0 - u * u * (3.0 - 2.0 * u), -6.0 * u * (1.0 - u) / ((r1 - r0) * d)
+
+
+@numba.njit(cache=True, inline="always")
+def _quad(p, x0, x1, x2):  # pragma: no cover - compiled
+    return (
+        p[0, 0] * x0 * x0
+        + p[1, 1] * x1 * x1
+        + p[2, 2] * x2 * x2
+        + 2.0 * (p[0, 1] * x0 * x1 + p[0, 2] * x0 * x2 + p[1, 2] * x1 * x2)
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _rotate(r0, r1, r2, q0, q1, q2, q3):  # pragma: no cover - compiled
+    """``Exp(r) q`` (``r`` a world-frame rotation vector)."""
+    a = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    if a > 0.0:
+        s = math.sin(0.5 * a) / a
+        c = math.cos(0.5 * a)
+    else:
+        s = 0.5
+        c = 1.0
+    a0, a1, a2, a3 = c, s * r0, s * r1, s * r2
+    return (
+        a0 * q0 - a1 * q1 - a2 * q2 - a3 * q3,
+        a0 * q1 + a1 * q0 + a2 * q3 - a3 * q2,
+        a0 * q2 - a1 * q3 + a2 * q0 + a3 * q1,
+        a0 * q3 + a1 * q2 - a2 * q1 + a3 * q0,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _chart_at(q_att, basis_att, q0, q1, q2, q3):  # pragma: no cover - compiled
+    """``chart_{q*}(q)`` (sign-invariant; the tie rule at the equator does not change ``V``)."""
+    c = q_att[0] * q0 + q_att[1] * q1 + q_att[2] * q2 + q_att[3] * q3
+    ba = basis_att
+    y0 = ba[0, 0] * q0 + ba[1, 0] * q1 + ba[2, 0] * q2 + ba[3, 0] * q3
+    y1 = ba[0, 1] * q0 + ba[1, 1] * q1 + ba[2, 1] * q2 + ba[3, 1] * q3
+    y2 = ba[0, 2] * q0 + ba[1, 2] * q1 + ba[2, 2] * q2 + ba[3, 2] * q3
+    if c < 0.0:
+        c, y0, y1, y2 = -c, -y0, -y1, -y2
+    s = math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+    ratio = math.atan2(s, c) / s if s > 1e-12 else 1.0 / max(c, 1e-300)
+    return ratio * y0, ratio * y1, ratio * y2
+
+
+@numba.njit(cache=True, inline="always")
+def _w_pos(mv, p_att, p_pos, x0, x1, x2):  # pragma: no cover - compiled
+    """``W_p`` at the position ``x``."""
+    e0, e1, e2 = x0 - mv[0], x1 - mv[1], x2 - mv[2]
+    b, _ = _beta(math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), mv[35], mv[36])
+    return _quad(
+        p_pos, x0 - b * mv[28] - p_att[0], x1 - b * mv[29] - p_att[1], x2 - b * mv[30] - p_att[2]
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _w_quat(mv, q_att, basis_att, p_quat, q0, q1, q2, q3):  # pragma: no cover - compiled
+    """``W_q`` at the orientation ``q``."""
+    c = q0 * mv[3] + q1 * mv[4] + q2 * mv[5] + q3 * mv[6]
+    b, _ = _beta(math.sqrt(max(1.0 - c * c, 0.0)), mv[37], mv[38])
+    z0, z1, z2, z3 = _rotate(-b * mv[31], -b * mv[32], -b * mv[33], q0, q1, q2, q3)
+    x0, x1, x2 = _chart_at(q_att, basis_att, z0, z1, z2, z3)
+    return _quad(p_quat, x0, x1, x2)
+
+
+@numba.njit(cache=True, inline="always")
+def _floor_rate(floor, j, v):  # pragma: no cover - compiled
+    """``psi(V) / (2 V)`` of the block's floor (:mod:`policies._horizon`; 0 without one)."""
+    k, v_s = floor[j], floor[j + 1]
+    if not k > 0.0 or not v > 0.0:
+        return 0.0
+    phi = k * math.sqrt(v) if v >= v_s else k * v / math.sqrt(v_s)
+    return 0.5 * phi / v
+
+
 @numba.njit(cache=True, inline="always")
 def _moved_state(
     i,
@@ -273,51 +367,32 @@ def _moved_state(
     logs,
 ):  # pragma: no cover - compiled
     """A moved model's state ``i`` (:mod:`policies._move`): the learned field at the warped pose
-    ``phi(s)`` (written to ``pos_w[i]``, ``quat_w[i]``), pushed forward by ``Dphi^{-1}``.
+    ``phi(s)`` (written to ``pos_w[i]``, ``quat_w[i]``), pushed forward by ``Dphi^{-1}``, then
+    each block's one-step check ("Euler steps" of :mod:`policies._move`).
 
     ``mv`` is :meth:`policies._move.Warp.pack`: ``p'`` [0:3], ``q'`` [3:7], ``B(q')`` [7:19]
     (row major 4 x 3), ``R(q')`` [19:28], ``delta`` [28:31], ``rho`` [31:34], ``|rho|`` [34],
-    ``r0_p``, ``r1_p`` [35:37], ``r0_q``, ``r1_q`` [37:39] (``inf`` for a block not moved)."""
+    ``r0_p``, ``r1_p`` [35:37], ``r0_q``, ``r1_q`` [37:39], the step ``h`` [39] and the margin
+    rate ``r`` [40]."""
     e0 = pos[i, 0] - mv[0]
     e1 = pos[i, 1] - mv[1]
     e2 = pos[i, 2] - mv[2]
     q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-    d_p = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
     c = q0 * mv[3] + q1 * mv[4] + q2 * mv[5] + q3 * mv[6]
-    d_q = math.sqrt(max(1.0 - c * c, 0.0))
-    warp_p = has_pos and d_p < mv[36]
-    warp_q = has_quat and d_q < mv[38]
-    if not (warp_p or warp_q):  # the identity: the learned field
-        _state(
-            i, pos, quat, has_pos, has_quat, means_pos, frames, precision, log_norm, a_pos,
-            p_att, a_quat, q_att, basis_att, r_att, p_pos, p_quat, floor, lin, ang, gam,
-            want_gamma, want_chart, logs,
-        )  # fmt: skip
-        return
-    # position: p - b_p delta, and k_p = beta'(d_p) / d_p
-    b_p = 0.0
-    k_p = 0.0
-    if warp_p:
-        b_p = 1.0
-        if d_p > mv[35]:
-            u = (d_p - mv[35]) / (mv[36] - mv[35])
-            b_p = 1.0 - u * u * (3.0 - 2.0 * u)
-            k_p = -6.0 * u * (1.0 - u) / ((mv[36] - mv[35]) * d_p)
+    b_p, k_p = _beta(math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), mv[35], mv[36])
+    b_q, k_q = _beta(math.sqrt(max(1.0 - c * c, 0.0)), mv[37], mv[38])
+    if not has_pos:
+        b_p, k_p = 0.0, 0.0
+    if not has_quat:
+        b_q, k_q = 0.0, 0.0
     dx, dy, dz = mv[28], mv[29], mv[30]
+    rx, ry, rz = mv[31], mv[32], mv[33]
+    rn = mv[34]
+    h = mv[39]
     pos_w[i, 0] = pos[i, 0] - b_p * dx
     pos_w[i, 1] = pos[i, 1] - b_p * dy
     pos_w[i, 2] = pos[i, 2] - b_p * dz
-    # orientation: Exp(-b_q rho) q (half angle b_q |rho| / 2 about -rho), k_q = beta'(d_q) / d_q
-    b_q = 0.0
-    k_q = 0.0
-    if warp_q:
-        b_q = 1.0
-        if d_q > mv[37]:
-            u = (d_q - mv[37]) / (mv[38] - mv[37])
-            b_q = 1.0 - u * u * (3.0 - 2.0 * u)
-            k_q = -6.0 * u * (1.0 - u) / ((mv[38] - mv[37]) * d_q)
-    rx, ry, rz = mv[31], mv[32], mv[33]
-    rn = mv[34]
+    # Exp(-b_q rho) q: half angle b_q |rho| / 2 about -rho
     sh = 0.0
     ch = 1.0
     nx = 0.0
@@ -337,19 +412,69 @@ def _moved_state(
         p_att, a_quat, q_att, basis_att, r_att, p_pos, p_quat, floor, lin, ang, gam,
         want_gamma, want_chart, logs,
     )  # fmt: skip
-    if k_p != 0.0:  # v = v_z + delta (g_p . v_z) / (1 - g_p . delta), g_p = k_p e
-        vx, vy, vz = lin[i, 0], lin[i, 1], lin[i, 2]
-        lam = k_p * (e0 * vx + e1 * vy + e2 * vz) / (1.0 - k_p * (e0 * dx + e1 * dy + e2 * dz))
-        lin[i, 0], lin[i, 1], lin[i, 2] = vx + lam * dx, vy + lam * dy, vz + lam * dz
-    if sh != 0.0:  # w_r = R_b^T omega_z: omega_z turned by +b_q rho (Rodrigues)
-        wx, wy, wz = ang[i, 0], ang[i, 1], ang[i, 2]
+    if has_pos:
+        # pushforward: v = v_z + delta (g_p . v_z) / (1 - g_p . delta), g_p = k_p e
+        vzx, vzy, vzz = lin[i, 0], lin[i, 1], lin[i, 2]
+        den = 1.0 - k_p * (e0 * dx + e1 * dy + e2 * dz)
+        lam = k_p * (e0 * vzx + e1 * vzy + e2 * vzz) / den
+        vx, vy, vz = vzx + lam * dx, vzy + lam * dy, vzz + lam * dz
+        # one step: W_p must fall by at least MOVE_STEP_SHARE of the fitted step's fall
+        p0, p1, p2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        if b_p > 0.0 or _beta(
+            math.sqrt((p0 + h * vx - mv[0]) ** 2 + (p1 + h * vy - mv[1]) ** 2
+                      + (p2 + h * vz - mv[2]) ** 2), mv[35], mv[36])[0] > 0.0:  # fmt: skip
+            f0 = pos_w[i, 0] - p_att[0]
+            f1 = pos_w[i, 1] - p_att[1]
+            f2 = pos_w[i, 2] - p_att[2]
+            v0 = _quad(p_pos, f0, f1, f2)
+            fall = v0 - _quad(p_pos, f0 + h * vzx, f1 + h * vzy, f2 + h * vzz)
+            bound = v0 - MOVE_STEP_SHARE * max(fall, 0.0)
+            w1 = _w_pos(mv, p_att, p_pos, p0 + h * vx, p1 + h * vy, p2 + h * vz)
+            if v0 > 0.0 and not (w1 <= bound and w1 < v0):
+                # the pulled-back contraction -kappa (p_z - p*), kappa at least the learned
+                # speed's, the margin's and the floor's rate
+                nrm = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+                kap = max(
+                    math.sqrt(vzx * vzx + vzy * vzy + vzz * vzz) / nrm,
+                    mv[40],
+                    _floor_rate(floor, 0, v0),
+                )
+                cx, cy, cz = -kap * f0, -kap * f1, -kap * f2
+                lam = k_p * (e0 * cx + e1 * cy + e2 * cz) / den
+                cx, cy, cz = cx + lam * dx, cy + lam * dy, cz + lam * dz
+                done = False
+                w = 0.5
+                for _ in range(MOVE_BLENDS + 1):
+                    ux = (1.0 - w) * vx + w * cx
+                    uy = (1.0 - w) * vy + w * cy
+                    uz = (1.0 - w) * vz + w * cz
+                    w1 = _w_pos(mv, p_att, p_pos, p0 + h * ux, p1 + h * uy, p2 + h * uz)
+                    if w1 <= bound and w1 < v0:
+                        done = True
+                        break
+                    w = 1.0 if w >= 1.0 - 0.5**MOVE_BLENDS else 1.0 - 0.5 * (1.0 - w)
+                s = 0.5
+                for _ in range(MOVE_HALVINGS):
+                    if done:
+                        break
+                    ux, uy, uz = s * cx, s * cy, s * cz
+                    w1 = _w_pos(mv, p_att, p_pos, p0 + h * ux, p1 + h * uy, p2 + h * uz)
+                    done = w1 < v0
+                    s *= 0.5
+                if not done:
+                    ux, uy, uz = 0.0, 0.0, 0.0
+                vx, vy, vz = ux, uy, uz
+        lin[i, 0], lin[i, 1], lin[i, 2] = vx, vy, vz
+    if has_quat:
+        wzx, wzy, wzz = ang[i, 0], ang[i, 1], ang[i, 2]
+        # w_r = R_b^T omega_z: omega_z turned by +b_q rho (Rodrigues)
         cs = 1.0 - 2.0 * sh * sh
         sn = 2.0 * sh * ch
-        nd = (nx * wx + ny * wy + nz * wz) * (1.0 - cs)
-        ang[i, 0] = wx * cs + (ny * wz - nz * wy) * sn + nx * nd
-        ang[i, 1] = wy * cs + (nz * wx - nx * wz) * sn + ny * nd
-        ang[i, 2] = wz * cs + (nx * wy - ny * wx) * sn + nz * nd
-    if k_q != 0.0:  # omega = w_r + rho (g_q . w_r) / (1 - g_q . rho), g_q = k_q c R(q') y / 2
+        nd = (nx * wzx + ny * wzy + nz * wzz) * (1.0 - cs)
+        ox = wzx * cs + (ny * wzz - nz * wzy) * sn + nx * nd
+        oy = wzy * cs + (nz * wzx - nx * wzz) * sn + ny * nd
+        oz = wzz * cs + (nx * wzy - ny * wzx) * sn + nz * nd
+        # omega = w_r + rho (g_q . w_r) / (1 - g_q . rho), g_q = k_q c R(q') y / 2
         y0 = q0 * mv[7] + q1 * mv[10] + q2 * mv[13] + q3 * mv[16]
         y1 = q0 * mv[8] + q1 * mv[11] + q2 * mv[14] + q3 * mv[17]
         y2 = q0 * mv[9] + q1 * mv[12] + q2 * mv[15] + q3 * mv[18]
@@ -357,9 +482,59 @@ def _moved_state(
         gx = f * (mv[19] * y0 + mv[20] * y1 + mv[21] * y2)
         gy = f * (mv[22] * y0 + mv[23] * y1 + mv[24] * y2)
         gz = f * (mv[25] * y0 + mv[26] * y1 + mv[27] * y2)
-        ox, oy, oz = ang[i, 0], ang[i, 1], ang[i, 2]
-        lam = (gx * ox + gy * oy + gz * oz) / (1.0 - (gx * rx + gy * ry + gz * rz))
-        ang[i, 0], ang[i, 1], ang[i, 2] = ox + lam * rx, oy + lam * ry, oz + lam * rz
+        den = 1.0 - (gx * rx + gy * ry + gz * rz)
+        lam = (gx * ox + gy * oy + gz * oz) / den
+        ox, oy, oz = ox + lam * rx, oy + lam * ry, oz + lam * rz
+        # one step: W_q must fall by at least MOVE_STEP_SHARE of the fitted step's fall
+        n0, n1, n2, n3 = _rotate(h * ox, h * oy, h * oz, q0, q1, q2, q3)
+        c1 = n0 * mv[3] + n1 * mv[4] + n2 * mv[5] + n3 * mv[6]
+        if b_q > 0.0 or _beta(math.sqrt(max(1.0 - c1 * c1, 0.0)), mv[37], mv[38])[0] > 0.0:
+            z0, z1, z2, z3 = quat_w[i, 0], quat_w[i, 1], quat_w[i, 2], quat_w[i, 3]
+            x0, x1, x2 = _chart_at(q_att, basis_att, z0, z1, z2, z3)
+            v0 = _quad(p_quat, x0, x1, x2)
+            m0, m1, m2, m3 = _rotate(h * wzx, h * wzy, h * wzz, z0, z1, z2, z3)
+            m0, m1, m2 = _chart_at(q_att, basis_att, m0, m1, m2, m3)
+            fall = v0 - _quad(p_quat, m0, m1, m2)
+            bound = v0 - MOVE_STEP_SHARE * max(fall, 0.0)
+            w1 = _w_quat(mv, q_att, basis_att, p_quat, n0, n1, n2, n3)
+            if v0 > 0.0 and not (w1 <= bound and w1 < v0):
+                # the pulled-back contraction xdot = -kappa x: omega_c = -2 kappa R(q*) x
+                xn = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+                wn = math.sqrt(wzx * wzx + wzy * wzy + wzz * wzz)
+                kap = max(0.5 * wn / max(xn, 1e-300), mv[40], _floor_rate(floor, 2, v0))
+                t0 = -2.0 * kap * (r_att[0, 0] * x0 + r_att[0, 1] * x1 + r_att[0, 2] * x2)
+                t1 = -2.0 * kap * (r_att[1, 0] * x0 + r_att[1, 1] * x1 + r_att[1, 2] * x2)
+                t2 = -2.0 * kap * (r_att[2, 0] * x0 + r_att[2, 1] * x1 + r_att[2, 2] * x2)
+                nd = (nx * t0 + ny * t1 + nz * t2) * (1.0 - cs)
+                cx = t0 * cs + (ny * t2 - nz * t1) * sn + nx * nd
+                cy = t1 * cs + (nz * t0 - nx * t2) * sn + ny * nd
+                cz = t2 * cs + (nx * t1 - ny * t0) * sn + nz * nd
+                lam = (gx * cx + gy * cy + gz * cz) / den
+                cx, cy, cz = cx + lam * rx, cy + lam * ry, cz + lam * rz
+                done = False
+                w = 0.5
+                for _ in range(MOVE_BLENDS + 1):
+                    ux = (1.0 - w) * ox + w * cx
+                    uy = (1.0 - w) * oy + w * cy
+                    uz = (1.0 - w) * oz + w * cz
+                    n0, n1, n2, n3 = _rotate(h * ux, h * uy, h * uz, q0, q1, q2, q3)
+                    w1 = _w_quat(mv, q_att, basis_att, p_quat, n0, n1, n2, n3)
+                    if w1 <= bound and w1 < v0:
+                        done = True
+                        break
+                    w = 1.0 if w >= 1.0 - 0.5**MOVE_BLENDS else 1.0 - 0.5 * (1.0 - w)
+                s = 0.5
+                for _ in range(MOVE_HALVINGS):
+                    if done:
+                        break
+                    ux, uy, uz = s * cx, s * cy, s * cz
+                    n0, n1, n2, n3 = _rotate(h * ux, h * uy, h * uz, q0, q1, q2, q3)
+                    done = _w_quat(mv, q_att, basis_att, p_quat, n0, n1, n2, n3) < v0
+                    s *= 0.5
+                if not done:
+                    ux, uy, uz = 0.0, 0.0, 0.0
+                ox, oy, oz = ux, uy, uz
+        ang[i, 0], ang[i, 1], ang[i, 2] = ox, oy, oz
 
 
 @numba.njit(cache=True)

@@ -26,7 +26,8 @@ distances are smooth where they are positive). A model without a position block 
 ``b_p`` (and ``delta`` is not used), one without an orientation block no ``b_q``. Inside the
 flat tops (``d <= r0``) the warp is the rigid motion ``(p - delta, Exp(-rho) q)``, which takes
 the new goal to ``(p*, q*)``: the end of every approach is the learned one, translated and
-turned; beyond ``r1`` it is the identity, and the field is the learned one.
+turned; beyond ``r1`` it is the identity, and the field is the learned one (farther than one
+step from ``r1``: the one-step check below looks one step on).
 
 Each block warped by its own distance keeps the blocks' Lyapunov functions apart, as in the
 fitted model (``W_p`` below depends on ``p`` only, ``W_q`` on ``q`` only): a fast position step
@@ -111,10 +112,25 @@ of the warped starts, larger when the new goal lies farther from the box's far c
 Euler steps. Where a block's step starts and ends in its flat top or beyond its ``r1``, that
 block's warp is a rigid motion or the identity, and the step is exactly the image of a step of
 ``f`` (``Exp(-rho) Exp(h R_b^T omega_z) q = Exp(h omega_z) Exp(-rho) q``): the learned model's
-one-step certificate holds there. In the bands, the decrease of ``W`` over one step differs from
-the learned one by a term of order ``h^2`` times the warp's curvature and that block's speed;
-``with_attractor`` checks the one-step decrease on states sampled in the whole support
-(:func:`policies.check_stability` samples it for a moved model) and refuses a model that fails.
+one-step decrease carries over. In the bands, the decrease of ``W`` over one step of ``h`` (the
+demos' step) differs from the learned one by a term of order ``h^2`` times the warp's curvature
+and that block's speed, which can exceed the learned decrease where the learned field runs
+nearly along the level sets of ``V`` (measured on the BoxOpening sim demos, ``h / T = 1 %``: the
+position's ``W`` rose over one step at 4 % of the states sampled in the support). So the kernel
+checks each block's step wherever it starts or ends in the block's support: the pulled-back twist
+is kept when one Euler step of ``h`` lowers ``W`` by at least
+:data:`policies._kernels.MOVE_STEP_SHARE` (a half) of what the
+learned model's step lowers ``V`` at the warped pose (and strictly); otherwise it is blended
+toward the pulled-back contraction (``z' = -kappa (z - z*)``, ``Dphi^{-1}`` applied; weights
+``1 - 2^-j`` of the contraction, ``j = 1 .. 4``, then the contraction) and the first candidate
+that passes is emitted; failing all, the contraction at halved speeds until one lowers ``W``.
+The contraction's rate ``kappa`` is at least the learned block's speed ratio, the margin's
+``r`` and the floor's ``psi(V) / (2 V)``, so every blend keeps ``dW/dt <= -2 r W`` and
+``<= -psi(W)`` (each candidate adds only descent to a twist that has them): the continuous-time
+argument above holds for the emitted twist, and one explicit Euler step of ``h`` lowers ``W`` at
+every state (only the halvings, a last resort, may trade the floor's rate for it).
+:func:`policies.check_stability` samples the support for a moved model, and ``with_attractor``
+refuses a model that fails it.
 """
 
 from __future__ import annotations
@@ -166,7 +182,7 @@ FLAT_TOP = 2.0
 #: orientation warp of a useful size.
 MIN_ORIENTATION_REACH = math.sin(0.1)
 #: Entries of :meth:`Warp.pack` (the kernel's array).
-MOVE_SIZE = 39
+MOVE_SIZE = 41
 
 
 class GoalMove(NamedTuple):
@@ -213,6 +229,10 @@ class Warp:
     quat_inner, quat_outer : float
         ``r0_q`` and ``r1_q``, in ``sin`` of the half angle (unused without an orientation
         block).
+    step : float
+        ``h``, the demos' time step (s), of the one-step check.
+    rate : float
+        ``r``, the margin's rate (1/s), the slowest contraction the one-step check blends in.
     """
 
     goal_pos: np.ndarray
@@ -225,6 +245,8 @@ class Warp:
     pos_outer: float
     quat_inner: float
     quat_outer: float
+    step: float
+    rate: float
 
     def weights(self, pos, quat):
         """``b_p``, ``b_q`` (B,) and their gradients ``g_p``, ``g_q`` (B, 3) at poses (B, 3),
@@ -267,9 +289,8 @@ class Warp:
     def pack(self) -> np.ndarray:
         """The kernel's array (:data:`MOVE_SIZE`,): ``p'`` (3), ``q'`` (4), ``B(q')`` (12, row
         major), ``R(q')`` (9), ``delta`` (3), ``rho`` (3), ``|rho|``, ``r0_p``, ``r1_p``,
-        ``r0_q``, ``r1_q``; a radius of a block the warp does not move is ``inf`` (the
-        identity)."""
-        inf = math.inf
+        ``r0_q``, ``r1_q`` (zeros for a block the warp does not move: the identity), ``h``,
+        ``r``."""
         out = np.concatenate(
             [
                 self.goal_pos,
@@ -279,8 +300,9 @@ class Warp:
                 self.delta,
                 self.rotvec,
                 [np.linalg.norm(self.rotvec)],
-                [self.pos_inner, self.pos_outer] if self.has_pos else [inf, inf],
-                [self.quat_inner, self.quat_outer] if self.has_quat else [inf, inf],
+                [self.pos_inner, self.pos_outer] if self.has_pos else [0.0, 0.0],
+                [self.quat_inner, self.quat_outer] if self.has_quat else [0.0, 0.0],
+                [self.step, self.rate],
             ]
         )
         return np.ascontiguousarray(out, dtype=np.float64)
@@ -341,6 +363,8 @@ def build_warp(model, move: GoalMove) -> Warp:
         pos_outer=float(pos_r[1]),
         quat_inner=float(quat_r[0]),
         quat_outer=float(quat_r[1]),
+        step=float(model.dt_),
+        rate=float(model.check_params()["stability_margin"] / model.time_scale_),
     )
 
 

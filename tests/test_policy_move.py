@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from move_reference import jacobian, lyapunov, moved_twist, phi, weights
+from move_reference import checked_twist, jacobian, lyapunov, moved_twist, phi, weights
 from policy_synthetic import synthetic_demos
 
 from policies import (
@@ -125,9 +125,21 @@ def test_the_moved_twist_is_the_independent_computation(cls, moved, rng):
     m = moved[cls]
     pos, quat = _poses(m, rng)
     lin, ang = m.predict(pos, quat)
-    rl, ra = moved_twist(m, pos, quat)
-    np.testing.assert_allclose(lin, rl, rtol=1e-6, atol=1e-6 * (1 + np.abs(rl).max()))
-    np.testing.assert_allclose(ang, ra, rtol=1e-6, atol=1e-6 * (1 + np.abs(ra).max()))
+    rl, ra, which = checked_twist(m, pos, quat)
+    sure = np.all(which != -2, axis=1)
+    assert sure.mean() > 0.95
+    np.testing.assert_allclose(
+        lin[sure], rl[sure], rtol=1e-6, atol=1e-6 * (1 + np.abs(rl).max())
+    )  # fmt: skip
+    np.testing.assert_allclose(
+        ang[sure], ra[sure], rtol=1e-6, atol=1e-6 * (1 + np.abs(ra).max())
+    )  # fmt: skip
+    # where the one-step check keeps it, the twist is the pullback itself
+    pl, pa = moved_twist(m, pos, quat)
+    kept = np.all(which == -1, axis=1)
+    assert kept.mean() > 0.5
+    np.testing.assert_allclose(lin[kept], pl[kept], rtol=1e-6, atol=1e-6 * (1 + np.abs(pl).max()))
+    np.testing.assert_allclose(ang[kept], pa[kept], rtol=1e-6, atol=1e-6 * (1 + np.abs(pa).max()))
     # the chart velocity at the new goal and the gates at the warped poses
     _, xdot = m.predict_tangent(pos[:50], quat[:50])
     from policies._chart import angular_velocity_from_chart_velocity, chart
@@ -140,6 +152,33 @@ def test_the_moved_twist_is_the_independent_computation(cls, moved, rng):
 
     pz, qz = phi(m.warp_, pos, quat)
     np.testing.assert_allclose(m.gamma(pos, quat), gamma_reference(m, pz, qz), atol=1e-9)
+
+
+@pytest.mark.parametrize("cls", CLASSES)
+def test_the_one_step_check_corrects_a_coarse_step_as_described(cls):
+    # the shipped BoxOpening demos (h / T = 1 %): the pullback's Euler step does not always
+    # lower W enough in the warp's band; the emitted twist is then the first accepted blend
+    from se3ds_gym.envs import load_default_demos
+
+    model = cls().fit(load_default_demos("se3ds_gym/BoxOpening-v0"))
+    m = model.with_attractor(*_goal(model, 0.1, 10.0, seed=5))
+    pos, quat = _poses(m, np.random.default_rng(0), n=250)
+    lin, ang = m.predict(pos, quat)
+    rl, ra, which = checked_twist(m, pos, quat)
+    corrected = np.any(which >= 0, axis=1)
+    assert corrected.sum() >= (1 if cls is QuaternionDS else 20)
+    sure = np.all(which != -2, axis=1)
+    np.testing.assert_allclose(lin[sure], rl[sure], rtol=1e-6, atol=1e-6 * (1 + np.abs(rl).max()))
+    np.testing.assert_allclose(ang[sure], ra[sure], rtol=1e-6, atol=1e-6 * (1 + np.abs(ra).max()))
+    # every emitted step lowers W, and the corrected twists still descend in continuous time
+    from se3ds_gym.kinematics import integrate_pose
+
+    w0 = lyapunov(m, pos, quat)
+    w1 = lyapunov(m, *integrate_pose(pos, quat, lin, ang, m.dt_))
+    for a, b in zip(w0, w1, strict=True):
+        live = a > 1e-20
+        assert np.all(b[live] < a[live])
+    assert check_stability(m, n_states=3000).passed
 
 
 def test_a_large_batch_is_the_same_as_small_ones(moved, rng):
@@ -170,7 +209,12 @@ def test_away_from_the_goal_the_field_is_the_fitted_systems(cls, fitted, moved, 
     pos = lo + rng.uniform(-0.5, 1.5, (3000, 3)) * (hi - lo)
     quat = quat_normalize(rng.normal(size=(3000, 4)))
     b_p, b_q = weights(m.warp_, pos, quat)
-    far = (b_p == 0.0) & (b_q == 0.0)
+    lin0, ang0 = model.predict(pos, quat)
+    from se3ds_gym.kinematics import integrate_pose
+
+    n_p, n_q = weights(m.warp_, *integrate_pose(pos, quat, lin0, ang0, m.dt_))
+    # beyond the support and more than one step from it (the one-step check looks one step on)
+    far = (b_p == 0.0) & (b_q == 0.0) & (n_p == 0.0) & (n_q == 0.0)
     assert far.sum() > 100
     lin, ang = m.predict(pos[far], quat[far])
     rl, ra = twist_reference(fitted_field(m), pos[far], quat[far])
