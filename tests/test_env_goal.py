@@ -362,3 +362,107 @@ def test_rules_on_worked_examples(env_id, env_cache):
     assert np.array_equal(sparse.compute_reward(a, g, None), r_sparse)
     assert np.allclose(dense.compute_reward(a, g, None), r_dense, rtol=0, atol=1e-12)
     assert np.array_equal(sparse.compute_terminated(a, g, None), r_sparse == 1.0)
+
+
+# ---------------------------------------------------------------- where a place goal puts the hand
+PLACE_GOAL_IDS = ("se3ds_gym/BookShelvingGoal-v0", "se3ds_gym/PlateMovingGoal-v0")
+
+
+def _held_body_pose(u, hand_pos, hand_quat):
+    """The held body's world pose for a hand pose, composed with scipy (independently of the
+    package's quaternion code): ``p_b = p + R(q) p_rel``, ``q_b = q * q_rel``."""
+    from scipy.spatial.transform import Rotation
+
+    rel_p, rel_q = (np.asarray(x, dtype=float) for x in u.held_pose_in_eef)
+    hand = Rotation.from_quat(np.roll(hand_quat, -1))
+    body = hand * Rotation.from_quat(np.roll(rel_q, -1))
+    return hand_pos + hand.apply(rel_p), body.as_matrix()
+
+
+def _achieved_place(env_id, u, hand_pos, hand_quat):
+    """What the hand pose places, in the goal's terms: the book's centre minus the slot's
+    floor centre and its angle from upright; the plate's centre x, y, its lowest point above
+    the table and its normal's angle from up."""
+    from se3ds_gym.envs._scene import TABLE_TOP_Z
+    from se3ds_gym.envs.book_shelving import _FLOOR_Z, _SHELF_X, _SLOT_Y
+    from se3ds_gym.envs.plate_moving import _FLOOR_HALF_THICK, _PLATE_R
+
+    pos, mat = _held_body_pose(u, hand_pos, hand_quat)
+    tilt = float(np.arccos(np.clip(mat[2, 2], -1.0, 1.0)))
+    if env_id == "se3ds_gym/BookShelvingGoal-v0":
+        return np.append(pos - [_SHELF_X, _SLOT_Y, _FLOOR_Z], tilt)
+    lowest = pos[2] - _PLATE_R * np.sin(tilt) - _FLOOR_HALF_THICK * np.cos(tilt)
+    return np.array([pos[0], pos[1], lowest - TABLE_TOP_Z, tilt])
+
+
+@pytest.mark.sim
+def test_goal_eef_pose_of_the_default_goal_is_the_demos_end_pose(env):
+    """For the plain goal the hand goes where the scripted expert's path ends (exactly) and
+    where the shipped demos end (their mean end pose, within a millimetre)."""
+    from se3ds_gym.envs import load_default_demos
+    from se3ds_gym.preprocessing import demo_attractor
+
+    u = env.unwrapped
+    if env.spec.id not in PLACE_GOAL_IDS:
+        assert not u.place_goal
+        with pytest.raises(NotImplementedError, match="not a place goal"):
+            u.goal_eef_pose(u.default_goal)
+        return
+    assert u.place_goal
+    pos, quat = u.goal_eef_pose(u.default_goal)
+    assert pos.shape == (3,) and quat.shape == (4,)
+    assert np.linalg.norm(quat) == pytest.approx(1.0, abs=1e-12)
+    assert quat @ np.asarray(u.nominal_eef_quat) > 0
+    u.reset(seed=0)
+    last = u.expert_keyframes()[-1]
+    assert np.allclose(pos, last.pos, rtol=0, atol=1e-12)
+    assert abs(quat @ last.quat) == pytest.approx(1.0, abs=1e-12)
+    demo_pos, demo_quat = demo_attractor(load_default_demos(PLAIN_OF[env.spec.id]))
+    assert np.linalg.norm(pos - demo_pos) < 1e-3
+    assert np.arccos(min(1.0, abs(quat @ demo_quat))) < 2e-3
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_id", PLACE_GOAL_IDS)
+def test_goal_eef_pose_holds_the_body_at_the_goal(env_id, env_cache):
+    """Shifting the goal shifts the hand by the same offset, and the hand pose holds the body
+    where the goal says (composed independently); the env's own goal draws included."""
+    u = env_cache(env_id).unwrapped
+    rng = np.random.default_rng(5)
+    default = u.default_goal
+    p0, q0 = u.goal_eef_pose(default)
+    goals = [u._sample_goal(rng) for _ in range(20)]
+    if env_id == "se3ds_gym/BookShelvingGoal-v0":
+        goals += [default + rng.uniform(-0.05, 0.05, 4) * [1, 1, 1, 0] for _ in range(20)]
+        goals += [np.array([0.01, -0.005, 0.08, a]) for a in (0.1, 0.5, 1.5, np.pi)]
+    else:
+        goals += [np.append(default[:2] + rng.uniform(-0.1, 0.1, 2), f) for f in (0.0, 1.0)]
+    for g in goals:
+        pos, quat = u.goal_eef_pose(g)
+        placed = _achieved_place(env_id, u, pos, quat)
+        if env_id == "se3ds_gym/BookShelvingGoal-v0":
+            want = g + np.array([0.0, 0.0, u.PLACE_CLEARANCE_M, 0.0])
+            if g[3] == 0.0:
+                assert np.allclose(pos - p0, g[:3] - default[:3], rtol=0, atol=1e-12)
+                assert np.allclose(quat, q0, rtol=0, atol=1e-12)
+        else:
+            want = np.array([g[0], g[1], u.PLACE_CLEARANCE_M, 0.0])
+            assert np.allclose(pos - p0, [*(g[:2] - default[:2]), 0.0], rtol=0, atol=1e-12)
+            assert np.allclose(quat, q0, rtol=0, atol=1e-12)
+        assert np.allclose(placed, want, rtol=0, atol=1e-9), (g, placed)
+        # The book at the goal's height counts as placed for its goal.
+        if env_id == "se3ds_gym/BookShelvingGoal-v0":
+            assert u.compute_terminated(placed, g, None)
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("env_id", PLACE_GOAL_IDS)
+def test_goal_eef_pose_refuses_bad_goals(env_id, env_cache):
+    u = env_cache(env_id).unwrapped
+    k = u.goal_space.shape[0]
+    with pytest.raises(ValueError, match="desired_goal"):
+        u.goal_eef_pose(np.zeros(k + 1))
+    with pytest.raises(ValueError, match="desired_goal"):
+        u.goal_eef_pose(np.full(k, np.nan))
+    with pytest.raises(ValueError, match="outside the goal space"):
+        u.goal_eef_pose(u.goal_space.high + 1.0)

@@ -42,6 +42,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium_robotics.core import GoalEnv
 
+from se3ds_gym.quaternion import matrix_from_quat, quat_conjugate, quat_multiply
 from se3ds_gym.validation import check_array
 
 __all__ = ["REWARD_TYPES", "GoalEnv", "GoalTaskMixin"]
@@ -74,6 +75,10 @@ class GoalTaskMixin:
         already broadcast ``(..., k)`` float64 arrays.
     ``_show_goal()`` (optional)
         Show the desired goal in the scene (runs inside the scene reset).
+    ``place_goal = True`` and ``_goal_held_pose(desired) -> (pos (3,), quat (4,))`` (place
+        goals only)
+        A goal that says where the held body must end: its pose there (world frame, m, wxyz),
+        from which :meth:`goal_eef_pose` gives the hand's.
 
     Parameters
     ----------
@@ -95,6 +100,8 @@ class GoalTaskMixin:
 
     observation_keys: ClassVar[tuple[str, ...]]
     goal_space: ClassVar[spaces.Box]
+    #: Whether a desired goal fixes where the hand ends (:meth:`goal_eef_pose`).
+    place_goal: ClassVar[bool] = False
 
     def __init__(self, render_mode: str | None = None, *, reward_type: str = "sparse", **kwargs):
         if reward_type not in REWARD_TYPES:
@@ -166,6 +173,55 @@ class GoalTaskMixin:
     def desired_goal(self) -> np.ndarray:
         """The current episode's desired goal, shape (k,) (a copy)."""
         return self._desired_goal.copy()
+
+    def goal_eef_pose(self, desired_goal) -> tuple[np.ndarray, np.ndarray]:
+        """Where the hand ends for a desired goal: the grip-site pose that holds the task's
+        held body (``held_pose_in_eef``) at the goal's pose of it.
+
+        The pose follows from the task's geometry alone (the class docstring's table says
+        how): nothing is learned or simulated, and the env's state is not used. It is what a
+        policy that can take a goal is moved to.
+
+        Parameters
+        ----------
+        desired_goal : array_like, shape (k,)
+            A goal of ``goal_space`` (units in the class docstring).
+
+        Returns
+        -------
+        pos : ndarray, shape (3,)
+            Grip-site position, world frame, m.
+        quat : ndarray, shape (4,)
+            Grip-site orientation, world frame, wxyz, on the hemisphere of
+            ``nominal_eef_quat``.
+
+        Raises
+        ------
+        NotImplementedError
+            The task's goal does not say where the hand ends (``place_goal`` is False).
+        ValueError
+            A goal of the wrong shape, not finite, or outside ``goal_space``.
+        """
+        if not self.place_goal:
+            raise NotImplementedError(
+                f"{type(self).__name__}: its goal does not fix where the hand ends (not a place "
+                "goal), so it has no goal_eef_pose"
+            )
+        goal = check_array(desired_goal, "desired_goal", self.goal_space.shape)
+        if goal not in self.goal_space:
+            raise ValueError(
+                f"desired_goal: {goal.tolist()} is outside the goal space "
+                f"[{self.goal_space.low.tolist()}, {self.goal_space.high.tolist()}]"
+            )
+        body_pos, body_quat = self._goal_held_pose(goal)
+        rel_pos, rel_quat = (np.asarray(x, dtype=np.float64) for x in self.held_pose_in_eef)
+        # The held body's world pose is the hand's composed with rel: p_b = p + R q_rel,
+        # q_b = q rel_q; solved for the hand.
+        quat = quat_multiply(body_quat, quat_conjugate(rel_quat))
+        quat /= np.linalg.norm(quat)
+        if quat @ np.asarray(self.nominal_eef_quat) < 0:
+            quat = -quat
+        return body_pos - matrix_from_quat(quat) @ rel_pos, quat
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -12,12 +12,17 @@ from __future__ import annotations
 import numpy as np
 from gymnasium import spaces
 
+from se3ds_gym.envs._grip import grip_closing_y
+from se3ds_gym.envs._scene import TABLE_TOP_Z
 from se3ds_gym.envs.book_shelving import (
     _BOOK_HALF,
     _DIVIDER_H,
+    _FLOOR_Z,
+    _SHELF_X,
     _SLOT_GAP,
     _SLOT_LEN,
     _SLOT_TOL,
+    _SLOT_Y,
     _UPRIGHT_MAX_RAD,
     BookShelvingEnv,
 )
@@ -25,13 +30,15 @@ from se3ds_gym.envs.box_opening import _SUCCESS_RAD, BoxOpeningEnv
 from se3ds_gym.envs.goal import GoalEnv, GoalTaskMixin
 from se3ds_gym.envs.plate_moving import (
     _FLAT_MAX_RAD,
+    _FLOOR_HALF_THICK,
+    _PLATE_IN_EEF_QUAT,
     _PLATE_R,
     _TARGET_TOL_M,
     _TARGET_XY,
     PlateMovingEnv,
 )
 from se3ds_gym.envs.pouring import _SUCCESS_FRACTION, PouringEnv
-from se3ds_gym.quaternion import matrix_from_quat
+from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply
 
 __all__ = ["BookShelvingGoalEnv", "BoxOpeningGoalEnv", "PlateMovingGoalEnv", "PouringGoalEnv"]
 
@@ -147,6 +154,13 @@ class BookShelvingGoalEnv(GoalTaskMixin, BookShelvingEnv, GoalEnv):
                     book's height axis from world up, in [0, pi]
     desired_goal    the same quantities for the goal pose              (4,) (m, m, m,
                                                                        rad)
+    goal_eef_pose   where the hand ends for ``g``: the grip site       (3,) (m), (4,)
+    (g)             holding the book (``held_pose_in_eef``) with its   (-): world,
+                    centre at the slot's floor centre + ``g[:3]`` +    wxyz
+                    ``PLACE_CLEARANCE_M`` up, tilted by ``g[3]``
+                    from upright about world x (towards its start
+                    side); for ``default_goal`` the scripted
+                    expert's last pose (the demos' end pose)
     ==============  =================================================  ==============
 
     Success, with ``d = achieved - desired``: ``|d_x| <= 3.3 cm``, ``|d_y| <= 1.55 cm``,
@@ -164,10 +178,21 @@ class BookShelvingGoalEnv(GoalTaskMixin, BookShelvingEnv, GoalEnv):
         np.array([-_B, -_B, -_B, 0.0]), np.array([_B, _B, _B, np.pi]), dtype=np.float64
     )
     GOAL_OFFSET_X_RANGE_M = (-0.02, 0.02)
+    place_goal = True
+    #: How far above the goal height the hand holds the book's centre (m): the book is held,
+    #: not let go, and the scripted expert lowers it to 8 mm above the slot's floor.
+    PLACE_CLEARANCE_M = 0.008
 
     @property
     def default_goal(self) -> np.ndarray:
         return np.array([0.0, 0.0, _BOOK_HALF[2], 0.0])
+
+    def _goal_held_pose(self, g):
+        # The upright book's frame is the world's (height axis up); a tilt about world x by
+        # g[3] puts its height axis g[3] from up.
+        floor_centre = np.array([_SHELF_X, _SLOT_Y, _FLOOR_Z])
+        pos = floor_centre + g[:3] + np.array([0.0, 0.0, self.PLACE_CLEARANCE_M])
+        return pos, quat_from_rotvec(np.array([g[3], 0.0, 0.0]))
 
     def _achieved_goal(self):
         _, measures = self.evaluation()
@@ -213,6 +238,13 @@ class PlateMovingGoalEnv(GoalTaskMixin, PlateMovingEnv, GoalEnv):
                     else 0.0
     desired_goal    goal centre x, y, and 1.0 (lying flat there) or    (3,) (m, m, -)
                     0.0 (anywhere near it)
+    goal_eef_pose   where the hand ends for ``g``: the grip site       (3,) (m), (4,)
+    (g)             holding the plate (``held_pose_in_eef``) flat,     (-): world,
+                    rim up, its centre over ``g[:2]`` and its lowest   wxyz
+                    point ``PLACE_CLEARANCE_M`` above the table (the
+                    release lets it drop from there); the same for
+                    both flags; for ``default_goal`` the scripted
+                    expert's last pose (the demos' end pose)
     ==============  =================================================  ==============
 
     Success: the centre within 3 cm of the goal's (horizontal distance) and achieved flag >=
@@ -227,10 +259,19 @@ class PlateMovingGoalEnv(GoalTaskMixin, PlateMovingEnv, GoalEnv):
     observation_keys = ("eef_pos", "eef_quat", "plate_pos", "plate_quat", "released")
     goal_space = spaces.Box(np.array([-_B, -_B, 0.0]), np.array([_B, _B, 1.0]), dtype=np.float64)
     GOAL_OFFSET_RANGE_M = (-0.03, 0.03)
+    place_goal = True
+    #: Height of the plate's lowest point above the table where the hand ends (m): the
+    #: scripted expert's last keyframe (the plate is let go on the way down, at 1.5 cm).
+    PLACE_CLEARANCE_M = 0.003
 
     @property
     def default_goal(self) -> np.ndarray:
         return np.array([*_TARGET_XY, 1.0])
+
+    def _goal_held_pose(self, g):
+        # Flat and rim up in the yaw the grip holds it in when the gripper points down.
+        z = TABLE_TOP_Z + self.PLACE_CLEARANCE_M + _FLOOR_HALF_THICK
+        return np.array([g[0], g[1], z]), quat_multiply(grip_closing_y(0.0), _PLATE_IN_EEF_QUAT)
 
     def _setup_task(self) -> None:
         super()._setup_task()
