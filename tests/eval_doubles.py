@@ -363,3 +363,108 @@ def _create(path: Path) -> bool:
     except FileExistsError:
         return False
     return True
+
+
+class MovableLinearDS(LinearPoseDS):
+    """A :class:`LinearPoseDS` that can be moved to a new goal (``with_attractor``)."""
+
+    def with_attractor(self, pos, quat):
+        import copy
+
+        moved = copy.deepcopy(self)
+        moved.pos_att_ = np.asarray(pos, dtype=np.float64).copy()
+        moved.quat_att_ = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
+        return moved
+
+
+#: The end orientation of :func:`synthetic_demos` (rotation vector, rad).
+SYNTHETIC_GOAL_ROTVEC = (0.0, 0.0, 0.3)
+
+
+class KinematicGoalEnv(KinematicPoseEnv):
+    """A goal-conditioned stand-in (the ``GoalEnv`` observation) whose goal is where the hand
+    must end: a place goal.
+
+    Observation ``observation`` (7,) = ``eef_pos``, ``eef_quat`` (``observation_slices``),
+    ``achieved_goal`` the hand position (3,) m, ``desired_goal`` (3,) m, drawn at every reset
+    from ``np_random`` uniformly within ``goal_range`` m per axis of ``goal_pos`` (or given by
+    ``options["desired_goal"]``); success within ``goal_tol`` of it. ``goal_eef_pose(g)`` is
+    ``g`` with the orientation :func:`synthetic_demos` end at. ``render()`` (with
+    ``render_mode="rgb_array"``) gives a uint8 image whose three channels hold
+    ``round(100 (p + 1))`` of the hand position ``p``, so a frame says when it was taken;
+    ``fail_render=True`` makes it raise, as an env without an OpenGL context does.
+    """
+
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 20}
+    place_goal = True
+    observation_slices: ClassVar[dict] = {"eef_pos": slice(0, 3), "eef_quat": slice(3, 7)}
+
+    def __init__(
+        self,
+        dt=0.05,
+        goal_range=0.06,
+        render_mode=None,
+        render_width=32,
+        render_height=24,
+        fail_render=False,
+        **kwargs,
+    ):
+        super().__init__(dt=dt, **kwargs)
+        self.goal_range = goal_range
+        self.render_mode = render_mode
+        self.render_size = (render_height, render_width)
+        self.fail_render = fail_render
+        box = spaces.Box(-np.inf, np.inf, (3,), np.float64)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(-np.inf, np.inf, (7,), np.float64),
+                "achieved_goal": box,
+                "desired_goal": box,
+            }
+        )
+        self.goal_space = box
+        self.desired_goal = self.default_goal
+
+    @property
+    def default_goal(self):
+        return self.goal_pos.copy()
+
+    def goal_eef_pose(self, desired_goal):
+        from se3ds_gym.quaternion import quat_from_rotvec
+
+        return np.asarray(desired_goal, dtype=np.float64).copy(), quat_from_rotvec(
+            np.array(SYNTHETIC_GOAL_ROTVEC)
+        )
+
+    def _goal_obs(self, obs):
+        return {
+            "observation": np.concatenate([obs["eef_pos"], obs["eef_quat"]]),
+            "achieved_goal": obs["eef_pos"].copy(),
+            "desired_goal": self.desired_goal.copy(),
+        }
+
+    def _success(self):
+        return bool(np.linalg.norm(self.pos - self.desired_goal) < self.goal_tol)
+
+    def reset(self, *, seed=None, options=None):
+        options = dict(options or {})
+        goal = options.pop("desired_goal", None)
+        obs, _ = super().reset(seed=seed, options=options)
+        if goal is None:
+            goal = self.goal_pos + self.np_random.uniform(-self.goal_range, self.goal_range, 3)
+        self.desired_goal = np.asarray(goal, dtype=np.float64).copy()
+        return self._goal_obs(obs), {"is_success": self._success()}
+
+    def step(self, action):
+        obs, _, _, truncated, _ = super().step(action)
+        ok = self._success()
+        return self._goal_obs(obs), float(ok), ok, truncated, {"is_success": ok}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            raise ValueError("render_mode is not 'rgb_array'")
+        if self.fail_render:
+            raise RuntimeError("no OpenGL context (test double)")
+        h, w = self.render_size
+        code = np.clip(np.round(100.0 * (self.pos + 1.0)), 0, 255).astype(np.uint8)
+        return np.broadcast_to(code, (h, w, 3)).copy()

@@ -13,7 +13,14 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import se3ds_gym  # noqa: F401  (registers the ids)
-from se3ds_gym.envs import ENV_IDS, ENV_SPECS, GOAL_ENV_IDS, GOAL_ENV_SPECS, ScriptedExpert
+from se3ds_gym.envs import (
+    ENV_IDS,
+    ENV_SPECS,
+    GOAL_ENV_IDS,
+    GOAL_ENV_SPECS,
+    PLAIN_ENV_OF_GOAL,
+    ScriptedExpert,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAIN_OF = dict(zip(GOAL_ENV_IDS, ENV_IDS, strict=True))
@@ -192,6 +199,14 @@ def test_batch_shapes_and_errors(env):
 
 
 @pytest.mark.sim
+def test_plain_id_of_each_goal_id():
+    assert PLAIN_ENV_OF_GOAL == PLAIN_OF
+    for goal_id, plain_id in PLAIN_ENV_OF_GOAL.items():
+        assert GOAL_ENV_SPECS[goal_id][0].split(":")[1] == ENV_SPECS[plain_id][0].split(":")[
+            1
+        ].replace("Env", "GoalEnv")
+
+
 def test_reward_type_is_checked():
     with pytest.raises(ValueError, match=r"reward_type: expected one of \['sparse', 'dense'\]"):
         gym.make("se3ds_gym/BoxOpeningGoal-v0", reward_type="shaped")

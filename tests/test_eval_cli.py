@@ -149,11 +149,14 @@ def test_goal_env_id_is_refused_with_its_plain_id(tmp_path, capsys):
     assert "goal-conditioned" in err and "'se3ds_gym/Pouring-v0'" in err
 
 
-def test_list_envs_leaves_out_the_goal_variants(capsys):
+def test_list_envs_lists_only_the_goal_variants_with_place_goals(capsys):
     code, out, _ = _run(["--list-envs"], capsys)
     assert code == 0
     assert "se3ds_gym/Pouring-v0" in out.split()
-    assert not [e for e in out.split() if "Goal-v" in e]
+    assert [e for e in out.split() if "Goal-v" in e] == [
+        "se3ds_gym/BookShelvingGoal-v0",
+        "se3ds_gym/PlateMovingGoal-v0",
+    ]
 
 
 def test_missing_dataset_file(fake_env, tmp_path, capsys):

@@ -114,7 +114,7 @@ def test_bad_names_and_config():
         check_scenarios([])
     assert check_scenarios(["perturbed", "initial", "perturbed"]) == ("perturbed", "initial")
     # appended last: the offsets' seeds use the index, so the paper's three keep theirs
-    assert SCENARIOS == ("initial", "unmodeled", "perturbed", "heldout-demo")
+    assert SCENARIOS == ("initial", "unmodeled", "perturbed", "heldout-demo", "new-goal")
     d = synthetic_demos()
     s = scenario_start(d, 1, "heldout-demo", seed=0, task="t")
     assert s.scenario == "heldout-demo" and s.perturb_step is None

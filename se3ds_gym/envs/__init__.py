@@ -12,7 +12,8 @@ name                    what
 ``ENV_IDS``             ``se3ds_gym/BoxOpening-v0``, ``se3ds_gym/Pouring-v0``,
                         ``se3ds_gym/BookShelving-v0``, ``se3ds_gym/PlateMoving-v0``
 ``GOAL_ENV_IDS``        their goal-conditioned variants, ``se3ds_gym/BoxOpeningGoal-v0``
-                        etc. (gymnasium-robotics' ``GoalEnv``; ``goal``, ``goal_tasks``)
+                        etc. (gymnasium-robotics' ``GoalEnv``; ``goal``, ``goal_tasks``);
+                        ``PLAIN_ENV_OF_GOAL`` maps each to its plain id
 ``TwistPandaEnv``       the framework every task subclasses (``twist_env``)
 ``BoxOpeningEnv``       hinged lid, success at 60 degrees (``box_opening``)
 ``PouringEnv``          mug of spheres into a bowl, success at 50 % (``pouring``)
@@ -36,6 +37,7 @@ from se3ds_gym.envs.registration import (
     ENV_SPECS,
     GOAL_ENV_IDS,
     GOAL_ENV_SPECS,
+    PLAIN_ENV_OF_GOAL,
     register_envs,
 )
 
@@ -72,6 +74,7 @@ __all__ = [
     "ENV_SPECS",
     "GOAL_ENV_IDS",
     "GOAL_ENV_SPECS",
+    "PLAIN_ENV_OF_GOAL",
     "PUSH_INFO_KEYS",
     "BookShelvingEnv",
     "BookShelvingGoalEnv",

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["ENV_IDS", "ENV_SPECS", "GOAL_ENV_IDS", "GOAL_ENV_SPECS", "register_envs"]
+__all__ = [
+    "ENV_IDS",
+    "ENV_SPECS",
+    "GOAL_ENV_IDS",
+    "GOAL_ENV_SPECS",
+    "PLAIN_ENV_OF_GOAL",
+    "register_envs",
+]
 
 #: id -> (entry point, max_episode_steps). A new task adds one line here.
 ENV_SPECS: dict[str, tuple[str, int]] = {
@@ -22,6 +29,9 @@ GOAL_ENV_SPECS: dict[str, tuple[str, int]] = {
     "se3ds_gym/PlateMovingGoal-v0": ("se3ds_gym.envs.goal_tasks:PlateMovingGoalEnv", 200),
 }
 GOAL_ENV_IDS: tuple[str, ...] = tuple(GOAL_ENV_SPECS)
+#: goal id -> its plain id (``se3ds_gym/XGoal-v0`` -> ``se3ds_gym/X-v0``): the same scene and
+#: demos.
+PLAIN_ENV_OF_GOAL: dict[str, str] = {g: g.replace("Goal-v", "-v") for g in GOAL_ENV_SPECS}
 
 
 def register_envs() -> None:

@@ -9,7 +9,9 @@ stored in the output folder as it finishes (:class:`UnitStore`: a locked folder,
 verified before it is used again);
 :func:`write_report` writes the tables and figures. The command line is ``se3ds-eval``
 (:mod:`se3ds_gym.evaluation.cli`). In simulation the ``perturbed`` scenario pushes the hand
-with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your own).
+with a :class:`SimPush` (:class:`WrenchPush`, :class:`CommandedPush`, or your own); the
+``new-goal`` scenario moves each policy to the goals a goal env draws; a :class:`Filmstrip`
+renders a few frames of one simulated episode per policy and task.
 
 Everything public is importable from here; the scoring, the offline and simulated
 reproductions and the pushes live in private modules (``_scoring``, ``_offline``, ``_sim``,
@@ -24,6 +26,7 @@ from importlib import import_module
 #: Each public name, by the module that defines it.
 _EXPORTS = {
     "_files": ("StoredFileError",),
+    "_film": ("Filmstrip",),
     "_heldout": ("evaluate_heldout",),
     "_lock": ("FolderInUseError",),
     "_offline": (
@@ -50,7 +53,9 @@ _EXPORTS = {
         "check_modes",
         "check_output_dir",
         "env_sources",
+        "places_hand",
         "registered_env_ids",
+        "renders",
         "robotasks9_sources",
         "run_comparison",
     ),
@@ -96,11 +101,15 @@ _EXPORTS = {
     "scenarios": (
         "FITTED_SCENARIOS",
         "HELDOUT_SCENARIO",
+        "NEW_GOAL_SCENARIO",
+        "RESULT_SCENARIOS",
         "SCENARIOS",
+        "UNMOVED_SCENARIO",
         "ScenarioConfig",
         "ScenarioStart",
         "check_scenarios",
         "scenario_start",
+        "sim_scenarios",
         "spatial_extent",
     ),
     "unit_store": (

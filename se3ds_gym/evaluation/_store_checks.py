@@ -5,8 +5,9 @@ what is wrong. The manifest must describe a run this package can produce (its co
 SHA-256, the units of that configuration, once each, the demos of its sources); a unit must be
 the unit of that run (its key, the run's configuration and demos, thread count and package
 version), with exactly the episodes the unit produces (:func:`~.units.episode_plan`), every
-field of the type and range it has when the unit is stored, and arrays of the shapes its
-episodes give.
+field of the type and range it has when the unit is stored, arrays of the shapes its
+episodes give, and the filmstrip the run's configuration asks of it (frames of the configured
+size, or why there are none).
 """
 
 from __future__ import annotations
@@ -16,12 +17,14 @@ import math
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.errors import DataFormatError
 from se3ds_gym.evaluation._files import StoredFileError, sha256
+from se3ds_gym.evaluation._film import MAX_FRAMES, MAX_HEIGHT, MAX_WIDTH, Film
 from se3ds_gym.evaluation.results import (
     EPISODE_METRICS,
     MODES,
@@ -29,8 +32,14 @@ from se3ds_gym.evaluation.results import (
     FitResult,
     Trajectory,
 )
-from se3ds_gym.evaluation.scenarios import SCENARIOS
-from se3ds_gym.evaluation.units import UnitKey, UnitResult, episode_plan, plan_keys
+from se3ds_gym.evaluation.scenarios import NEW_GOAL_SCENARIO, SCENARIOS, UNMOVED_SCENARIO
+from se3ds_gym.evaluation.units import (
+    UnitKey,
+    UnitResult,
+    episode_plan,
+    film_episode,
+    plan_keys,
+)
 
 __all__ = [
     "EPISODE_FIELDS",
@@ -60,7 +69,11 @@ EPISODE_FIELDS = (
     "perturb_step",
     "n_clipped",
     "start_attempt",
+    "desired_goal",
+    "goal_pose",
 )
+#: Most entries of a stored desired goal.
+MAX_GOAL_SIZE = 64
 _HEX64 = re.compile(r"[0-9a-f]{64}")
 _DEMO_MEMBER = re.compile(r"task([0-9]+)/demo([0-9]+)/(t|pos|quat|twist)")
 _EPISODE_MEMBER = re.compile(r"e([0-9]+)/(t|pos|quat|gamma)")
@@ -162,6 +175,8 @@ def _check_config(c: dict) -> None:
             "sim_demos",
             "cost_sizes",
             "threads",
+            "new_goal",
+            "filmstrip",
         ),
         "config",
         others=True,
@@ -188,6 +203,33 @@ def _check_config(c: dict) -> None:
         _want(_is_int(n) and n > 0, f"config: cost size {n!r}")
     _want(c["sim_demos"] is None or (_is_int(c["sim_demos"]) and c["sim_demos"] >= 1), "sim_demos")
     _want(_is_int(c["threads"]) and c["threads"] >= 1, f"config: threads {c['threads']!r}")
+    tasks = [s["task"] for s in c["sources"]]
+    names = [p["name"] for p in c["policies"]]
+    ng = c["new_goal"]
+    if NEW_GOAL_SCENARIO in c["scenarios"]:
+        _keys(ng, ("tasks", "policies"), "config: new_goal")
+        _want(
+            set(_str_list(ng["tasks"], "config: new_goal: tasks")) <= set(tasks),
+            "config: new_goal: tasks that are not sources",
+        )
+        _want(
+            set(_str_list(ng["policies"], "config: new_goal: policies")) <= set(names),
+            "config: new_goal: policies that are not the run's",
+        )
+    else:
+        _want(ng is None, "config: new_goal without the new-goal scenario")
+    film = c["filmstrip"]
+    if film is not None:
+        _keys(film, ("frames", "width", "height", "tasks"), "config: filmstrip", others=True)
+        for name, hi in (("frames", MAX_FRAMES), ("width", MAX_WIDTH), ("height", MAX_HEIGHT)):
+            _want(
+                _is_int(film[name]) and 1 <= film[name] <= hi,
+                f"config: filmstrip: {name} {film[name]!r}",
+            )
+        _want(
+            set(_str_list(film["tasks"], "config: filmstrip: tasks")) <= set(tasks),
+            "config: filmstrip: tasks that are not sources",
+        )
 
 
 def _check_demo_meta(m, what: str) -> None:
@@ -423,6 +465,31 @@ def _check_row(row, j: int, key: UnitKey, planned, shape: DemoShape) -> None:
     _nonneg_int(row["start_attempt"], f"{what}: start_attempt")
     if not sim:
         _want(row["n_clipped"] == 0 and row["start_attempt"] == 0, f"{what}: offline counters")
+    if row["scenario"] in (NEW_GOAL_SCENARIO, UNMOVED_SCENARIO):
+        _finite_list(row["desired_goal"], f"{what}: desired_goal", None)
+        _finite_list(row["goal_pose"], f"{what}: goal_pose", 7)
+        q = np.array(row["goal_pose"][3:])
+        _want(abs(float(q @ q) - 1.0) < 1e-6, f"{what}: goal_pose: not a unit quaternion")
+    else:
+        _want(
+            row["desired_goal"] is None and row["goal_pose"] is None,
+            f"{what}: a goal in the {row['scenario']!r} scenario",
+        )
+
+
+def _tuples(x):
+    """A stored list (a goal) as the tuple the episode held; other values as they are."""
+    return tuple(x) if isinstance(x, list) else x
+
+
+def _finite_list(x, what: str, size: int | None) -> None:
+    """A list of finite numbers, of ``size`` entries (or 1 to :data:`MAX_GOAL_SIZE`)."""
+    ok = (
+        isinstance(x, list)
+        and (len(x) == size if size is not None else 1 <= len(x) <= MAX_GOAL_SIZE)
+        and all(_is_number(v) and math.isfinite(v) for v in x)
+    )
+    _want(ok, f"{what}: expected {size or 'a list of'} finite numbers, got {x!r}")
 
 
 def _trajectory(arrays, j: int, row, shape: DemoShape):
@@ -446,11 +513,12 @@ def _trajectory(arrays, j: int, row, shape: DemoShape):
     return Trajectory(t, pos, quat), gamma
 
 
-def unit_member_allowed(n_episodes: int):
-    """``allowed(name)`` for the members of a unit's ``.npz`` with ``n_episodes`` episodes."""
+def unit_member_allowed(n_episodes: int, *, film: bool = False):
+    """``allowed(name)`` for the members of a unit's ``.npz`` with ``n_episodes`` episodes
+    (and, ``film``, a filmstrip's frames)."""
 
     def allowed(name: str) -> bool:
-        if name == "metrics":
+        if name == "metrics" or (film and name == "film"):
             return True
         m = _EPISODE_MEMBER.fullmatch(name)
         return bool(m) and int(m[1]) < n_episodes
@@ -467,14 +535,14 @@ def check_unit(
     config: dict,
     shapes: Mapping[str, Sequence[DemoShape]],
     path,
-) -> UnitResult | int:
+) -> UnitResult | tuple[int, bool]:
     """Check a unit's JSON ``doc`` (then, when given, its arrays); returns the unit.
 
-    With ``arrays=None`` only the JSON is checked and its number of episodes is returned (to
-    check the ``.npz`` members against).
+    With ``arrays=None`` only the JSON is checked and the number of its episodes and whether
+    it has frames are returned (to check the ``.npz`` members against).
     """
     try:
-        _keys(doc, ("unit", "run", "elapsed_s", "cpu_s", "fit", "episodes"), "unit")
+        _keys(doc, ("unit", "run", "elapsed_s", "cpu_s", "fit", "episodes", "film"), "unit")
         _want(
             doc["unit"] == key.to_json(),
             f"holds unit {doc['unit']!r}, expected {key.to_json()}",
@@ -504,6 +572,7 @@ def check_unit(
         _nonneg_int(fit["n_params"], "fit: n_params")
         _want(fit["sweep"] is (key.sweep_samples is not None), "fit: sweep")
         source = next(s for s in config["sources"] if s["task"] == key.task)
+        ng = config["new_goal"] or {"tasks": [], "policies": []}
         plan = episode_plan(
             key,
             scenarios=config["scenarios"],
@@ -511,6 +580,8 @@ def check_unit(
             n_demos=len(task_shapes),
             sim_demos=config["sim_demos"],
             simulated=source["env_id"] is not None,
+            place_goal=key.task in ng["tasks"],
+            moves=key.policy in ng["policies"],
         )
         rows = doc["episodes"]
         _want(
@@ -519,8 +590,10 @@ def check_unit(
         )
         for j, (row, planned) in enumerate(zip(rows, plan, strict=True)):
             _check_row(row, j, key, planned, task_shapes[planned[3]])
+        film_doc = _check_film_doc(doc["film"], key, config, plan)
+        has_frames = film_doc is not None and film_doc["error"] is None
         if arrays is None:
-            return len(rows)
+            return len(rows), has_frames
         _want("metrics" in arrays, "member 'metrics' missing")
         metrics = arrays["metrics"]
         _check_metrics(metrics, len(rows))
@@ -529,12 +602,62 @@ def check_unit(
             traj, gamma = _trajectory(arrays, j, row, task_shapes[row["demo"]])
             episodes.append(
                 EpisodeResult(
-                    **{f: row[f] for f in EPISODE_FIELDS},
+                    **{f: _tuples(row[f]) for f in EPISODE_FIELDS},
                     **{m: float(v) for m, v in zip(EPISODE_METRICS, metrics[j], strict=True)},
                     trajectory=traj,
                     gamma=gamma,
                 )
             )
+        film = _film(film_doc, arrays, config, episodes)
     except _Invalid as exc:
         raise StoredFileError(f"{path}: {exc}") from None
-    return UnitResult(key, FitResult(**fit), episodes, elapsed, cpu)
+    return UnitResult(key, FitResult(**fit), episodes, elapsed, cpu, film)
+
+
+def _check_film_doc(d, key: UnitKey, config: dict, plan) -> dict | None:
+    """The unit's ``film`` entry: present exactly when the configuration films the unit."""
+    film = config["filmstrip"]
+    index = film_episode(plan)
+    filmed = (
+        film is not None
+        and key.task in film["tasks"]
+        and key.seed == config["seeds"][0]
+        and index is not None
+    )
+    if not filmed:
+        _want(d is None, "film: the run's configuration films no episode of this unit")
+        return None
+    _keys(d, ("episode", "steps", "error"), "film")
+    _want(d["episode"] == index and _is_int(d["episode"]), f"film: episode {d['episode']!r}")
+    steps = d["steps"]
+    _want(
+        isinstance(steps, list)
+        and len(steps) <= film["frames"]
+        and all(_is_int(k) and k >= 0 for k in steps)
+        and all(a < b for a, b in pairwise(steps)),
+        f"film: steps {steps!r}",
+    )
+    if d["error"] is None:
+        _want(bool(steps), "film: no frame and no error")
+    else:
+        _want(isinstance(d["error"], str) and not steps, "film: an error with frames")
+    return d
+
+
+def _film(d: dict | None, arrays, config: dict, episodes) -> Film | None:
+    if d is None:
+        _want("film" not in arrays, "member 'film' in a unit without frames")
+        return None
+    if d["error"] is not None:
+        _want("film" not in arrays, "member 'film' beside the film's error")
+        return Film(d["episode"], (), None, d["error"])
+    _want("film" in arrays, "member 'film' missing")
+    frames = arrays["film"]
+    shape = (len(d["steps"]), config["filmstrip"]["height"], config["filmstrip"]["width"], 3)
+    _want(
+        frames.dtype == np.uint8 and frames.shape == shape,
+        f"member 'film': {frames.dtype} {frames.shape}, expected uint8 {shape}",
+    )
+    n_obs = len(episodes[d["episode"]].trajectory.t)
+    _want(d["steps"][-1] < n_obs, f"film: step {d['steps'][-1]} beyond the episode's {n_obs}")
+    return Film(d["episode"], tuple(d["steps"]), frames, None)

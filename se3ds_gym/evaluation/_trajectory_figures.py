@@ -1,4 +1,5 @@
-"""Per-task figures of a comparison: the reproductions in 3-D, and the mixing weights under a push.
+"""Per-task figures of a comparison: the reproductions in 3-D, the mixing weights under a push,
+and the filmstrips of simulated episodes.
 
 Each function draws on a new :class:`matplotlib.figure.Figure` (no pyplot state, no display)
 and writes one PNG to the path it is given. The 3-D views are limited to a box around the
@@ -12,13 +13,15 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from se3ds_gym.evaluation._figure_style import policy_colour, save_png
 from se3ds_gym.evaluation.results import Comparison, EpisodeResult
-from se3ds_gym.evaluation.scenarios import SCENARIOS
+from se3ds_gym.evaluation.scenarios import RESULT_SCENARIOS
+from se3ds_gym.preprocessing import demo_attractor
 
-__all__ = ["plot_gamma", "plot_task"]
+__all__ = ["plot_filmstrip", "plot_gamma", "plot_task"]
 
 _QUAT_STYLES = ("-", "--", ":", "-.")
 
@@ -72,21 +75,26 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
     eps = _select(comparison.episodes, task=task, mode=mode)
     seed = min(e.seed for e in eps)
     eps = [e for e in eps if e.seed == seed]
-    scenarios = [sc for sc in SCENARIOS if any(e.scenario == sc for e in eps)]
+    scenarios = [sc for sc in RESULT_SCENARIOS if any(e.scenario == sc for e in eps)]
     policies = _policies(eps)
     unit = demos[0].pos_unit
     ncol = len(scenarios)
     fig = Figure(figsize=(4.6 * ncol, 8.5))
     box = _demo_box(demos)
+    goal = demo_attractor(demos)[0]
+    drawn: set[str] = set()
     for c, sc in enumerate(scenarios):
         ax = fig.add_subplot(2, ncol, c + 1, projection="3d")
         for d in demos:
             ax.plot(*d.pos.T, color="0.6", lw=1.0)
             ax.scatter(*d.pos[0], color="0.4", s=8)
         n_div = 0
+        goals = {}
         for j, pol in enumerate(policies):
             col = policy_colour(j)
             for e in _select(eps, scenario=sc, policy=pol):
+                if e.goal_pose is not None:
+                    goals[e.demo] = e.goal_pose[:3]
                 if e.diverged:
                     n_div += 1
                     continue
@@ -96,13 +104,19 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
                 if e.perturb_step is not None and e.perturb_step < len(p):
                     k = e.perturb_step
                     ax.plot(*p[k - 1 : k + 1].T, color="red", lw=2.0)
-        ax.scatter(*demos[0].pos[-1], color="k", marker="*", s=60)
+                    drawn.add("push")
+        if goals:
+            ax.scatter(*np.array(list(goals.values())).T, color="k", marker="x", s=30)
+            drawn.add("goals")
+        ax.scatter(*goal, color="k", marker="*", s=60)
         _set_box(ax, box)
         ax.set_title(f"{sc}" + (f" ({n_div} diverged, not drawn)" if n_div else ""), fontsize=10)
         ax.set_xlabel(f"x ({unit})", fontsize=8)
         ax.set_ylabel(f"y ({unit})", fontsize=8)
         ax.set_zlabel(f"z ({unit})", fontsize=8)
         ax.tick_params(labelsize=7)
+        if c == ncol - 1:
+            ax.legend(handles=_marker_legend(policies, drawn), fontsize=7, loc="upper left")
 
         axq = fig.add_subplot(2, ncol, ncol + c + 1)
         ref = demos[demo]
@@ -136,12 +150,27 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
                 fontsize=7,
                 ncol=2,
             )
-    fig.suptitle(
-        f"{task} ({mode}): demos (grey), reproductions (colour, triangle = start, red = push)",
-        fontsize=11,
-    )
+    fig.suptitle(f"{task} ({mode}): demos (grey) and reproductions (colour)", fontsize=11)
     fig.subplots_adjust(wspace=0.25, hspace=0.3)
     return save_png(fig, path)
+
+
+def _marker_legend(policies, drawn: set[str]) -> list:
+    """The legend of the 3-D views: every line and marker they draw."""
+    handles = [
+        Line2D([], [], color="0.6", lw=1.0, label="demos"),
+        Line2D([], [], color="0.4", marker="o", ms=3, ls="none", label="a demo's start"),
+        *(Line2D([], [], color=policy_colour(j), lw=1.0, label=p) for j, p in enumerate(policies)),
+        Line2D([], [], color="0.3", marker="^", ms=4, ls="none", label="a reproduction's start"),
+        Line2D([], [], color="k", marker="*", ms=8, ls="none", label="goal (demos' mean end)"),
+    ]
+    if "push" in drawn:
+        handles.append(Line2D([], [], color="red", lw=2.0, label="push"))
+    if "goals" in drawn:
+        handles.append(
+            Line2D([], [], color="k", marker="x", ms=5, ls="none", label="an episode's new goal")
+        )
+    return handles
 
 
 def plot_gamma(comparison: Comparison, task: str, mode: str, path, *, demo: int = 0):
@@ -190,4 +219,33 @@ def plot_gamma(comparison: Comparison, task: str, mode: str, path, *, demo: int 
         axg.legend(fontsize=7, ncol=max(1, math.ceil(g.shape[1] / 6)))
     fig.suptitle(f"{task} ({mode}), demo {demo}: mixing weights under a push", fontsize=11)
     fig.subplots_adjust(wspace=0.25, hspace=0.3)
+    return save_png(fig, path)
+
+
+def plot_filmstrip(comparison: Comparison, task: str, path):
+    """Frames of one simulated episode per policy of ``task`` (one row each, left to right in
+    time; :attr:`Comparison.films`). Returns None when no policy's frames were rendered."""
+    films = [(f, e) for f, e in comparison.films if e.task == task and f.frames is not None]
+    if not films:
+        return None
+    n_frames = max(len(f.steps) for f, _ in films)
+    height, width = films[0][0].frames.shape[1:3]
+    col = 2.2  # inches per frame
+    rows = len(films)
+    fig = Figure(figsize=(col * n_frames + 1.4, 0.5 + (col * height / width + 0.3) * rows))
+    for r, (f, e) in enumerate(films):
+        for c, (k, frame) in enumerate(zip(f.steps, f.frames, strict=True)):
+            ax = fig.add_subplot(rows, n_frames, r * n_frames + c + 1)
+            ax.imshow(frame)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"t = {e.trajectory.t[k]:.2f} s", fontsize=8)
+            if c == 0:
+                outcome = {True: "success", False: "no success", None: ""}[e.success]
+                ax.set_ylabel(
+                    f"{e.policy}\n{e.scenario}, demo {e.demo}, seed {e.seed}\n{outcome}",
+                    fontsize=8,
+                )
+    fig.suptitle(f"{task}: one simulated episode per policy", fontsize=10)
+    fig.subplots_adjust(wspace=0.04, hspace=0.25, left=0.12, right=0.99, bottom=0.02, top=0.88)
     return save_png(fig, path)

@@ -39,6 +39,7 @@ from pathlib import Path
 # Only light modules here: a run takes its output folder's lock before it imports the
 # comparison, the scoring (scipy) and the report (matplotlib), so that a second run into a
 # folder in use is refused at once.
+from se3ds_gym.evaluation._film import MAX_FRAMES, Filmstrip
 from se3ds_gym.evaluation._interrupts import signals_as_interrupts, watch_interrupts
 from se3ds_gym.evaluation._lock import hold_output_folder
 from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
@@ -52,6 +53,7 @@ from se3ds_gym.evaluation.registry import (
 from se3ds_gym.evaluation.scenarios import (
     FITTED_SCENARIOS,
     HELDOUT_SCENARIO,
+    NEW_GOAL_SCENARIO,
     SCENARIOS,
     ScenarioConfig,
     check_scenarios,
@@ -121,7 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=list(FITTED_SCENARIOS),
         metavar="A,B",
         help=f"subset of {','.join(SCENARIOS)} (default: {','.join(FITTED_SCENARIOS)}; "
-        f"{HELDOUT_SCENARIO} refits each policy once per demo, offline only)",
+        f"{HELDOUT_SCENARIO} refits each policy once per demo, offline only; "
+        f"{NEW_GOAL_SCENARIO} moves each policy to the goal the env draws, in simulation, on "
+        "se3ds_gym/BookShelvingGoal-v0 and se3ds_gym/PlateMovingGoal-v0)",
     )
     ev.add_argument(
         "--seeds", type=_ints, default=[0], metavar="0,1", help="scenario seeds (default: 0)"
@@ -226,6 +230,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="rewrite the tables, figures and report of the run stored in DIR (no fitting)",
     )
+    out.add_argument(
+        "--filmstrip",
+        type=int,
+        default=5,
+        metavar="N",
+        help="N frames of one simulated episode per policy and env, rendered offscreen, in "
+        "figures/filmstrip_<task>.png (default 5; 0: none)",
+    )
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
     out.add_argument("--list-policies", action="store_true", help="list policies and exit")
     out.add_argument("--list-envs", action="store_true", help="list registered envs and exit")
@@ -251,6 +263,11 @@ def _check_values(args) -> None:
     if bad:
         raise EvaluationError(f"--seeds: expected integers >= 0, got {bad}")
     _check_int("--sim-demos", args.sim_demos, 1)
+    _check_int("--filmstrip", args.filmstrip, 0)
+    if args.filmstrip > MAX_FRAMES:
+        raise EvaluationError(
+            f"--filmstrip: expected at most {MAX_FRAMES} frames, got {args.filmstrip}"
+        )
     _check_positive("--sample-rate-hz", args.sample_rate_hz)
     _check_positive("--push-duration", args.push_duration)
 
@@ -333,7 +350,7 @@ def _error(exc) -> int:
 
 def _report(comparison, out, *, command, t0) -> int:
     """Write the report (through the store, which records each file); the exit status."""
-    from se3ds_gym.evaluation.report import format_summary_table, write_report
+    from se3ds_gym.evaluation.report import cannot_move, format_summary_table, write_report
     from se3ds_gym.evaluation.unit_store import UnitStore
 
     store = UnitStore(out)
@@ -346,7 +363,7 @@ def _report(comparison, out, *, command, t0) -> int:
             f"cannot write the report into {out} ({exc.strerror or exc}{where}); the units are "
             f"stored: run se3ds-eval --report-only {out} once it can be written"
         )
-    print(format_summary_table(comparison.summary()))
+    print(format_summary_table(comparison.summary(), cannot_move=cannot_move(comparison)))
     print(f"\nwrote {len(paths)} files to {out} ({time.perf_counter() - t0:.1f} s)")
     if comparison.failures:
         print(
@@ -458,6 +475,7 @@ def _run(args, argv) -> int:
                     resume=args.resume,
                     command=command,
                     overwrite=args.overwrite,
+                    filmstrip=Filmstrip(frames=args.filmstrip) if args.filmstrip else None,
                 )
             except EvaluationError as exc:
                 return _error(exc)

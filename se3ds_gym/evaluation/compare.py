@@ -22,6 +22,7 @@ from pathlib import Path
 
 from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.evaluation._files import StoredFileError
+from se3ds_gym.evaluation._film import Filmstrip
 from se3ds_gym.evaluation._interrupts import watch_interrupts
 from se3ds_gym.evaluation._lock import hold_output_folder
 from se3ds_gym.evaluation._pushes import SimPush, WrenchPush, check_push
@@ -31,7 +32,12 @@ from se3ds_gym.evaluation.executors import Executor, SerialExecutor, Shared
 from se3ds_gym.evaluation.progress import UnitProgress
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import MODES, Comparison
-from se3ds_gym.evaluation.scenarios import HELDOUT_SCENARIO, ScenarioConfig, check_scenarios
+from se3ds_gym.evaluation.scenarios import (
+    HELDOUT_SCENARIO,
+    NEW_GOAL_SCENARIO,
+    ScenarioConfig,
+    check_scenarios,
+)
 from se3ds_gym.evaluation.unit_store import UnitStore, assemble_comparison, stored_units
 from se3ds_gym.evaluation.units import (
     EvalSettings,
@@ -47,7 +53,9 @@ __all__ = [
     "check_modes",
     "check_output_dir",
     "env_sources",
+    "places_hand",
     "registered_env_ids",
+    "renders",
     "robotasks9_sources",
     "run_comparison",
 ]
@@ -128,20 +136,47 @@ def robotasks9_sources(
     ]
 
 
-def _goal_env_ids() -> tuple[str, ...]:
+def _goal_env_ids() -> dict[str, str]:
+    """The package's goal ids, each with its plain id (empty without ``se3ds_gym.envs``)."""
     try:
-        from se3ds_gym.envs.registration import GOAL_ENV_IDS
+        from se3ds_gym.envs.registration import PLAIN_ENV_OF_GOAL
     except ImportError:
-        return ()
-    return GOAL_ENV_IDS
+        return {}
+    return PLAIN_ENV_OF_GOAL
+
+
+def _env_class(env_id: str):
+    """The class a registered id makes (None for a factory function)."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    entry = gym.spec(env_id).entry_point
+    creator = load_env_creator(entry) if isinstance(entry, str) else entry
+    return creator if isinstance(creator, type) else None
+
+
+def places_hand(env_id: str) -> bool:
+    """Whether the env's goals say where the hand ends (a goal env with ``place_goal``: its
+    ``goal_eef_pose`` maps a desired goal to the hand's goal pose; the ``new-goal``
+    scenario)."""
+    return bool(getattr(_env_class(env_id), "place_goal", False))
+
+
+def renders(env_id: str) -> bool:
+    """Whether the env renders offscreen images (``rgb_array`` in its render modes)."""
+    try:
+        metadata = getattr(_env_class(env_id), "metadata", None)
+    except ImportError:
+        return False
+    return isinstance(metadata, dict) and "rgb_array" in metadata.get("render_modes", ())
 
 
 def registered_env_ids() -> list[str]:
     """The se3ds-gym env ids the comparison can simulate (after importing ``se3ds_gym.envs``).
 
-    The goal-conditioned variants (``se3ds_gym/*Goal-v0``) are left out: their observation is
-    a goal dictionary and they have no demo datasets of their own; their plain ids run the
-    same scenes.
+    The goal-conditioned variants (``se3ds_gym/*Goal-v0``) are listed when their goals say
+    where the hand ends (BookShelvingGoal, PlateMovingGoal: the ``new-goal`` scenario); the
+    others are left out: their plain ids run the same scenes.
     """
     import gymnasium as gym
 
@@ -149,25 +184,38 @@ def registered_env_ids() -> list[str]:
         import se3ds_gym.envs  # noqa: F401  (registers the envs)
     except ImportError:
         pass
-    goal = set(_goal_env_ids())
-    return sorted(k for k in gym.registry if k.startswith("se3ds_gym/") and k not in goal)
+    goal = _goal_env_ids()
+    ours = sorted(k for k in list(gym.registry) if k.startswith("se3ds_gym/"))
+    # (Loading a goal id's class imports gymnasium_robotics, which registers its own ids.)
+    return [k for k in ours if k not in goal or _place_goal_id(k)]
+
+
+def _place_goal_id(env_id: str) -> bool:
+    try:
+        return places_hand(env_id)
+    except ImportError:
+        return False
 
 
 def check_env_ids(env_ids: Sequence[str]) -> list[str]:
-    """Check every id is registered and simulable (the message lists the ids that are)."""
+    """Check every id is registered and simulable (the message lists the ids that are).
+
+    A goal id is simulable when its goals say where the hand ends (:func:`places_hand`): the
+    paper's scenarios run it at its plain goal, ``new-goal`` at the goals it draws.
+    """
     import gymnasium as gym
 
-    registered = registered_env_ids()
-    goal = set(_goal_env_ids())
-    bad_goal = [e for e in env_ids if e in goal]
+    goal = _goal_env_ids()
+    bad_goal = [e for e in env_ids if e in goal and not _place_goal_id(e)]
     if bad_goal:
         raise UnknownNameError(
-            f"env id(s) {', '.join(map(repr, bad_goal))} are goal-conditioned variants, which "
-            "the comparison does not run; use the plain id(s) "
-            f"{', '.join(repr(e.replace('Goal-v', '-v')) for e in bad_goal)}"
+            f"env id(s) {', '.join(map(repr, bad_goal))} are goal-conditioned variants whose "
+            "goals do not say where the hand ends, which the comparison does not run; use the "
+            f"plain id(s) {', '.join(repr(goal[e]) for e in bad_goal)}"
         )
     bad = [e for e in env_ids if e not in gym.registry]
     if bad:
+        registered = registered_env_ids()
         raise UnknownNameError(
             f"env id(s) {', '.join(map(repr, bad))} not registered; registered se3ds-gym "
             f"envs: {', '.join(registered) or 'none (se3ds_gym.envs is not available)'}"
@@ -181,6 +229,8 @@ def _env_task_name(env_id: str) -> str:
 
 def env_sources(env_ids: Sequence[str], datasets: Sequence | None = None) -> list[TaskSource]:
     """Tasks simulated by registered envs, with the shipped demos or given HDF5 files.
+
+    A goal id's shipped demos are its plain id's (the same scene and expert).
 
     Parameters
     ----------
@@ -201,8 +251,9 @@ def env_sources(env_ids: Sequence[str], datasets: Sequence | None = None) -> lis
         if ds is None:
             from se3ds_gym.envs import default_dataset_path, load_default_demos
 
-            path = default_dataset_path(env_id)
-            demos = load_default_demos(env_id)
+            plain = _goal_env_ids().get(env_id, env_id)
+            path = default_dataset_path(plain)
+            demos = load_default_demos(plain)
         else:
             path = Path(ds)
             if not path.is_file():
@@ -239,6 +290,8 @@ def _config(
     push,
     cost_sizes,
     threads,
+    new_goal,
+    film,
 ) -> dict:
     return {
         "sources": [
@@ -257,6 +310,8 @@ def _config(
         "push": None if "sim" not in modes else push.describe(),
         "cost_sizes": [int(n) for n in cost_sizes],
         "threads": int(threads),
+        "new_goal": new_goal,
+        "filmstrip": film,
     }
 
 
@@ -292,6 +347,7 @@ def run_comparison(
     command: str | None = None,
     overwrite: bool = False,
     log: Callable[[str], None] | None = None,
+    filmstrip: Filmstrip | None = None,
 ) -> Comparison:
     """Fit each policy on each task's demos and evaluate it in each mode and scenario.
 
@@ -305,6 +361,8 @@ def run_comparison(
     policies : sequence of PolicySpec
         Already checked (:func:`se3ds_gym.evaluation.check_policies`).
     scenarios : sequence of str
+        ``new-goal`` needs the ``sim`` mode and a source whose env has place goals
+        (:func:`places_hand`); it runs on those sources only.
     seeds : sequence of int
         One fit per seed (the estimator's own seed parameter is set to it), evaluated with the
         scenario draws of that seed.
@@ -343,6 +401,9 @@ def run_comparison(
     log : callable, optional
         ``log(message)`` for what the run does that the results do not show (a stored unit
         run again); default: a line on stderr.
+    filmstrip : Filmstrip, optional
+        Render a filmstrip of one simulated episode of each unit of the first seed, on the
+        sources whose env renders (:func:`renders`); default: none.
 
     Returns
     -------
@@ -374,6 +435,24 @@ def run_comparison(
     seeds = [int(s) for s in seeds]
     if not seeds or any(s < 0 for s in seeds):
         raise EvaluationError(f"seeds must be non-empty integers >= 0, got {seeds}")
+    new_goal_tasks: list[str] = []
+    goal_policies: list[str] = []
+    if NEW_GOAL_SCENARIO in scenarios:
+        if "sim" not in modes:
+            raise EvaluationError(
+                f"the {NEW_GOAL_SCENARIO!r} scenario runs in simulation only; add the 'sim' mode"
+            )
+        new_goal_tasks = [s.name for s in sources if s.env_id and places_hand(s.env_id)]
+        if not new_goal_tasks:
+            raise EvaluationError(
+                f"the {NEW_GOAL_SCENARIO!r} scenario needs an env whose goals say where the "
+                "hand ends (se3ds_gym/BookShelvingGoal-v0, se3ds_gym/PlateMovingGoal-v0); none "
+                "of the envs given is one"
+            )
+        goal_policies = [p.name for p in policies if hasattr(p.load_class(), "with_attractor")]
+    film_tasks: list[str] = []
+    if filmstrip is not None and "sim" in modes:
+        film_tasks = [s.name for s in sources if s.env_id and renders(s.env_id)]
     if (resume or overwrite) and out_dir is None:
         raise EvaluationError("resume and overwrite need the output folder of the run (out_dir)")
     if resume and overwrite:
@@ -387,6 +466,11 @@ def run_comparison(
         sim_demos=sim_demos,
         push=push,
         threads=threads,
+        new_goal_tasks=frozenset(new_goal_tasks),
+        goal_policies=frozenset(goal_policies),
+        film=filmstrip if film_tasks else None,
+        film_tasks=frozenset(film_tasks),
+        film_seed=seeds[0],
     )
     units = plan_units(sources, policies, seeds=seeds, settings=settings, cost_sizes=cost_sizes)
     run_config = _config(
@@ -401,6 +485,12 @@ def run_comparison(
         push,
         cost_sizes,
         threads,
+        (
+            {"tasks": new_goal_tasks, "policies": goal_policies}
+            if NEW_GOAL_SCENARIO in scenarios
+            else None
+        ),
+        {**filmstrip.describe(), "tasks": film_tasks} if film_tasks else None,
     )
     demos = {s.name: list(s.demos) for s in sources}
     with ExitStack() as stack:

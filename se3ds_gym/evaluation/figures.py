@@ -11,34 +11,90 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import matplotlib.ticker as mticker
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from se3ds_gym.evaluation._figure_style import HATCHES, policy_colour, save_png
-from se3ds_gym.evaluation._trajectory_figures import plot_gamma, plot_task
+from se3ds_gym.evaluation._trajectory_figures import plot_filmstrip, plot_gamma, plot_task
 from se3ds_gym.evaluation.results import Comparison, SummaryRow
-from se3ds_gym.evaluation.scenarios import SCENARIOS
+from se3ds_gym.evaluation.scenarios import NEW_GOAL_SCENARIO, RESULT_SCENARIOS, UNMOVED_SCENARIO
 
 __all__ = [
+    "CANNOT_MOVE",
     "CAPTIONS",
+    "GoalNote",
     "plot_boxplots",
     "plot_cost",
+    "plot_filmstrip",
     "plot_gamma",
     "plot_summary_table",
     "plot_task",
+    "summary_lines",
     "write_figures",
 ]
 
+#: What the tables say in place of a new-goal score for a policy that cannot take a goal.
+CANNOT_MOVE = "cannot take a goal"
 
-def plot_summary_table(rows: Sequence[SummaryRow], path) -> Path:
-    """The paper's table as an image (one line per mode, scenario and policy)."""
+
+class GoalNote(NamedTuple):
+    """A line of the paper's table for a policy that cannot take a goal: no ``new-goal``
+    score, only its ``new-goal-unmoved`` reference."""
+
+    mode: str
+    scenario: str
+    policy: str
+    pos_unit: str
+
+
+def summary_lines(
+    rows: Sequence[SummaryRow], cannot_move: Sequence[str] = ()
+) -> list[SummaryRow | GoalNote]:
+    """The table's lines: ``rows``, with a :class:`GoalNote` in the ``new-goal`` place of
+    each policy of ``cannot_move`` that has ``new-goal-unmoved`` episodes."""
+    out: list[SummaryRow | GoalNote] = []
+    pending = [r for r in rows if r.scenario == UNMOVED_SCENARIO and r.policy in cannot_move]
+    for r in rows:
+        if r.scenario == UNMOVED_SCENARIO:
+            out += [
+                GoalNote(p.mode, NEW_GOAL_SCENARIO, p.policy, p.pos_unit)
+                for p in pending
+                if (p.mode, p.pos_unit) == (r.mode, r.pos_unit)
+            ]
+            pending = [p for p in pending if (p.mode, p.pos_unit) != (r.mode, r.pos_unit)]
+        out.append(r)
+    return out
+
+
+def _with_ci(value: float, ci, spec: str) -> str:
+    text = format(value, spec)
+    return text if ci is None else f"{text} [{format(ci[0], spec)}, {format(ci[1], spec)}]"
+
+
+def _success_cell(r: SummaryRow) -> str:
+    if r.success_rate is None:
+        return "-"
+    if r.success_rate_ci is None:
+        return f"{r.success_rate:.0%}"
+    lo, hi = r.success_rate_ci
+    return f"{r.success_rate:.0%} [{lo:.0%}, {hi:.0%}]"
+
+
+def plot_summary_table(
+    rows: Sequence[SummaryRow], path, *, cannot_move: Sequence[str] = ()
+) -> Path:
+    """The paper's table as an image (one line per mode, scenario and policy): the means
+    with their 95 % intervals when there are several seeds, and the success in simulation."""
     head = [
         "mode",
         "scenario",
         "policy",
+        "success",
         "DTW mean",
         "DTW median",
         "DTW Q1-Q3",
@@ -48,30 +104,42 @@ def plot_summary_table(rows: Sequence[SummaryRow], path) -> Path:
         "fit s",
         "params",
     ]
-    cells = [
-        [
-            r.mode,
-            r.scenario,
-            r.policy,
-            f"{r.dtw_mean:.4g}",
-            f"{r.dtw_median:.4g}",
-            f"{r.dtw_q1:.4g}-{r.dtw_q3:.4g}",
-            f"{r.quat_error_mean:.3f}",
-            f"{r.quat_error_median:.3f}",
-            f"{r.quat_error_q1:.3f}-{r.quat_error_q3:.3f}",
-            f"{r.fit_time_s:.3g}",
-            f"{r.n_params:.0f}",
-        ]
-        for r in rows
-    ]
-    fig = Figure(figsize=(13, 0.6 + 0.3 * (len(cells) + 1)))
+    cells = []
+    for r in summary_lines(rows, cannot_move):
+        if isinstance(r, GoalNote):
+            cells.append([r.mode, r.scenario, r.policy, CANNOT_MOVE, *["-"] * (len(head) - 4)])
+            continue
+        cells.append(
+            [
+                r.mode,
+                r.scenario,
+                r.policy,
+                _success_cell(r),
+                _with_ci(r.dtw_mean, r.dtw_mean_ci, ".4g"),
+                f"{r.dtw_median:.4g}",
+                f"{r.dtw_q1:.4g}-{r.dtw_q3:.4g}",
+                _with_ci(r.quat_error_mean, r.quat_error_mean_ci, ".3f"),
+                f"{r.quat_error_median:.3f}",
+                f"{r.quat_error_q1:.3f}-{r.quat_error_q3:.3f}",
+                f"{r.fit_time_s:.3g}",
+                f"{r.n_params:.0f}",
+            ]
+        )
+    fig = Figure(figsize=(16, 1.0 + 0.3 * (len(cells) + 1)))
     ax = fig.add_subplot()
     ax.axis("off")
     units = sorted({r.pos_unit for r in rows})
-    ax.set_title(f"DTW ({'/'.join(units)}) and quaternion error (rad) across tasks", fontsize=10)
+    seeds = max((r.n_seeds for r in rows), default=1)
+    ax.set_title(
+        f"Success (simulation), DTW ({'/'.join(units)}) and quaternion error (rad) across "
+        f"tasks; {seeds} seed(s)"
+        + ("; [95 % stratified bootstrap interval]" if seeds > 1 else "; one seed: no interval"),
+        fontsize=10,
+    )
     table = ax.table(cellText=cells, colLabels=head, loc="center", cellLoc="center")
     table.auto_set_font_size(False)
     table.set_fontsize(8)
+    table.auto_set_column_width(list(range(len(head))))
     table.scale(1.0, 1.3)
     return save_png(fig, path)
 
@@ -85,7 +153,7 @@ def plot_boxplots(comparison: Comparison, mode: str, unit: str, path) -> Path:
         if s.mode == mode and comparison.demos[s.task][0].pos_unit == unit
     ]
     policies = list(dict.fromkeys(s.policy for s in scores))
-    scenarios = [sc for sc in SCENARIOS if any(s.scenario == sc for s in scores)]
+    scenarios = [sc for sc in RESULT_SCENARIOS if any(s.scenario == sc for s in scores)]
     fig = Figure(figsize=(11, 4))
     width = 0.8 / max(1, len(policies))
     for k, (metric, label) in enumerate(
@@ -125,17 +193,20 @@ def plot_boxplots(comparison: Comparison, mode: str, unit: str, path) -> Path:
         ax.grid(axis="y", alpha=0.3, which="both")
     fig.legend(
         handles=[
-            Patch(
-                facecolor=policy_colour(j),
-                alpha=0.6,
-                hatch=HATCHES[j % len(HATCHES)],
-                label=p,
-            )
-            for j, p in enumerate(policies)
+            *(
+                Patch(
+                    facecolor=policy_colour(j),
+                    alpha=0.6,
+                    hatch=HATCHES[j % len(HATCHES)],
+                    label=p,
+                )
+                for j, p in enumerate(policies)
+            ),
+            Line2D([], [], color="k", marker=".", ls="none", label="a task's score"),
         ],
         loc="lower center",
         bbox_to_anchor=(0.5, 0.92),
-        ncol=len(policies),
+        ncol=len(policies) + 1,
         frameon=False,
     )
     n_tasks = len({s.task for s in scores})
@@ -191,30 +262,40 @@ def plot_cost(comparison: Comparison, path) -> Path:
 
 #: One-line captions of the figures, by kind (used in report.md).
 CAPTIONS = {
-    "table": "The paper's table as an image (the same numbers as the Markdown table above).",
+    "table": "The paper's table as an image (the same numbers as the Markdown table above): "
+    "success in simulation, and the means with their 95 % stratified bootstrap intervals "
+    "when there are several seeds.",
     "box": "Fig. 4 bottom: per scenario and policy, the distribution over tasks of the task "
     "scores (boxes: quartiles; whiskers: extremes; dots: tasks). Lower is better.",
     "cost": "Fig. 4 top: fit time and parameter count against the number of training samples "
     "(filled: the evaluated fits, one per task; open and joined: the cost sweep).",
-    "task": "Top: the task's demos (grey) and each policy's reproductions (colour; triangle: "
-    "start, red segment: the push) per scenario, first seed; diverged reproductions are not "
-    "drawn. Bottom: quaternion components (line style) of demo 0 (grey) and of each policy's "
-    "reproduction of it against time.",
+    "task": "Top: the task's demos (grey) and each policy's reproductions (colour) per "
+    "scenario, first seed; the legend names every marker (the star is the task's goal, the "
+    "demos' mean end position; crosses are the goals of the new-goal episodes); diverged "
+    "reproductions are not drawn. Bottom: quaternion components (line style) of demo 0 "
+    "(grey) and of each policy's reproduction of it against time.",
     "gamma": "Fig. 3: the perturbed reproduction of demo 0 (dark line, dots coloured by the "
     "dominant mixture component; red: the push) and the mixing weights gamma_k(t) along it; "
     "the dotted line marks the push.",
+    "filmstrip": "What the robot did: frames of one simulated episode per policy (its first "
+    "simulated episode in the first seed, demo 0), rendered offscreen by the env; the row "
+    "says the scenario and whether the env reported success.",
 }
 
 
-def write_figures(comparison: Comparison, folder) -> dict[str, tuple[Path, str]]:
-    """All figures of a comparison into ``folder``; returns ``{title: (path, caption)}``."""
+def write_figures(
+    comparison: Comparison, folder, *, cannot_move: Sequence[str] = ()
+) -> dict[str, tuple[Path, str]]:
+    """All figures of a comparison into ``folder``; returns ``{title: (path, caption)}``.
+
+    ``cannot_move``: the policies that cannot take a goal (the table says so)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out: dict[str, tuple[Path, str]] = {}
     rows = comparison.summary()
     if rows:
         out["The paper's table"] = (
-            plot_summary_table(rows, folder / "table.png"),
+            plot_summary_table(rows, folder / "table.png", cannot_move=cannot_move),
             CAPTIONS["table"],
         )
     by_mode_unit = defaultdict(set)
@@ -239,4 +320,8 @@ def write_figures(comparison: Comparison, folder) -> dict[str, tuple[Path, str]]
             g = plot_gamma(comparison, task, mode, folder / f"gamma_{task}_{mode}.png")
             if g is not None:
                 out[f"{task} ({mode}): mixing weights under a push"] = (g, CAPTIONS["gamma"])
+    for task in dict.fromkeys(e.task for _, e in comparison.films):
+        f = plot_filmstrip(comparison, task, folder / f"filmstrip_{task}.png")
+        if f is not None:
+            out[f"{task}: filmstrip"] = (f, CAPTIONS["filmstrip"])
     return out

@@ -13,10 +13,12 @@ from pathlib import Path
 import numpy as np
 
 from se3ds_gym.evaluation._files import write_file, writing_with
+from se3ds_gym.evaluation._intervals import N_RESAMPLES
 from se3ds_gym.evaluation._verdict import best_policy_sentence
-from se3ds_gym.evaluation.figures import write_figures
+from se3ds_gym.evaluation.figures import CANNOT_MOVE, GoalNote, summary_lines, write_figures
 from se3ds_gym.evaluation.references import DataReference, data_references
 from se3ds_gym.evaluation.results import Comparison, SummaryRow, TaskScore
+from se3ds_gym.evaluation.scenarios import NEW_GOAL_SCENARIO, UNMOVED_SCENARIO
 
 __all__ = ["format_summary_table", "write_report"]
 
@@ -44,52 +46,80 @@ def _md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     return "\n".join(lines)
 
 
-def format_summary_table(rows: Sequence[SummaryRow]) -> str:
-    """The paper's table in Markdown (one block per position unit and mode)."""
+def _ci(ci, spec: str, pct: bool = False) -> str:
+    if ci is None:
+        return "-"
+    lo, hi = ci
+    return f"{lo:.0%} - {hi:.0%}" if pct else f"{_f(lo, spec)} - {_f(hi, spec)}"
+
+
+def cannot_move(comparison: Comparison) -> list[str]:
+    """The policies of a run with the ``new-goal`` scenario that cannot take a goal."""
+    ng = comparison.config.get("new_goal")
+    if not ng:
+        return []
+    return [p["name"] for p in comparison.config["policies"] if p["name"] not in ng["policies"]]
+
+
+def format_summary_table(rows: Sequence[SummaryRow], *, cannot_move: Sequence[str] = ()) -> str:
+    """The paper's table in Markdown (one block per position unit and mode), with the 95 %
+    intervals of the means when a row has several seeds, and a line saying so for each policy
+    of ``cannot_move`` (no ``new-goal`` score)."""
     blocks = []
     keys = list(dict.fromkeys((r.pos_unit, r.mode) for r in rows))
+    lines = summary_lines(rows, cannot_move)
+    intervals = any(r.n_seeds > 1 for r in rows)
     for unit, mode in keys:
-        rs = [r for r in rows if r.pos_unit == unit and r.mode == mode]
+        rs = [r for r in lines if r.pos_unit == unit and r.mode == mode]
         sim = mode == "sim"
         head = [
             "scenario",
             "policy",
             "tasks",
+            *(["success", "success 95% CI"] if sim and intervals else ["success"] if sim else []),
             f"DTW mean ({unit})",
+            *(["DTW mean 95% CI"] if intervals else []),
             "DTW median",
             "DTW Q1 / Q3",
             f"DTW per sample ({unit})",
             "samples",
             "quat err mean (rad)",
+            *(["quat err mean 95% CI"] if intervals else []),
             "quat err median",
             "quat err Q1 / Q3",
             "quat err on DTW path",
             "converged",
             "diverged",
         ]
-        if sim:
-            head.append("success")
         head += ["fit time (s)", "params"]
         body = []
         for r in rs:
+            if isinstance(r, GoalNote):
+                body.append([r.scenario, r.policy, "-", CANNOT_MOVE, *["-"] * (len(head) - 4)])
+                continue
+            success = []
+            if sim:
+                success = ["-" if r.success_rate is None else f"{r.success_rate:.0%}"]
+                success += [_ci(r.success_rate_ci, "", pct=True)] if intervals else []
             row = [
                 r.scenario,
                 r.policy,
                 str(r.n_tasks),
+                *success,
                 _f(r.dtw_mean),
+                *([_ci(r.dtw_mean_ci, ".4g")] if intervals else []),
                 _f(r.dtw_median),
                 f"{_f(r.dtw_q1)} / {_f(r.dtw_q3)}",
                 _f(r.dtw_per_sample_mean, ".3g"),
                 _f(r.n_ref_samples, ".0f"),
                 _f(r.quat_error_mean, ".3f"),
+                *([_ci(r.quat_error_mean_ci, ".3f")] if intervals else []),
                 _f(r.quat_error_median, ".3f"),
                 f"{_f(r.quat_error_q1, '.3f')} / {_f(r.quat_error_q3, '.3f')}",
                 _f(r.quat_error_dtw_median, ".3f"),
                 f"{r.converged_fraction:.0%}",
                 f"{r.n_diverged}/{r.n_episodes}",
             ]
-            if sim:
-                row.append("-" if r.success_rate is None else f"{r.success_rate:.0%}")
             row += [_f(r.fit_time_s, ".3g"), _f(r.n_params, ".0f")]
             body.append(row)
         blocks.append(f"**{mode}** (positions in {unit})\n\n" + _md_table(head, body))
@@ -153,6 +183,78 @@ def _json_safe(x):
     if isinstance(x, np.bool_):
         return bool(x)
     return x
+
+
+def _interval_sentence(rows: Sequence[SummaryRow]) -> str:
+    seeds = max((r.n_seeds for r in rows), default=1)
+    if seeds < 2:
+        return (
+            "One seed: the table has no intervals (give several `--seeds` for 95 % bootstrap "
+            "intervals of its means)."
+        )
+    return (
+        f"The 95 % intervals of the means (success, DTW, quaternion error) come from {seeds} "
+        f"seeds: {N_RESAMPLES} stratified bootstrap resamples (per task, its seeds drawn with "
+        "replacement, its score recomputed on their episodes; then the mean over tasks; "
+        "percentile interval, as rliable reports). With few tasks the quartiles are over few "
+        "points: the per-task table below has every task's score."
+    )
+
+
+def _goal_cells(s: TaskScore, unit: str) -> list[str]:
+    return [
+        f"{s.success_rate:.0%} ({s.n_episodes})" if s.success_rate is not None else "-",
+        f"{_f(s.final_pos_error, '.3g')} {unit}",
+        _f(s.final_quat_error, ".3f"),
+    ]
+
+
+def _new_goal_section(comparison, scores, units, unmovable) -> list[str]:
+    """The new-goal scenario: per task, each policy moved and not moved."""
+    ng = comparison.config.get("new_goal")
+    if not ng:
+        return []
+    sim = {(s.task, s.policy, s.scenario): s for s in scores if s.mode == "sim"}
+    tasks = [t for t in ng["tasks"] if any(k[0] == t for k in sim)]
+    policies = [p["name"] for p in comparison.config["policies"]]
+    body = []
+    for t in tasks:
+        for p in policies:
+            moved, fixed = sim.get((t, p, NEW_GOAL_SCENARIO)), sim.get((t, p, UNMOVED_SCENARIO))
+            if fixed is None:
+                continue
+            left = _goal_cells(moved, units[t]) if moved is not None else [CANNOT_MOVE, "-", "-"]
+            body.append([t, p, *left, *_goal_cells(fixed, units[t])])
+    return [
+        "## Moving the goal (new-goal)",
+        "",
+        "Each episode starts at a demo's first pose with a desired goal the env draws at its "
+        "reset (seeded by seed, task and demo like every episode; the class docstring of the "
+        "env gives the distribution). The policy is moved to the hand pose that goal asks for "
+        "(`with_attractor` at `env.unwrapped.goal_eef_pose(goal)`, from the task's geometry) "
+        "and run; the same episodes are also run with the policy as fitted ('not moved'). "
+        "Success is the env's for the drawn goal; the final errors are the hand's last pose to "
+        "that goal pose (mean position error, median orientation error, rad). A policy without "
+        f"`with_attractor` {CANNOT_MOVE}: it has only the 'not moved' episodes, and is not "
+        "scored as a failure.",
+        "",
+        _md_table(
+            [
+                "task",
+                "policy",
+                "moved: success (episodes)",
+                "moved: final pos err",
+                "moved: final quat err",
+                "not moved: success (episodes)",
+                "not moved: final pos err",
+                "not moved: final quat err",
+            ],
+            body,
+        )
+        if body
+        else "(no new-goal episodes)",
+        "",
+    ]
 
 
 def _csv_bytes(rows: list[dict]) -> bytes:
@@ -263,6 +365,18 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
         "fits": [f.row() for f in comparison.fits],
         "data_references": [r.row() for r in refs],
         "failed_units": list(comparison.failures),
+        "films": [
+            {
+                "policy": e.policy,
+                "task": e.task,
+                "scenario": e.scenario,
+                "seed": e.seed,
+                "demo": e.demo,
+                "steps": list(f.steps),
+                "error": f.error,
+            }
+            for f, e in comparison.films
+        ],
         "episodes": [e.row() for e in comparison.episodes],
     }
     write_file(paths["json"], json.dumps(_json_safe(doc), indent=1).encode())
@@ -275,7 +389,8 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     write_file(paths["trajectories"], buf.getvalue())
-    figures = write_figures(comparison, fig_dir)
+    unmovable = cannot_move(comparison)
+    figures = write_figures(comparison, fig_dir, cannot_move=unmovable)
     paths.update({f"figure: {k}": v for k, (v, _) in figures.items()})
 
     cfg = comparison.config
@@ -360,9 +475,9 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
         f"{cfg.get('tolerances', {}).get('quat_rad', 0):g} rad of the task's attractor and "
         "stays there. Diverged: left the finite numbers or went further than "
         f"{cfg.get('tolerances', {}).get('diverge_factor', 0):g} extents from the attractor. "
-        "Fit time and parameters are means over the tasks' fits.",
+        "Fit time and parameters are means over the tasks' fits. " + _interval_sentence(rows),
         "",
-        format_summary_table(rows) if rows else "(no episodes)",
+        format_summary_table(rows, cannot_move=unmovable) if rows else "(no episodes)",
         "",
     ]
     verdict = best_policy_sentence(rows)
@@ -402,6 +517,7 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
             ),
             "",
         ]
+    md += _new_goal_section(comparison, scores, units, unmovable)
     md += ["## Per task", "", _task_table(scores, units) if scores else "(none)", ""]
     md += [
         "## Fits",
@@ -427,5 +543,10 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
     ]
     for title, (p, caption) in figures.items():
         md += [f"### {title}", "", f"![{title}]({p.relative_to(out).as_posix()})", "", caption, ""]
+    missing = [(f, e) for f, e in comparison.films if f.frames is None]
+    if missing:
+        md += ["Filmstrips not rendered (the env could not render offscreen):", ""]
+        md += [f"- {e.task}, {e.policy}: {f.error}" for f, e in missing]
+        md += [""]
     write_file(paths["report"], "\n".join(md).encode())
     return paths

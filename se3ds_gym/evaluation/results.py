@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
-from se3ds_gym.evaluation.scenarios import SCENARIOS
+from se3ds_gym.evaluation.scenarios import RESULT_SCENARIOS
 
 __all__ = [
     "EPISODE_METRICS",
@@ -89,7 +89,8 @@ class EpisodeResult:
     quat_error_dtw : float
         :func:`se3ds_gym.quat_error_dtw` along the positions' DTW path (rad).
     final_pos_error : float
-        Distance of the last position to the task's attractor (``pos_unit``).
+        Distance of the last position to the task's attractor (``pos_unit``; in the new-goal
+        scenarios to the episode's ``goal_pose``).
     final_quat_error : float
         ``arccos(|q_att . q|)`` of the last orientation (rad).
     time_to_converge : float
@@ -108,6 +109,13 @@ class EpisodeResult:
     trajectory : Trajectory
     gamma : ndarray, shape (N, K), or None
         The policy's mixing weights along the trajectory, for policies that expose ``gamma``.
+    desired_goal : tuple of float, or None
+        The episode's desired goal, drawn by the env (``new-goal`` and ``new-goal-unmoved``
+        only; the goal env's units).
+    goal_pose : tuple of 7 float, or None
+        The hand pose that goal asks for (``env.unwrapped.goal_eef_pose``): position (3,)
+        then orientation wxyz (4,), world frame; the final errors and the convergence of these
+        episodes are measured to it (new-goal scenarios only).
     """
 
     policy: str
@@ -131,6 +139,8 @@ class EpisodeResult:
     start_attempt: int
     trajectory: Trajectory = field(repr=False)
     gamma: np.ndarray | None = field(default=None, repr=False)
+    desired_goal: tuple[float, ...] | None = None
+    goal_pose: tuple[float, ...] | None = None
 
     def row(self) -> dict:
         """The scalar fields as a flat dict (one CSV / JSON row)."""
@@ -256,7 +266,10 @@ class SummaryRow:
     ``dtw_per_sample_mean`` the mean over tasks of their ``dtw_per_sample`` and
     ``n_ref_samples`` the mean over tasks of their reference demos' samples. ``fit_time_s``
     and ``n_params`` are means over the tasks' fits; ``success_rate`` is the mean over tasks
-    (sim only).
+    (sim only). ``n_seeds`` is the most seeds a task of the row has; with two or more,
+    ``dtw_mean_ci``, ``quat_error_mean_ci`` and ``success_rate_ci`` are 95 % stratified
+    bootstrap intervals (low, high) of ``dtw_mean``, ``quat_error_mean`` and ``success_rate``
+    (seeds resampled within each task: :mod:`._intervals`), else None.
     """
 
     mode: str
@@ -281,9 +294,51 @@ class SummaryRow:
     success_rate: float | None
     fit_time_s: float
     n_params: float
+    n_seeds: int = 1
+    dtw_mean_ci: tuple[float, float] | None = None
+    quat_error_mean_ci: tuple[float, float] | None = None
+    success_rate_ci: tuple[float, float] | None = None
 
     def row(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def _seed_groups(episodes: Sequence[EpisodeResult]) -> dict[tuple, dict[int, list]]:
+    """Episodes by (policy, task, mode, scenario), then by seed (in first-seen order)."""
+    out: dict[tuple, dict[int, list]] = defaultdict(lambda: defaultdict(list))
+    for e in episodes:
+        out[(e.policy, e.task, e.mode, e.scenario)][e.seed].append(e)
+    return out
+
+
+def _intervals(per_task: list[dict[int, list]]) -> dict:
+    """The bootstrap intervals of a row's means (``per_task``: each task's episodes by seed)."""
+    from se3ds_gym.evaluation._intervals import stratified_bootstrap_ci
+
+    def values(fn):
+        return [
+            [np.array([fn(e) for e in eps], dtype=float) for eps in t.values()] for t in per_task
+        ]
+
+    out = {
+        "dtw_mean_ci": stratified_bootstrap_ci(values(lambda e: e.dtw), "mean"),
+        "quat_error_mean_ci": stratified_bootstrap_ci(values(lambda e: e.quat_error), "median"),
+        "success_rate_ci": None,
+    }
+    with_success = [
+        {s: [e for e in eps if e.success is not None] for s, eps in t.items()} for t in per_task
+    ]
+    with_success = [{s: eps for s, eps in t.items() if eps} for t in with_success]
+    with_success = [t for t in with_success if t]
+    if with_success:
+        out["success_rate_ci"] = stratified_bootstrap_ci(
+            [
+                [np.array([float(e.success) for e in eps]) for eps in t.values()]
+                for t in with_success
+            ],
+            "mean",
+        )
+    return out
 
 
 def _stats(x):
@@ -301,9 +356,10 @@ def summarize(episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]) -> l
 
     Tasks in different position units (RoboTasks9 in cm, the simulated tasks in m) are never
     aggregated together. Rows are ordered by unit, mode and scenario (in :data:`MODES` and
-    :data:`SCENARIOS` order), then by policy in first-seen order.
+    :data:`RESULT_SCENARIOS` order), then by policy in first-seen order.
     """
     scores = task_scores(episodes)
+    by_seed = _seed_groups(episodes)
     units = {(e.policy, e.task): e.pos_unit for e in episodes}
     fits_of = {(f.policy, f.task): f for f in fits if not f.sweep}
     groups: dict[tuple, list[TaskScore]] = defaultdict(list)
@@ -317,7 +373,9 @@ def summarize(episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]) -> l
         return (
             unit,
             MODES.index(mode) if mode in MODES else len(MODES),
-            SCENARIOS.index(scenario) if scenario in SCENARIOS else len(SCENARIOS),
+            RESULT_SCENARIOS.index(scenario)
+            if scenario in RESULT_SCENARIOS
+            else len(RESULT_SCENARIOS),
             policy_order[policy],
         )
 
@@ -327,6 +385,7 @@ def summarize(episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]) -> l
         q = _stats([s.quat_error for s in ss])
         succ = [s.success_rate for s in ss if s.success_rate is not None]
         pf = [fits_of[(policy, s.task)] for s in ss if (policy, s.task) in fits_of]
+        per_task = [by_seed[(policy, s.task, mode, scenario)] for s in ss]
         rows.append(
             SummaryRow(
                 mode=mode,
@@ -351,6 +410,8 @@ def summarize(episodes: Sequence[EpisodeResult], fits: Sequence[FitResult]) -> l
                 success_rate=float(np.mean(succ)) if succ else None,
                 fit_time_s=float(np.mean([f.fit_time_s for f in pf])) if pf else math.nan,
                 n_params=float(np.mean([f.n_params for f in pf])) if pf else math.nan,
+                n_seeds=max(len(t) for t in per_task),
+                **_intervals(per_task),
             )
         )
     return rows
@@ -379,6 +440,9 @@ class Comparison:
         The units' compute time: the sum of their wall-clock times (s), whichever run ran them.
     unit_cpu_s : float or None
         The sum of the units' CPU times (s).
+    films : list of (Film, EpisodeResult)
+        The filmstrips (:class:`~se3ds_gym.evaluation._film.Film`) of the filmed units, each
+        with the episode it shows, in result order.
     """
 
     episodes: list[EpisodeResult] = field(default_factory=list)
@@ -389,6 +453,7 @@ class Comparison:
     runs: list[dict] = field(default_factory=list)
     unit_time_s: float | None = None
     unit_cpu_s: float | None = None
+    films: list = field(default_factory=list)
 
     def task_scores(self) -> list[TaskScore]:
         return task_scores(self.episodes)

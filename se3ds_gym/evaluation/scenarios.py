@@ -9,6 +9,12 @@
 - ``heldout-demo`` (offline only): leave one demo out, fit the policy on the others, and
   reproduce the left-out demo from its first pose (:func:`se3ds_gym.evaluation.evaluate_heldout`).
   Reproducing the demos a policy was trained on rewards memorising; this one does not.
+- ``new-goal`` (simulation only, goal-conditioned envs with place goals): start at each demo's
+  first pose, with the episode's desired goal drawn by the env (seeded like every episode,
+  :func:`se3ds_gym.evaluation.evaluate_sim`); the policy is moved to the hand pose the goal
+  asks for (``with_attractor`` at ``env.unwrapped.goal_eef_pose(goal)``). Every policy also
+  runs the same episodes not moved (``new-goal-unmoved``), the reference; a policy without
+  ``with_attractor`` cannot take a goal and has only those.
 
 Offsets are drawn from ``numpy.random.default_rng([seed, crc32(task), scenario, demo])``: they
 depend only on the seed, the task name, the scenario and the demo's index, so every policy (and
@@ -31,12 +37,16 @@ from se3ds_gym.quaternion import quat_from_rotvec, quat_multiply
 __all__ = [
     "FITTED_SCENARIOS",
     "HELDOUT_SCENARIO",
+    "NEW_GOAL_SCENARIO",
+    "RESULT_SCENARIOS",
     "SCENARIOS",
+    "UNMOVED_SCENARIO",
     "ScenarioConfig",
     "ScenarioStart",
     "check_fitted_scenarios",
     "check_scenarios",
     "scenario_start",
+    "sim_scenarios",
     "spatial_extent",
 ]
 
@@ -44,8 +54,16 @@ __all__ = [
 FITTED_SCENARIOS = ("initial", "unmodeled", "perturbed")
 #: The leave-one-demo-out scenario: one fit per demo, offline only.
 HELDOUT_SCENARIO = "heldout-demo"
-#: Every scenario name (an offset's seed depends on the scenario's index here).
-SCENARIOS = (*FITTED_SCENARIOS, HELDOUT_SCENARIO)
+#: The scenario that moves the policy to each episode's goal (simulation, place goals only).
+NEW_GOAL_SCENARIO = "new-goal"
+#: Its reference: the same episodes with the policy not moved (run with ``new-goal``, not
+#: chosen on its own).
+UNMOVED_SCENARIO = "new-goal-unmoved"
+#: Every scenario name that can be chosen (an offset's seed depends on the scenario's index
+#: here).
+SCENARIOS = (*FITTED_SCENARIOS, HELDOUT_SCENARIO, NEW_GOAL_SCENARIO)
+#: Every scenario an episode can have, in table order.
+RESULT_SCENARIOS = (*SCENARIOS, UNMOVED_SCENARIO)
 
 
 def check_scenarios(names: Sequence[str]) -> tuple[str, ...]:
@@ -62,16 +80,44 @@ def check_scenarios(names: Sequence[str]) -> tuple[str, ...]:
     return names
 
 
-def check_fitted_scenarios(names: Sequence[str], where: str) -> tuple[str, ...]:
+def check_fitted_scenarios(
+    names: Sequence[str], where: str, *, new_goal: bool = False
+) -> tuple[str, ...]:
     """Validate names for an evaluation of one fitted policy (``heldout-demo`` refits, so it is
-    refused with a pointer to :func:`se3ds_gym.evaluation.evaluate_heldout`)."""
+    refused with a pointer to :func:`se3ds_gym.evaluation.evaluate_heldout`; ``new-goal`` is
+    refused unless ``new_goal``: it needs a simulated env)."""
     names = check_scenarios(names)
+    valid = (*FITTED_SCENARIOS, NEW_GOAL_SCENARIO) if new_goal else FITTED_SCENARIOS
     if HELDOUT_SCENARIO in names:
         raise UnknownNameError(
             f"{where} evaluates one fitted policy; the {HELDOUT_SCENARIO!r} scenario refits it "
-            f"per demo (use evaluate_heldout); valid scenarios here: {', '.join(FITTED_SCENARIOS)}"
+            f"per demo (use evaluate_heldout); valid scenarios here: {', '.join(valid)}"
+        )
+    if NEW_GOAL_SCENARIO in names and not new_goal:
+        raise UnknownNameError(
+            f"{where}: the {NEW_GOAL_SCENARIO!r} scenario takes its goals from a simulated env "
+            f"(evaluate_sim); valid scenarios here: {', '.join(valid)}"
         )
     return names
+
+
+def sim_scenarios(scenarios: Sequence[str], *, place_goal: bool, moves: bool) -> tuple[str, ...]:
+    """The scenarios of a policy's simulated episodes on one task, in their order.
+
+    ``heldout-demo`` is left out (offline only). ``new-goal`` becomes ``new-goal`` (when the
+    policy can be moved to a goal, ``moves``) followed by its reference ``new-goal-unmoved``,
+    on a task whose env has place goals (``place_goal``); on other tasks it is left out.
+    """
+    out: list[str] = []
+    for sc in scenarios:
+        if sc == HELDOUT_SCENARIO:
+            continue
+        if sc == NEW_GOAL_SCENARIO:
+            if place_goal:
+                out += [NEW_GOAL_SCENARIO, UNMOVED_SCENARIO] if moves else [UNMOVED_SCENARIO]
+            continue
+        out.append(sc)
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -176,8 +222,10 @@ def scenario_start(
         All demos of the task (their spatial extent sizes the position offsets).
     demo : int
         Index of the demo whose first pose is the reference.
-    scenario : {"initial", "unmodeled", "perturbed", "heldout-demo"}
-        ``heldout-demo`` starts at the demo's first pose, like ``initial``.
+    scenario : {"initial", "unmodeled", "perturbed", "heldout-demo", "new-goal", \
+"new-goal-unmoved"}
+        ``heldout-demo``, ``new-goal`` and ``new-goal-unmoved`` start at the demo's first pose,
+        like ``initial``.
     seed : int
         Non-negative seed.
     task : str
@@ -192,13 +240,14 @@ def scenario_start(
         0 for the scenario's offset; ``k > 0`` draws another offset of the same size (used in
         simulation when the first start pose cannot be reached).
     """
-    check_scenarios([scenario])
+    if scenario != UNMOVED_SCENARIO:
+        check_scenarios([scenario])
     config = ScenarioConfig() if config is None else config
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
     d = demos[demo]
     n = d.n_samples if n_samples is None else int(n_samples)
-    if scenario in ("initial", HELDOUT_SCENARIO):
+    if scenario in ("initial", HELDOUT_SCENARIO, NEW_GOAL_SCENARIO, UNMOVED_SCENARIO):
         return ScenarioStart(scenario, int(seed), demo, d.pos[0].copy(), d.quat[0].copy())
     key = [int(seed), zlib.crc32(task.encode()), SCENARIOS.index(scenario), int(demo)]
     rng = np.random.default_rng(key if attempt == 0 else [*key, int(attempt)])

@@ -10,9 +10,11 @@ is loaded)::
                                the SHA-256 of every file se3ds-eval wrote in <out>
     <out>/units/demos.npz      the demos every policy was fitted on: task<k>/demo<i>/{t,pos,quat}
     <out>/units/<unit id>.npz  a finished unit's arrays: metrics (episodes x EPISODE_METRICS),
-                               e<j>/{t,pos,quat,gamma}
+                               e<j>/{t,pos,quat,gamma}, and film (frames x height x width x
+                               3, uint8) when the unit has a filmstrip
     <out>/units/<unit id>.json its run (configuration and demos SHA-256, threads, package
-                               version), its fit and the episodes' other fields
+                               version), its fit, the episodes' other fields and its
+                               filmstrip's (episode, frame steps, or why it has none)
     <out>/units/<unit id>.error.json   a unit that raised: the error and its traceback
     <out>/results.csv, ...     the report (:func:`~se3ds_gym.evaluation.write_report`)
     <out>/.se3ds-eval.lock     held while a run uses the folder (:mod:`._lock`)
@@ -84,7 +86,7 @@ __all__ = [
 ]
 
 #: ``format`` and ``version`` of ``manifest.json``.
-STORE_FORMAT = ("se3ds-eval-units", 3)
+STORE_FORMAT = ("se3ds-eval-units", 4)
 #: Largest JSON file the store reads (a unit's, the manifest), bytes.
 MAX_JSON_BYTES = 64 << 20
 #: Largest ``.npz`` file the store reads (a unit's arrays, the demos), bytes.
@@ -107,6 +109,10 @@ def _opt_int(x):
 
 def _opt_bool(x):
     return None if x is None else bool(x)
+
+
+def _opt_floats(x):
+    return None if x is None else [float(v) for v in x]
 
 
 def _demos_arrays(demos: dict[str, list[Demonstration]]) -> dict[str, np.ndarray]:
@@ -447,6 +453,9 @@ class UnitStore:
             arrays[f"e{j}/quat"] = e.trajectory.quat
             if e.gamma is not None:
                 arrays[f"e{j}/gamma"] = e.gamma
+        film = result.film
+        if film is not None and film.frames is not None:
+            arrays["film"] = film.frames
         fit = result.fit
         doc = {
             "unit": result.key.to_json(),
@@ -477,9 +486,14 @@ class UnitStore:
                     "perturb_step": _opt_int(e.perturb_step),
                     "n_clipped": int(e.n_clipped),
                     "start_attempt": int(e.start_attempt),
+                    "desired_goal": _opt_floats(e.desired_goal),
+                    "goal_pose": _opt_floats(e.goal_pose),
                 }
                 for e in result.episodes
             ],
+            "film": None
+            if film is None
+            else {"episode": int(film.episode), "steps": list(film.steps), "error": film.error},
         }
         files = self._files
         files.write({npz: npz_bytes(arrays), js: _json_bytes(doc)})
@@ -528,12 +542,12 @@ class UnitStore:
             "shapes": self._shape_table(),
         }
         doc = parse_json(js, files[js])
-        n_episodes = check_unit(doc, None, path=js, **checks)
+        n_episodes, has_frames = check_unit(doc, None, path=js, **checks)
         arrays = read_checked_npz(
             npz,
             files[npz],
             max_members=MAX_MEMBERS,
-            allowed=unit_member_allowed(n_episodes),
+            allowed=unit_member_allowed(n_episodes, film=has_frames),
         )
         return check_unit(doc, arrays, path=npz, **checks)
 
@@ -572,6 +586,7 @@ def assemble_comparison(
     """
     return Comparison(
         episodes=[e for r in results for e in r.episodes],
+        films=[(r.film, r.episodes[r.film.episode]) for r in results if r.film is not None],
         fits=[r.fit for r in results],
         demos=demos,
         config=config,

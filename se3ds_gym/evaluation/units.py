@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from se3ds_gym.demonstration import Demonstration
+from se3ds_gym.evaluation._film import Film, Filmstrip, FrameRecorder
 from se3ds_gym.evaluation._heldout import evaluate_heldout
 from se3ds_gym.evaluation._interrupts import caused_by_interrupt, watch_interrupts
 from se3ds_gym.evaluation._offline import evaluate_offline, fit_policy
@@ -45,7 +46,12 @@ from se3ds_gym.evaluation._sim import evaluate_sim
 from se3ds_gym.evaluation.errors import EvaluationError
 from se3ds_gym.evaluation.registry import PolicySpec
 from se3ds_gym.evaluation.results import EpisodeResult, FitResult
-from se3ds_gym.evaluation.scenarios import HELDOUT_SCENARIO, ScenarioConfig
+from se3ds_gym.evaluation.scenarios import (
+    HELDOUT_SCENARIO,
+    NEW_GOAL_SCENARIO,
+    ScenarioConfig,
+    sim_scenarios,
+)
 from se3ds_gym.preprocessing import resample
 
 __all__ = [
@@ -55,6 +61,7 @@ __all__ = [
     "UnitKey",
     "UnitResult",
     "episode_plan",
+    "film_episode",
     "plan_keys",
     "plan_units",
     "run_unit",
@@ -126,6 +133,17 @@ class EvalSettings:
     push : SimPush or None
     threads : int
         torch / numba / BLAS threads of a unit (>= 1).
+    new_goal_tasks : frozenset of str
+        The tasks whose env has place goals: the ``new-goal`` scenario runs on these only.
+    goal_policies : frozenset of str
+        The policies that can be moved to a goal (``with_attractor``); the others run only
+        the ``new-goal-unmoved`` reference.
+    film : Filmstrip or None
+        The filmstrips' frames; None: no filmstrip.
+    film_tasks : frozenset of str
+        The tasks whose env renders (``render_mode="rgb_array"``).
+    film_seed : int or None
+        The seed whose units are filmed (the run's first).
     """
 
     scenarios: tuple[str, ...]
@@ -135,6 +153,11 @@ class EvalSettings:
     sim_demos: int | None = None
     push: SimPush | None = None
     threads: int = 1
+    new_goal_tasks: frozenset[str] = frozenset()
+    goal_policies: frozenset[str] = frozenset()
+    film: Filmstrip | None = None
+    film_tasks: frozenset[str] = frozenset()
+    film_seed: int | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.threads, int) and self.threads >= 1):
@@ -174,6 +197,8 @@ class UnitResult:
         Wall-clock time of the whole unit (fit and rollouts) in s.
     cpu_s : float
         CPU time of the process that ran it, during the unit, in s (all its threads).
+    film : Film or None
+        The filmstrip of its first simulated episode (units of the filmed seed and tasks).
     """
 
     key: UnitKey
@@ -181,6 +206,7 @@ class UnitResult:
     episodes: list[EpisodeResult]
     elapsed_s: float
     cpu_s: float
+    film: Film | None = None
 
 
 @dataclass(frozen=True)
@@ -276,16 +302,20 @@ def episode_plan(
     n_demos: int,
     sim_demos: int | None,
     simulated: bool,
+    place_goal: bool = False,
+    moves: bool = False,
 ) -> list[tuple[str, str, int, int]]:
     """``(mode, scenario, seed, demo)`` of the episodes the unit produces, in their order.
 
     What :func:`run_unit` returns for ``key`` in a run of these settings on a task of
-    ``n_demos`` demos (``simulated``: the task has an env and ``sim`` is a mode); the unit
-    store checks a stored unit against it. A sweep unit has none.
+    ``n_demos`` demos (``simulated``: the task has an env and ``sim`` is a mode;
+    ``place_goal``: its env has place goals; ``moves``: the policy can be moved to a goal,
+    see :func:`~se3ds_gym.evaluation.scenarios.sim_scenarios`); the unit store checks a
+    stored unit against it. A sweep unit has none.
     """
     if key.sweep_samples is not None:
         return []
-    fitted = [sc for sc in scenarios if sc != HELDOUT_SCENARIO]
+    fitted = [sc for sc in scenarios if sc not in (HELDOUT_SCENARIO, NEW_GOAL_SCENARIO)]
     out = []
     if "offline" in modes:
         out += [("offline", sc, key.seed, i) for sc in fitted for i in range(n_demos)]
@@ -293,8 +323,15 @@ def episode_plan(
             out += [("offline", HELDOUT_SCENARIO, key.seed, i) for i in range(n_demos)]
     if "sim" in modes and simulated:
         k = n_demos if sim_demos is None else min(sim_demos, n_demos)
-        out += [("sim", sc, key.seed, i) for sc in fitted for i in range(k)]
+        sims = sim_scenarios(scenarios, place_goal=place_goal, moves=moves)
+        out += [("sim", sc, key.seed, i) for sc in sims for i in range(k)]
     return out
+
+
+def film_episode(plan: Sequence[tuple[str, str, int, int]]) -> int | None:
+    """Index of the filmed episode of a filmed unit with this :func:`episode_plan`: its first
+    simulated one (demo 0), or None when it has none."""
+    return next((j for j, (mode, *_) in enumerate(plan) if mode == "sim"), None)
 
 
 @contextmanager
@@ -350,7 +387,9 @@ def _resampled(demos: Sequence[Demonstration], n_total: int) -> list[Demonstrati
 _WARMED: set[str] = set()
 
 
-def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[EpisodeResult]]:
+def _run(
+    unit: Unit, demos: Sequence[Demonstration]
+) -> tuple[FitResult, list[EpisodeResult], Film | None]:
     # The episodes come in the order episode_plan lists: keep the two in step.
     key, s = unit.key, unit.settings
     spec = _seeded(unit.spec, key.seed)
@@ -363,19 +402,18 @@ def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[Ep
     policy, fit = fit_policy(spec, demos, task=key.task, sweep=sweep)
     episodes: list[EpisodeResult] = []
     if sweep:
-        return fit, episodes
-    fitted = tuple(sc for sc in s.scenarios if sc != HELDOUT_SCENARIO)
+        return fit, episodes, None
+    fitted = tuple(sc for sc in s.scenarios if sc not in (HELDOUT_SCENARIO, NEW_GOAL_SCENARIO))
     common = {
         "policy_name": spec.name,
         "task": key.task,
-        "scenarios": fitted,
         "seeds": [key.seed],
         "config": s.config,
         "tolerances": s.tolerances,
     }
     if "offline" in s.modes and fitted:
         # All scenarios in one batched rollout.
-        episodes += evaluate_offline(policy, demos, **common)
+        episodes += evaluate_offline(policy, demos, scenarios=fitted, **common)
     if "offline" in s.modes and HELDOUT_SCENARIO in s.scenarios:
         # One more fit per demo, on the others (the fold fits are not the task's fit time).
         episodes += evaluate_heldout(
@@ -386,9 +424,20 @@ def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[Ep
             config=s.config,
             tolerances=s.tolerances,
         )[0]
-    if "sim" in s.modes and unit.env_spec is not None and fitted:
+    simulated = tuple(
+        sc
+        for sc in s.scenarios
+        if sc != HELDOUT_SCENARIO and (sc != NEW_GOAL_SCENARIO or key.task in s.new_goal_tasks)
+    )
+    film = None
+    if "sim" in s.modes and unit.env_spec is not None and simulated:
         import gymnasium as gym
 
+        filmed = s.film is not None and key.task in s.film_tasks and key.seed == s.film_seed
+        recorder = None
+        if filmed:
+            shape = (s.film.height, s.film.width)
+            recorder = FrameRecorder(s.film.steps(demos[0].n_samples), shape)
         # The registered step limit may be shorter than a demo; a pushed episode adds the
         # push's steps (run_sim_episode). No passive env checker: evaluate_sim redraws a start
         # whose reset raises, and after a failed first reset the checker fails the first step.
@@ -396,15 +445,27 @@ def _run(unit: Unit, demos: Sequence[Demonstration]) -> tuple[FitResult, list[Ep
             unit.env_spec,
             max_episode_steps=2 * max(d.n_samples for d in demos),
             disable_env_checker=True,
+            **(s.film.render_kwargs() if filmed else {}),
         )
         try:
             k = len(demos) if s.sim_demos is None else min(s.sim_demos, len(demos))
+            first = len(episodes)
             episodes += evaluate_sim(
-                policy, env, demos, **common, demo_indices=range(k), push=s.push
+                policy,
+                env,
+                demos,
+                **common,
+                scenarios=simulated,
+                demo_indices=range(k),
+                push=s.push,
+                move_to_goal=key.policy in s.goal_policies,
+                recorder=recorder,
             )
         finally:
             env.close()
-    return fit, episodes
+        if recorder is not None:
+            film = recorder.film(first)
+    return fit, episodes, film
 
 
 def run_unit(unit: Unit, demos: Sequence[Demonstration]) -> UnitResult | UnitFailure:
@@ -432,11 +493,12 @@ def run_unit(unit: Unit, demos: Sequence[Demonstration]) -> UnitResult | UnitFai
         try:
             unit.spec.load_class()  # import first, so that its thread pools exist to be limited
             with _thread_limits(unit.settings.threads):
-                fit, episodes = _run(unit, demos)
+                fit, episodes, film = _run(unit, demos)
         except Exception as exc:
             if interrupted() or caused_by_interrupt(exc):
                 raise KeyboardInterrupt(f"{unit.key}: {type(exc).__name__}: {exc}") from exc
             return UnitFailure(unit.key, f"{type(exc).__name__}: {exc}", traceback.format_exc())
         if interrupted():
             raise KeyboardInterrupt(f"{unit.key}: interrupted (the interrupt was dropped)")
-    return UnitResult(unit.key, fit, episodes, time.perf_counter() - t0, time.process_time() - c0)
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return UnitResult(unit.key, fit, episodes, elapsed, cpu, film)
