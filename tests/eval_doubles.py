@@ -406,6 +406,7 @@ class KinematicGoalEnv(KinematicPoseEnv):
         render_mode=None,
         render_width=32,
         render_height=24,
+        render_camera=None,
         fail_render=False,
         **kwargs,
     ):
@@ -413,6 +414,7 @@ class KinematicGoalEnv(KinematicPoseEnv):
         self.goal_range = goal_range
         self.render_mode = render_mode
         self.render_size = (render_height, render_width)
+        self.render_camera = render_camera
         self.fail_render = fail_render
         box = spaces.Box(-np.inf, np.inf, (3,), np.float64)
         self.observation_space = spaces.Dict(

@@ -189,6 +189,27 @@ def test_filmstrips_are_frames_of_the_first_simulated_episode_of_the_first_seed(
         ("LinearPoseDS", steps, None),
     ]
     assert _unit_json(stored, f"{TASK}__LinearPoseDS__seed1")["film"] is None
+    assert comp.config["filmstrip"] == {
+        "frames": 3,
+        "width": 256,
+        "height": 192,
+        "camera": "agentview",
+        "tasks": [TASK],
+    }
+
+
+def test_filmstrip_settings_are_checked():
+    for bad, match in (
+        ({"frames": 0}, "frames"),
+        ({"frames": 13}, "frames"),
+        ({"width": 1000}, "width"),
+        ({"height": 2.5}, "height"),
+        ({"camera": ""}, "camera"),
+    ):
+        with pytest.raises(ValueError, match=f"Filmstrip.{match}"):
+            Filmstrip(**bad)
+    assert Filmstrip(frames=1).steps(40) == [0]
+    assert Filmstrip(frames=12).steps(5) == [0, 1, 2, 3, 4]
 
 
 def test_a_resumed_run_reproduces_the_new_goal_episodes(goal_envs, dataset, stored, run):

@@ -35,11 +35,15 @@ class Filmstrip:
         to the last of the demo's duration (:meth:`steps`).
     width, height : int
         Frame size in pixels (at least 16, at most 640 x 480).
+    camera : str
+        The env's camera (``render_camera``); robosuite's ``agentview`` looks at the table
+        from behind the robot's base, close enough to see the task's outcome.
     """
 
     frames: int = 5
     width: int = 256
     height: int = 192
+    camera: str = "agentview"
 
     def __post_init__(self) -> None:
         for name, lo, hi in (
@@ -52,10 +56,17 @@ class Filmstrip:
                 raise ValueError(
                     f"Filmstrip.{name}: expected an integer in [{lo}, {hi}], got {v!r}"
                 )
+        if not (isinstance(self.camera, str) and self.camera):
+            raise ValueError(f"Filmstrip.camera: expected a camera name, got {self.camera!r}")
 
     def describe(self) -> dict:
         """The settings, JSON-serialisable (the run's configuration)."""
-        return {"frames": self.frames, "width": self.width, "height": self.height}
+        return {
+            "frames": self.frames,
+            "width": self.width,
+            "height": self.height,
+            "camera": self.camera,
+        }
 
     def steps(self, n_samples: int) -> list[int]:
         """Observation indices to render in an episode of ``n_samples`` observations (0 is the

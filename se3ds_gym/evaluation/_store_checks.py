@@ -220,7 +220,10 @@ def _check_config(c: dict) -> None:
         _want(ng is None, "config: new_goal without the new-goal scenario")
     film = c["filmstrip"]
     if film is not None:
-        _keys(film, ("frames", "width", "height", "tasks"), "config: filmstrip", others=True)
+        _keys(
+            film, ("frames", "width", "height", "camera", "tasks"), "config: filmstrip", others=True
+        )
+        _want(isinstance(film["camera"], str), "config: filmstrip: camera")
         for name, hi in (("frames", MAX_FRAMES), ("width", MAX_WIDTH), ("height", MAX_HEIGHT)):
             _want(
                 _is_int(film[name]) and 1 <= film[name] <= hi,

@@ -79,7 +79,7 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
     policies = _policies(eps)
     unit = demos[0].pos_unit
     ncol = len(scenarios)
-    fig = Figure(figsize=(4.6 * ncol, 8.5))
+    fig = Figure(figsize=(4.6 * ncol + 2.0, 8.5))
     box = _demo_box(demos)
     goal = demo_attractor(demos)[0]
     drawn: set[str] = set()
@@ -115,8 +115,6 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
         ax.set_ylabel(f"y ({unit})", fontsize=8)
         ax.set_zlabel(f"z ({unit})", fontsize=8)
         ax.tick_params(labelsize=7)
-        if c == ncol - 1:
-            ax.legend(handles=_marker_legend(policies, drawn), fontsize=7, loc="upper left")
 
         axq = fig.add_subplot(2, ncol, ncol + c + 1)
         ref = demos[demo]
@@ -151,7 +149,15 @@ def plot_task(comparison: Comparison, task: str, mode: str, path, *, demo: int =
                 ncol=2,
             )
     fig.suptitle(f"{task} ({mode}): demos (grey) and reproductions (colour)", fontsize=11)
-    fig.subplots_adjust(wspace=0.25, hspace=0.3)
+    fig.legend(
+        handles=_marker_legend(policies, drawn),
+        fontsize=8,
+        loc="upper left",
+        bbox_to_anchor=(1.0 - 1.95 / fig.get_figwidth(), 0.92),
+        title="3-D views",
+        title_fontsize=8,
+    )
+    fig.subplots_adjust(wspace=0.25, hspace=0.3, right=1.0 - 2.0 / fig.get_figwidth())
     return save_png(fig, path)
 
 
