@@ -1,5 +1,6 @@
 # Two-command set-up (see README):
 #   make eval   - the main job: compare the policies on the shipped default datasets
+#   make eval-new-goal - the policies moved to the goals the goal envs draw
 #   make test   - install everything into .venv and run the test suite
 # Both create .venv on first use. torch is installed first at 2.13.0 (a CPU build that this
 # project's requirement range accepts), so pip does not pull a multi-GB CUDA build.
@@ -20,7 +21,7 @@ PARALLEL := --workers $(WORKERS) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS
 EVAL_FLAGS ?=
 ROBOTASKS9 ?= ../shared/data/robotasks9
 
-.PHONY: install test lint eval eval-robotasks9 bench clean
+.PHONY: install test lint eval eval-new-goal eval-robotasks9 bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +43,13 @@ MAIN_ENVS := --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
 eval: install
 	$(VENV)/bin/se3ds-eval $(MAIN_ENVS) --policies se3-lpvds,clf-se3ds,node \
 		--param node.n_iter=500 --out $(RESULTS)/main $(PARALLEL) $(EVAL_FLAGS)
+
+# Moving a fitted policy to new goals: the goal ids with place goals, four seeds, in simulation
+# (each policy moved with with_attractor, beside it not moved; NODE cannot take a goal).
+eval-new-goal: install
+	$(VENV)/bin/se3ds-eval --env se3ds_gym/BookShelvingGoal-v0 --env se3ds_gym/PlateMovingGoal-v0 \
+		--policies se3-lpvds,clf-se3ds,node --param node.n_iter=500 --scenarios new-goal \
+		--modes sim --seeds 0,1,2,3 --out $(RESULTS)/new-goal $(PARALLEL) $(EVAL_FLAGS)
 
 # The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
 eval-robotasks9: install

@@ -391,7 +391,8 @@ class KinematicGoalEnv(KinematicPoseEnv):
     ``options["desired_goal"]``); success within ``goal_tol`` of it. ``goal_eef_pose(g)`` is
     ``g`` with the orientation :func:`synthetic_demos` end at. ``render()`` (with
     ``render_mode="rgb_array"``) gives a uint8 image whose three channels hold
-    ``round(100 (p + 1))`` of the hand position ``p``, so a frame says when it was taken;
+    ``round(100 (p + 1))`` of the hand position ``p``, so a frame says when it was taken, and
+    whose second row starts with the camera's name (ASCII, red channel);
     ``fail_render=True`` makes it raise, as an env without an OpenGL context does.
     """
 
@@ -469,4 +470,7 @@ class KinematicGoalEnv(KinematicPoseEnv):
             raise RuntimeError("no OpenGL context (test double)")
         h, w = self.render_size
         code = np.clip(np.round(100.0 * (self.pos + 1.0)), 0, 255).astype(np.uint8)
-        return np.broadcast_to(code, (h, w, 3)).copy()
+        image = np.broadcast_to(code, (h, w, 3)).copy()
+        name = np.frombuffer(str(self.render_camera).encode()[:w], dtype=np.uint8)
+        image[1, : len(name), 0] = name
+        return image

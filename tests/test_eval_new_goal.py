@@ -183,6 +183,7 @@ def test_filmstrips_are_frames_of_the_first_simulated_episode_of_the_first_seed(
         # the double's frames encode where the hand was: the trajectory at those steps
         seen = f.frames[:, 0, 0, :].astype(float) / 100.0 - 1.0
         assert np.allclose(seen, e.trajectory.pos[steps], atol=0.006)
+        assert bytes(f.frames[0, 1, :9, 0]) == b"agentview"  # the configured camera
     doc = json.loads((stored / "results.json").read_text())
     assert [(x["policy"], x["steps"], x["error"]) for x in doc["films"]] == [
         ("MovableLinearDS", steps, None),
@@ -363,10 +364,16 @@ def test_plate_moving_goal_in_simulation_moves_renders_and_verifies(tmp_path):
     fixed = _select(comp, scenario=UNMOVED_SCENARIO)
     assert len(moved) == len(fixed) == 1
     (m,), (f,) = moved, fixed
-    env = gym.make("se3ds_gym/PlateMovingGoal-v0")
-    env.reset(seed=_env_seed(0, "PlateMovingGoal", 0))
+    env = gym.make("se3ds_gym/PlateMovingGoal-v0", **Filmstrip().render_kwargs())
+    demo = comp.demos["PlateMovingGoal"][0]
+    options = {"eef_pos": demo.pos[0], "eef_quat": demo.quat[0]}
+    env.reset(seed=_env_seed(0, "PlateMovingGoal", 0), options=options)
     goal = env.unwrapped.desired_goal
     pos, quat = env.unwrapped.goal_eef_pose(goal)
+    try:
+        first = env.render()  # the filmed episode's first frame, rendered again
+    except Exception as exc:  # no OpenGL context here: compared below only if the run had one
+        first = exc
     env.close()
     assert m.desired_goal == f.desired_goal == tuple(goal)
     assert np.allclose(m.goal_pose, [*pos, *quat], rtol=0, atol=0)
@@ -375,6 +382,7 @@ def test_plate_moving_goal_in_simulation_moves_renders_and_verifies(tmp_path):
     if film.frames is None:
         pytest.skip(f"no offscreen rendering here: {film.error}")
     assert shown is m and film.frames.shape == (2, 192, 256, 3)
+    assert np.abs(film.frames[0].astype(int) - first).mean() < 2.0  # same scene and camera
     assert film.frames.std() > 10  # an image of the scene, not a blank buffer
     assert not np.array_equal(film.frames[0], film.frames[1])  # the robot moved
     assert (out / "figures" / "filmstrip_PlateMovingGoal.png").is_file()

@@ -80,6 +80,7 @@ class Filmstrip:
             "render_mode": "rgb_array",
             "render_width": self.width,
             "render_height": self.height,
+            "render_camera": self.camera,
         }
 
 
