@@ -36,12 +36,16 @@ test: install
 	$(PY) -m pytest
 
 # The main job: SE(3) LPV-DS (the paper's model), CLFSE3DS (follows non-monotone demos) and NODE on
-# the four shipped sim datasets, three scenarios, offline and in sim; NODE gets 500 training
-# iterations per task. BENCHMARKS.md records its wall time.
+# the four shipped sim datasets, the paper's three scenarios offline and in sim, and new-goal in
+# sim (BookShelving and PlateMoving run as their goal ids: the paper's scenarios at the plain
+# goal), MAIN_SEEDS seeds (95 % intervals); NODE gets 500 training iterations per task.
+# BENCHMARKS.md records its wall time.
 MAIN_ENVS := --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
-	--env se3ds_gym/BookShelving-v0 --env se3ds_gym/PlateMoving-v0
+	--env se3ds_gym/BookShelvingGoal-v0 --env se3ds_gym/PlateMovingGoal-v0
+MAIN_SEEDS ?= 0,1,2
 eval: install
 	$(VENV)/bin/se3ds-eval $(MAIN_ENVS) --policies se3-lpvds,clf-se3ds,node \
+		--scenarios initial,unmodeled,perturbed,new-goal --seeds $(MAIN_SEEDS) \
 		--param node.n_iter=500 --out $(RESULTS)/main $(PARALLEL) $(EVAL_FLAGS)
 
 # Moving a fitted policy to new goals: the goal ids with place goals, four seeds, in simulation

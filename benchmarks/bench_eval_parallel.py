@@ -36,8 +36,9 @@ from pathlib import Path
 TARGET_RATIO = 1.7
 MAIN_JOB = [
     "--env", "se3ds_gym/BoxOpening-v0", "--env", "se3ds_gym/Pouring-v0",
-    "--env", "se3ds_gym/BookShelving-v0", "--env", "se3ds_gym/PlateMoving-v0",
+    "--env", "se3ds_gym/BookShelvingGoal-v0", "--env", "se3ds_gym/PlateMovingGoal-v0",
     "--policies", "se3-lpvds,clf-se3ds,node", "--param", "node.n_iter=500",
+    "--scenarios", "initial,unmodeled,perturbed,new-goal", "--seeds", "0,1,2",
 ]  # fmt: skip
 TIMING = ("fit_time_s", "elapsed_s", "command")
 

@@ -447,9 +447,15 @@ def _write_report(comparison, out: Path, command, elapsed_s, references) -> dict
             "",
         ]
     md += ["Tasks:", ""]
+    goal_tasks = (cfg.get("new_goal") or {}).get("tasks", [])
     md += [
         f"- {s['task']}: {s['n_demos']} demos from `{s['origin']}`"
         + (f", simulated by `{s['env_id']}`" if s["env_id"] else "")
+        + (
+            " (a goal env: the paper's scenarios at its plain goal, new-goal at the goals it draws)"
+            if s["task"] in goal_tasks
+            else ""
+        )
         for s in cfg.get("sources", [])
     ]
     md += ["", "Policies:", ""]
