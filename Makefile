@@ -1,5 +1,6 @@
 # Two-command set-up (see README):
 #   make eval   - the main job: compare the policies on the shipped default datasets
+#   make eval-new-goal - the policies moved to the goals the goal envs draw
 #   make test   - install everything into .venv and run the test suite
 # Both create .venv on first use. torch is installed first at 2.13.0 (a CPU build that this
 # project's requirement range accepts), so pip does not pull a multi-GB CUDA build.
@@ -20,7 +21,7 @@ PARALLEL := --workers $(WORKERS) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS
 EVAL_FLAGS ?=
 ROBOTASKS9 ?= ../shared/data/robotasks9
 
-.PHONY: install test lint eval eval-robotasks9 bench clean
+.PHONY: install test lint eval eval-new-goal eval-robotasks9 bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,13 +36,24 @@ test: install
 	$(PY) -m pytest
 
 # The main job: SE(3) LPV-DS (the paper's model), CLFSE3DS (follows non-monotone demos) and NODE on
-# the four shipped sim datasets, three scenarios, offline and in sim; NODE gets 500 training
-# iterations per task. BENCHMARKS.md records its wall time.
+# the four shipped sim datasets, the paper's three scenarios offline and in sim, and new-goal in
+# sim (BookShelving and PlateMoving run as their goal ids: the paper's scenarios at the plain
+# goal), MAIN_SEEDS seeds (95 % intervals); NODE gets 500 training iterations per task.
+# BENCHMARKS.md records its wall time.
 MAIN_ENVS := --env se3ds_gym/BoxOpening-v0 --env se3ds_gym/Pouring-v0 \
-	--env se3ds_gym/BookShelving-v0 --env se3ds_gym/PlateMoving-v0
+	--env se3ds_gym/BookShelvingGoal-v0 --env se3ds_gym/PlateMovingGoal-v0
+MAIN_SEEDS ?= 0,1,2
 eval: install
 	$(VENV)/bin/se3ds-eval $(MAIN_ENVS) --policies se3-lpvds,clf-se3ds,node \
+		--scenarios initial,unmodeled,perturbed,new-goal --seeds $(MAIN_SEEDS) \
 		--param node.n_iter=500 --out $(RESULTS)/main $(PARALLEL) $(EVAL_FLAGS)
+
+# Moving a fitted policy to new goals: the goal ids with place goals, four seeds, in simulation
+# (each policy moved with with_attractor, beside it not moved; NODE cannot take a goal).
+eval-new-goal: install
+	$(VENV)/bin/se3ds-eval --env se3ds_gym/BookShelvingGoal-v0 --env se3ds_gym/PlateMovingGoal-v0 \
+		--policies se3-lpvds,clf-se3ds,node --param node.n_iter=500 --scenarios new-goal \
+		--modes sim --seeds 0,1,2,3 --out $(RESULTS)/new-goal $(PARALLEL) $(EVAL_FLAGS)
 
 # The paper's comparison on every RoboTasks9 task found in $(ROBOTASKS9), offline.
 eval-robotasks9: install
