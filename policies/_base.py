@@ -41,10 +41,18 @@ from policies import _kernels
 from policies._chart import chart, chart_velocity, chart_velocity_from_angular_velocity
 from policies._horizon import check_horizon, floor_constants
 from policies._mixture import candidate_components, fit_mixture
-from policies._move import MOVE_SIZE, build_warp, check_goal, goal_move, learned_goal
+from policies._move import (
+    CERTIFY_STATES,
+    MOVE_SIZE,
+    build_warp,
+    check_goal,
+    goal_move,
+    learned_goal,
+)
 from policies._persistence import ModelFileMixin
 from policies._sdp import MAX_MARGIN_STEP, learn_lyapunov, solve_linear_systems_joint
 from se3ds_gym.demonstration import check_demos, check_motion
+from se3ds_gym.errors import CertificateError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window, prepare_demos
 from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
@@ -53,9 +61,6 @@ from se3ds_gym.validation import check_is_fitted
 __all__ = ["GatedLPVDS"]
 
 LYAPUNOV_OPTIONS = ("learned", "identity")
-#: Random states (each in the box and in the warp's support, on both covers) of the check a
-#: moved model passes in ``with_attractor``.
-CERTIFY_STATES = 4000
 #: Largest condition number allowed for a learned P.
 MAX_CONDITION = 100.0
 #: Subsample sizes that keep the clustering and the P program independent of N.
@@ -512,7 +517,6 @@ class GatedLPVDS(ModelFileMixin, BaseEstimator):
         """
         import copy
 
-        from policies.clf.estimator import CertificateError
         from policies.stability import check_stability
 
         self._check_fitted()

@@ -154,6 +154,7 @@ from se3ds_gym.s3 import s3_tangent_basis
 from se3ds_gym.validation import check_array, check_quat_wxyz
 
 __all__ = [
+    "CERTIFY_STATES",
     "FLAT_TOP",
     "MIN_DETERMINANT",
     "MIN_ORIENTATION_REACH",
@@ -170,6 +171,9 @@ __all__ = [
     "support_poses",
 ]
 
+#: Random states (each in the box and in the warp's support, on both covers) of the check a
+#: moved model passes in ``with_attractor`` and on load.
+CERTIFY_STATES = 4000
 #: Each block's warp support ``r1``, in reaches ``R`` (the farthest component mean's distance to
 #: the goal), unless the move needs a larger one.
 SUPPORT = 0.75

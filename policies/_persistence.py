@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from policies._mixture import Mixture
-from policies._move import GoalMove, goal_outside
+from policies._move import CERTIFY_STATES, GoalMove, goal_outside
 from policies._validity import check_loaded_model
 from se3ds_gym.errors import ModelFileError
 from se3ds_gym.model_file import load_model_file, save_model_file
@@ -438,7 +438,6 @@ class ModelFileMixin:
             ) from None
         check_finite_predictions(model.predict, model.pos_bounds_, path, what=checked.where())
         if model.move_ is not None:
-            from policies._base import CERTIFY_STATES
             from policies.stability import check_stability
 
             report = check_stability(model, n_states=CERTIFY_STATES, random_state=0)

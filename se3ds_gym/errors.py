@@ -11,6 +11,7 @@ on first access, so that importing the package does not import scikit-learn.
 from __future__ import annotations
 
 __all__ = [
+    "CertificateError",
     "DataFormatError",
     "ModelFileError",
     "NotFittedError",  # noqa: F822  (created on first access, see __getattr__)
@@ -29,6 +30,11 @@ class DataFormatError(SE3DSError, ValueError):
 
 class ModelFileError(SE3DSError, ValueError):
     """A saved model file is corrupt, foreign, or of an unsupported version."""
+
+
+class CertificateError(SE3DSError, RuntimeError):
+    """A fitted or moved model failed its sampled stability certificate (the message gives the
+    reason)."""
 
 
 class SolverError(SE3DSError, RuntimeError):

@@ -227,3 +227,24 @@ def test_the_envs_drop_robosuite_s_gr1_ik_message_and_only_it():
     assert "another robosuite warning" in err
     # The one from another logger passes; robosuite's own, at import and later, do not.
     assert err.count(GR1_IK_MESSAGE) == 1 and f"{GR1_IK_MESSAGE}, again" not in err
+
+
+@pytest.mark.sim
+def test_the_goal_envs_drop_gymnasium_robotics_adroit_notice_and_only_it():
+    from se3ds_gym.envs._gymnasium_robotics import ADROIT_NOTICE
+
+    if ADROIT_NOTICE not in _stderr_of("import gymnasium_robotics"):
+        pytest.skip("this gymnasium-robotics prints no Adroit notice: nothing to drop")
+    # A notice of another version of the table, and of another package, are kept.
+    probe = (
+        "from farama_notifications import notifications\n"
+        "notifications['gymnasium_robotics']['0.0.0'] = 'another notice'\n"
+        "notifications.setdefault('other_package', {})['1.0'] = " + repr(ADROIT_NOTICE) + "\n"
+        "import se3ds_gym.envs.goal\n"
+        "import sys\n"
+        "table = notifications['gymnasium_robotics']\n"
+        "assert table.get('0.0.0') == 'another notice', table\n"
+        "assert notifications['other_package'] == {'1.0': " + repr(ADROIT_NOTICE) + "}\n"
+        "assert not any(str(m).startswith(" + repr(ADROIT_NOTICE) + ") for m in table.values())\n"
+    )
+    assert ADROIT_NOTICE not in _stderr_of(probe)

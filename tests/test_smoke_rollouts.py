@@ -35,7 +35,7 @@ def _policies():
     return {
         "SE3LPVDS": lambda: SE3LPVDS(),
         "DecoupledSE3DS": lambda: DecoupledSE3DS(),
-        "NODE": lambda: NODEPolicy(n_iter=5, eval_every=5, progress=False, seed=0),
+        "NODE": lambda: NODEPolicy(n_iter=5, eval_every=5, progress=False, random_state=0),
     }
 
 

@@ -119,7 +119,7 @@ from policies.clf.fit import fitted_state
 from policies.clf.guarantee import MAX_HORIZON
 from policies.clf.lyapunov import WSAQF
 from policies.clf.prior import SE3LPVDSPrior, flow_velocity
-from se3ds_gym.errors import SE3DSError
+from se3ds_gym.errors import CertificateError
 from se3ds_gym.preparation import check_align_attractor, check_smoothing_window
 from se3ds_gym.validation import check_is_fitted
 
@@ -127,10 +127,6 @@ __all__ = ["CLFSE3DS", "MAX_HORIZON", "CertificateError"]
 
 #: States per call of the compiled kernel in :meth:`CLFSE3DS.predict` (bounds its memory).
 PREDICT_CHUNK = 65536
-
-
-class CertificateError(SE3DSError, RuntimeError):
-    """A fitted model failed its sampled stability certificate (the message gives the reason)."""
 
 
 def _auto_or_positive(name, value):

@@ -133,11 +133,13 @@ def bounds(
     return v_tol, max(v_max, math.e * v_tol)
 
 
-def convergence_steps(rates, log_v_tol: float, log_v_max: float, dt: float) -> int:
-    """The bound ``N`` of the module docstring."""
+def convergence_steps(rates, log_v_tol: float, log_v_max: float, dt: float) -> float:
+    """The bound ``N`` of the module docstring (a whole number; ``inf`` when a rate is so small
+    that ``c dt`` rounds to 0)."""
     width = (log_v_max - log_v_tol) / len(rates)
-    steps = width / -np.log1p(-np.asarray(rates, dtype=float) * dt)
-    return int(np.sum(np.ceil(steps * (1.0 - 1e-12))))
+    with np.errstate(divide="ignore"):
+        steps = width / -np.log1p(-np.asarray(rates, dtype=float) * dt)
+    return float(np.sum(np.ceil(steps * (1.0 - 1e-12))))
 
 
 def level_rate(rates, log_v_tol: float, log_v_max: float, v) -> np.ndarray:

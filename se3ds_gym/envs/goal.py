@@ -30,7 +30,8 @@ Every task's success rule depends on the goal only through ``achieved_goal - des
 (or its norm), so an achieved goal always succeeds as its own desired goal, and for
 ``default_goal`` the rule is the plain task's success rule.
 
-``gymnasium_robotics`` is imported by this module only; importing it registers its own ids, so
+``gymnasium_robotics`` is imported through this module only (``_gymnasium_robotics`` drops a
+notice of its import that concerns its Adroit envs); importing it registers its own ids, so
 this module is imported by ``gym.make`` of a goal id, not by ``import se3ds_gym``.
 """
 
@@ -40,8 +41,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
 
+from se3ds_gym.envs._gymnasium_robotics import GoalEnv
 from se3ds_gym.quaternion import matrix_from_quat, quat_conjugate, quat_multiply
 from se3ds_gym.validation import check_array
 
