@@ -54,7 +54,7 @@ def _run(argv, capsys):
             ["--policies", f"{COUNT},node", "--param", "node.n_iter=-5"],
             r"policy 'node': bad parameter: n_iter: expected an int >= 0, got -5",
         ),
-        (["--policies", COUNT, "--seeds", ","], r"--seeds: expected comma-separated integers"),
+        (["--policies", COUNT, "--seeds", ","], r"--seeds: expected one or more integers"),
         (["--policies", COUNT, "--seeds", "0,-1"], r"--seeds: expected integers >= 0, got \[-1\]"),
         (["--policies", COUNT, "--sim-demos", "0"], r"--sim-demos: expected an integer >= 1"),
         (["--policies", COUNT, "--torch-threads", "0"], r"--threads must be >= 1, got 0"),

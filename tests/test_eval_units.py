@@ -422,7 +422,7 @@ def test_make_executor_follows_workers_and_ray_address():
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--workers", "0"], "--workers must be >= 1, got 0"),
+        (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
         (["--threads", "0"], "--threads must be >= 1, got 0"),
         (["--resume"], "no stored evaluation in"),
     ],

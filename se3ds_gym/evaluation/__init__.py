@@ -2,7 +2,9 @@
 
 One harness scores every policy the same way (:func:`evaluate_offline`, :func:`evaluate_sim`,
 and :func:`evaluate_heldout` for the leave-one-demo-out scenario, which refits per demo);
-:func:`run_comparison` fits a set of policies on the same demos and evaluates them all, as
+:func:`run_comparison` fits a set of policies on the same demos and evaluates them all (a
+:class:`ComparisonConfig` checks what to run, once; :func:`plan_comparison`,
+:func:`execute_plan` and :func:`assemble` are its steps, :func:`run_config` chains them), as
 independent units (:mod:`~se3ds_gym.evaluation.units`) that an executor runs in this process,
 in a local process pool or on a Ray cluster (:mod:`~se3ds_gym.evaluation.executors`), each
 stored in the output folder as it finishes (:class:`UnitStore`: a locked folder, every unit
@@ -48,18 +50,30 @@ _EXPORTS = {
         "run_sim_episode",
     ),
     "compare": (
+        "ComparisonPlan",
+        "Execution",
         "TaskSource",
+        "assemble",
         "check_env_ids",
-        "check_modes",
         "check_output_dir",
         "env_sources",
+        "execute_plan",
         "places_hand",
+        "plan_comparison",
         "registered_env_ids",
         "renders",
         "robotasks9_sources",
         "run_comparison",
+        "run_config",
+    ),
+    "config": (
+        "ComparisonConfig",
+        "OutputFolder",
+        "check_modes",
+        "claim_output_folder",
     ),
     "errors": (
+        "BadValueError",
         "EvaluationError",
         "UnknownNameError",
     ),

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from se3ds_gym.evaluation.errors import BadValueError
+
 __all__ = ["Film", "Filmstrip", "FrameRecorder"]
 
 #: Largest frame the envs render by default (MuJoCo's offscreen buffer), pixels.
@@ -53,8 +55,8 @@ class Filmstrip:
         ):
             v = getattr(self, name)
             if not (type(v) is int and lo <= v <= hi):
-                raise ValueError(
-                    f"Filmstrip.{name}: expected an integer in [{lo}, {hi}], got {v!r}"
+                raise BadValueError(
+                    f"Filmstrip.{name}", f": expected an integer in [{lo}, {hi}], got {v!r}"
                 )
         if not (isinstance(self.camera, str) and self.camera):
             raise ValueError(f"Filmstrip.camera: expected a camera name, got {self.camera!r}")

@@ -197,12 +197,19 @@ class OwnedFiles:
                 blockers.append(name)
         if report_only or not units_ok:
             return blockers
-        blockers += [
+        return blockers + self.unit_files_in_the_way(unit_files)
+
+    def unit_files_in_the_way(self, unit_files: Sequence[str]) -> list[str]:
+        """The entries among ``unit_files`` (names in ``units/``) se3ds-eval did not write
+        (none when ``units`` is not a real folder: :meth:`in_the_way` names it)."""
+        st = lstat(self.out / UNITS)
+        if st is None or not stat.S_ISDIR(st.st_mode):
+            return []
+        return [
             f"{UNITS}/{n}"
             for n in unit_files
             if lstat(self.out / UNITS / n) is not None and not self.owned(f"{UNITS}/{n}")
         ]
-        return blockers
 
     def clear(self) -> None:
         """Delete every file of the record that is the tool's, and the temporary files that a

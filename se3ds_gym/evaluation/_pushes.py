@@ -11,11 +11,12 @@ changes the env (:class:`WrenchPush` wraps it in an external-force wrapper) or t
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from se3ds_gym.evaluation.errors import EvaluationError
+from se3ds_gym.evaluation.errors import BadValueError, EvaluationError
 from se3ds_gym.evaluation.scenarios import ScenarioStart
 from se3ds_gym.quaternion import rotvec_from_quat
 
@@ -45,6 +46,13 @@ class SimPush(Protocol):
     def check_env(self, env) -> None: ...
 
     def apply(self, env, start: ScenarioStart) -> tuple[object, dict[int, np.ndarray]]: ...
+
+
+def _check_positive(name: str, value, unit: str) -> None:
+    if isinstance(value, bool) or not (
+        isinstance(value, numbers.Real) and math.isfinite(value) and value > 0
+    ):
+        raise BadValueError(name, f": expected a finite number > 0 ({unit}), got {value!r}")
 
 
 def check_push(push) -> SimPush:
@@ -77,8 +85,7 @@ class CommandedPush:
     name = "commanded"
 
     def __init__(self, duration_s: float = 0.3):
-        if not duration_s > 0:
-            raise ValueError(f"duration_s must be > 0, got {duration_s}")
+        _check_positive("duration_s", duration_s, "s")
         self.duration_s = duration_s
 
     def describe(self) -> dict:
@@ -135,10 +142,8 @@ class WrenchPush:
     name = "wrench"
 
     def __init__(self, force_n: float = 120.0, max_duration_s: float = 1.0):
-        if not force_n > 0:
-            raise ValueError(f"force_n must be > 0 N, got {force_n}")
-        if not max_duration_s > 0:
-            raise ValueError(f"max_duration_s must be > 0 s, got {max_duration_s}")
+        _check_positive("force_n", force_n, "N")
+        _check_positive("max_duration_s", max_duration_s, "s")
         self.force_n = float(force_n)
         self.duration_s = float(max_duration_s)
 

@@ -39,11 +39,11 @@ from pathlib import Path
 # Only light modules here: a run takes its output folder's lock before it imports the
 # comparison, the scoring (scipy) and the report (matplotlib), so that a second run into a
 # folder in use is refused at once.
-from se3ds_gym.evaluation._film import MAX_FRAMES, Filmstrip
+from se3ds_gym.evaluation._film import Filmstrip
 from se3ds_gym.evaluation._interrupts import signals_as_interrupts, watch_interrupts
-from se3ds_gym.evaluation._lock import hold_output_folder
 from se3ds_gym.evaluation._pushes import CommandedPush, WrenchPush
-from se3ds_gym.evaluation.errors import EvaluationError
+from se3ds_gym.evaluation.config import ComparisonConfig, OutputFolder, claim_output_folder
+from se3ds_gym.evaluation.errors import BadValueError, EvaluationError
 from se3ds_gym.evaluation.executors import make_executor
 from se3ds_gym.evaluation.registry import (
     POLICY_REGISTRY,
@@ -57,7 +57,6 @@ from se3ds_gym.evaluation.scenarios import (
     NEW_GOAL_SCENARIO,
     SCENARIOS,
     ScenarioConfig,
-    check_scenarios,
 )
 
 __all__ = ["build_parser", "main"]
@@ -245,91 +244,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _check_int(option: str, value, minimum: int):
-    if value is not None and value < minimum:
-        raise EvaluationError(f"{option}: expected an integer >= {minimum}, got {value}")
-
-
-def _check_positive(option: str, value):
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise EvaluationError(f"{option}: expected a finite number > 0, got {value}")
-
-
-def _check_values(args) -> None:
-    """The numeric options, each against its range (the data-dependent ones are checked
-    once the data is loaded)."""
-    if not args.seeds:
-        raise EvaluationError("--seeds: expected comma-separated integers >= 0, got none")
-    bad = [s for s in args.seeds if s < 0]
-    if bad:
-        raise EvaluationError(f"--seeds: expected integers >= 0, got {bad}")
-    _check_int("--sim-demos", args.sim_demos, 1)
-    _check_int("--filmstrip", args.filmstrip, 0)
-    if args.filmstrip > MAX_FRAMES:
-        raise EvaluationError(
-            f"--filmstrip: expected at most {MAX_FRAMES} frames, got {args.filmstrip}"
-        )
-    _check_positive("--sample-rate-hz", args.sample_rate_hz)
-    _check_positive("--push-duration", args.push_duration)
-
-
-def _check_cost_sizes(sizes, sources) -> None:
-    if not sizes:
-        return
-    minimum = 2 * len(sources[0].demos)
-    bad = [n for n in sizes if n < minimum]
-    if bad:
-        raise EvaluationError(
-            f"--cost-sizes: expected total sample counts >= {minimum} (2 samples for each of "
-            f"the {len(sources[0].demos)} demos of the first task, {sources[0].name!r}), "
-            f"got {bad}"
-        )
+#: The option of each setting that the checks name otherwise (:class:`BadValueError`).
+_OPTION_OF = {
+    "seeds": "--seeds",
+    "sim_demos": "--sim-demos",
+    "threads": "--threads",
+    "cost_sizes": "--cost-sizes",
+    "max_duration_s": "--push-duration",
+    "duration_s": "--push-duration",
+    "Filmstrip.frames": "--filmstrip",
+}
 
 
 def _check_options(args) -> None:
-    """The checks that need nothing loaded (before the output folder is locked)."""
-    if args.workers < 1:
-        raise EvaluationError(f"--workers must be >= 1, got {args.workers}")
-    if args.threads < 1:
-        raise EvaluationError(f"--threads must be >= 1, got {args.threads}")
+    """What only the command line has (before the output folder is locked); the values of
+    the comparison are checked once, where they are used: :class:`ComparisonConfig` and the
+    objects it holds, :func:`make_executor` (``--workers``)."""
     if not args.robotasks9 and not args.env:
         raise EvaluationError("nothing to evaluate: give --robotasks9 DIR and/or --env ID")
+    if args.tasks and not args.robotasks9:
+        raise EvaluationError("--tasks selects RoboTasks9 tasks; give --robotasks9 DIR too")
     if not args.out:
         raise EvaluationError("--out DIR is required")
-    if args.resume and args.overwrite:
+    if args.filmstrip < 0:
         raise EvaluationError(
-            "--resume continues the run stored in --out, --overwrite replaces it: give one"
+            f"--filmstrip: expected an integer >= 0 (0: none), got {args.filmstrip}"
         )
-    _check_values(args)
+    # Checked here too because the loader's message names its argument, not the option.
+    if not (math.isfinite(args.sample_rate_hz) and args.sample_rate_hz > 0):
+        raise EvaluationError(
+            f"--sample-rate-hz: expected a finite number > 0, got {args.sample_rate_hz}"
+        )
 
 
-def _prepare(args):
-    """Every check that can fail, before any long work."""
-    from se3ds_gym.evaluation.compare import (
-        check_modes,
-        check_output_dir,
-        env_sources,
-        robotasks9_sources,
-    )
+def _sources(args) -> list:
+    from se3ds_gym.evaluation.compare import env_sources, robotasks9_sources
 
-    specs = check_policies(args.policies, parse_param_overrides(args.param))
-    scenarios = check_scenarios(args.scenarios)
-    modes = check_modes(args.modes or (["offline", "sim"] if args.env else ["offline"]))
-    if "sim" in modes and not args.env:
-        raise EvaluationError("mode 'sim' needs --env (RoboTasks9 is evaluated offline only)")
-    config = ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at)
-    if args.push == "wrench":
-        push = WrenchPush(max_duration_s=1.0 if args.push_duration is None else args.push_duration)
-    else:
-        push = CommandedPush(0.3 if args.push_duration is None else args.push_duration)
-    out = check_output_dir(args.out)
     sources = []
     if args.robotasks9:
         sources += robotasks9_sources(
             args.robotasks9, args.tasks, sample_rate_hz=args.sample_rate_hz
         )
-    elif args.tasks:
-        raise EvaluationError("--tasks selects RoboTasks9 tasks; give --robotasks9 DIR too")
     if args.env:
         ids, files = [], []
         for item in args.env:
@@ -337,11 +292,34 @@ def _prepare(args):
             ids.append(env_id)
             files.append(file or None)
         sources += env_sources(ids, files)
-    names = [s.name for s in sources]
-    if len(set(names)) != len(names):
-        raise EvaluationError(f"two data sources have the same task name: {names}")
-    _check_cost_sizes(args.cost_sizes, sources)
-    return specs, scenarios, modes, config, push, out, sources
+    return sources
+
+
+def _comparison_config(args, output: OutputFolder) -> ComparisonConfig:
+    """The comparison the arguments ask for (the data loaded, every value checked)."""
+    try:
+        specs = check_policies(args.policies, parse_param_overrides(args.param))
+        if args.push == "wrench":
+            duration = 1.0 if args.push_duration is None else args.push_duration
+            push = WrenchPush(max_duration_s=duration)
+        else:
+            push = CommandedPush(0.3 if args.push_duration is None else args.push_duration)
+        return ComparisonConfig(
+            _sources(args),
+            specs,
+            args.scenarios,
+            seeds=args.seeds,
+            modes=args.modes or (["offline", "sim"] if args.env else ["offline"]),
+            scenario_config=ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at),
+            sim_demos=args.sim_demos,
+            push=push,
+            cost_sizes=args.cost_sizes,
+            threads=args.threads,
+            filmstrip=Filmstrip(frames=args.filmstrip) if args.filmstrip else None,
+            output=output,
+        )
+    except BadValueError as exc:
+        raise exc.renamed(_OPTION_OF.get(exc.name, exc.name)) from None
 
 
 def _error(exc) -> int:
@@ -383,10 +361,9 @@ def _report_only(folder) -> int:
     folder = Path(folder)
     if not folder.is_dir():  # not created by the lock: there is nothing to report
         return _error(f"no stored evaluation in {folder} (no such folder)")
-    with hold_output_folder(folder):
-        from se3ds_gym.evaluation.unit_store import UnitStore, load_comparison, stored_command
+    with claim_output_folder(OutputFolder(folder, resume=True)):
+        from se3ds_gym.evaluation.unit_store import load_comparison, stored_command
 
-        UnitStore(folder).check_folder(resume=True)
         comparison = load_comparison(folder)
         command = stored_command(folder)
         return _report(comparison, folder, command=command, t0=t0)
@@ -446,16 +423,18 @@ def main(argv=None) -> int:
 def _run(args, argv) -> int:
     command = "se3ds-eval " + shlex.join(sys.argv[1:] if argv is None else list(argv))
     with ExitStack() as stack:
+        # The folder is held from before it is checked until the report is written: a second
+        # run into it stops at once, before loading anything.
         try:
             _check_options(args)
-            # The folder first: a second run into it stops here, before loading anything.
-            out = stack.enter_context(hold_output_folder(args.out, command=command))
-            from se3ds_gym.evaluation._scoring import Tolerances
-            from se3ds_gym.evaluation.compare import run_comparison
-            from se3ds_gym.evaluation.unit_store import UnitStore, stored_command
+            output = OutputFolder(
+                args.out, resume=args.resume, overwrite=args.overwrite, command=command
+            )
+            out = stack.enter_context(claim_output_folder(output))
+            from se3ds_gym.evaluation.compare import assemble, execute_plan, plan_comparison
+            from se3ds_gym.evaluation.unit_store import stored_command
 
-            UnitStore(out).check_folder(resume=args.resume, overwrite=args.overwrite)
-            specs, scenarios, modes, config, push, out, sources = _prepare(args)
+            plan = plan_comparison(_comparison_config(args, output))
             executor = make_executor(args.workers, args.ray_address, threads_per_job=args.threads)
         except (EvaluationError, ValueError) as exc:
             return _error(exc)
@@ -464,26 +443,8 @@ def _run(args, argv) -> int:
         t0 = time.perf_counter()
         with watch_interrupts() as interrupted:
             try:
-                comparison = run_comparison(
-                    sources,
-                    specs,
-                    scenarios=scenarios,
-                    seeds=args.seeds,
-                    modes=modes,
-                    config=config,
-                    tolerances=Tolerances(),
-                    sim_demos=args.sim_demos,
-                    push=push,
-                    cost_sizes=args.cost_sizes,
-                    progress=not args.no_progress,
-                    executor=executor,
-                    threads=args.threads,
-                    out_dir=out,
-                    resume=args.resume,
-                    command=command,
-                    overwrite=args.overwrite,
-                    filmstrip=Filmstrip(frames=args.filmstrip) if args.filmstrip else None,
-                )
+                execution = execute_plan(plan, executor=executor, progress=not args.no_progress)
+                comparison = assemble(plan, execution)
             except EvaluationError as exc:
                 return _error(exc)
             status = _report(comparison, out, command=stored_command(out), t0=t0)

@@ -1,12 +1,17 @@
 """The comparison: fit every policy on the same demos of every task and evaluate them all.
 
 Sources of tasks are RoboTasks9 folders (offline only) and registered se3-gym envs with their
-shipped demos or a given HDF5 file (offline and in simulation). Everything that can be checked
-(names, folders, env ids, output folder, policy classes) is checked by the ``check_*`` and
-``*_sources`` helpers before any fit starts. :func:`run_comparison` plans the run as independent
-units (:mod:`se3ds_gym.evaluation.units`), has an executor run them
-(:mod:`se3ds_gym.evaluation.executors`) and stores each as it finishes
-(:mod:`se3ds_gym.evaluation.unit_store`).
+shipped demos or a given HDF5 file (offline and in simulation); the ``*_sources`` helpers check
+the names, folders and env ids they are given. A :class:`~se3ds_gym.evaluation.ComparisonConfig`
+checks every other value once, when it is made. Then the comparison runs in three steps, which
+:func:`run_config` (and :func:`run_comparison`, its keyword form) chains while it holds the
+output folder:
+
+1. :func:`plan_comparison`: the independent units (:mod:`se3ds_gym.evaluation.units`) and what
+   is stored with them; no fit, no file written (the plan is checked against the folder).
+2. :func:`execute_plan`: an executor (:mod:`se3ds_gym.evaluation.executors`) runs the units not
+   stored yet, each stored as it finishes (:mod:`se3ds_gym.evaluation.unit_store`).
+3. :func:`assemble`: the :class:`Comparison`, read back from the store (verified).
 """
 
 from __future__ import annotations
@@ -24,40 +29,46 @@ from se3ds_gym.demonstration import Demonstration
 from se3ds_gym.evaluation._files import StoredFileError
 from se3ds_gym.evaluation._film import Filmstrip
 from se3ds_gym.evaluation._interrupts import watch_interrupts
-from se3ds_gym.evaluation._lock import hold_output_folder
-from se3ds_gym.evaluation._pushes import SimPush, WrenchPush, check_push
+from se3ds_gym.evaluation._pushes import SimPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances
+from se3ds_gym.evaluation.config import ComparisonConfig, OutputFolder, claim_output_folder
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
 from se3ds_gym.evaluation.executors import Executor, SerialExecutor, Shared
 from se3ds_gym.evaluation.progress import UnitProgress
 from se3ds_gym.evaluation.registry import PolicySpec
-from se3ds_gym.evaluation.results import MODES, Comparison
-from se3ds_gym.evaluation.scenarios import (
-    HELDOUT_SCENARIO,
-    NEW_GOAL_SCENARIO,
-    ScenarioConfig,
-    check_scenarios,
+from se3ds_gym.evaluation.results import Comparison
+from se3ds_gym.evaluation.scenarios import NEW_GOAL_SCENARIO, ScenarioConfig
+from se3ds_gym.evaluation.unit_store import (
+    UnitStore,
+    assemble_comparison,
+    run_manifest,
+    stored_units,
 )
-from se3ds_gym.evaluation.unit_store import UnitStore, assemble_comparison, stored_units
 from se3ds_gym.evaluation.units import (
     EvalSettings,
     Unit,
     UnitFailure,
+    UnitKey,
     plan_units,
     run_unit,
 )
 
 __all__ = [
+    "ComparisonPlan",
+    "Execution",
     "TaskSource",
+    "assemble",
     "check_env_ids",
-    "check_modes",
     "check_output_dir",
     "env_sources",
+    "execute_plan",
     "places_hand",
+    "plan_comparison",
     "registered_env_ids",
     "renders",
     "robotasks9_sources",
     "run_comparison",
+    "run_config",
 ]
 
 
@@ -80,18 +91,6 @@ class TaskSource:
     demos: list[Demonstration] = field(repr=False)
     env_id: str | None = None
     origin: str = ""
-
-
-def check_modes(modes: Sequence[str]) -> tuple[str, ...]:
-    """Validate mode names (duplicates removed)."""
-    modes = tuple(dict.fromkeys(modes))
-    bad = [m for m in modes if m not in MODES]
-    if bad or not modes:
-        raise UnknownNameError(
-            f"unknown mode(s) {', '.join(map(repr, bad)) or '(none given)'}; valid modes: "
-            f"{', '.join(MODES)}"
-        )
-    return modes
 
 
 def robotasks9_sources(
@@ -278,45 +277,152 @@ def check_output_dir(path) -> Path:
     return path
 
 
-def _config(
-    sources,
-    policies,
-    scenarios,
-    seeds,
-    modes,
-    config,
-    tolerances,
-    sim_demos,
-    push,
-    cost_sizes,
-    threads,
-    new_goal,
-    film,
+def _stderr(message: str) -> None:
+    print(f"se3ds-eval: {message}", file=sys.stderr, flush=True)
+
+
+# ---------------------------------------------------------------------------- plan
+@dataclass(frozen=True, eq=False)
+class ComparisonPlan:
+    """A comparison's units and what is stored with them, made from a checked configuration.
+
+    Attributes
+    ----------
+    config : ComparisonConfig
+    settings : EvalSettings
+        What every unit shares.
+    units : tuple of Unit
+        Every unit, in the order of the results.
+    record : dict
+        The run's configuration as it is stored (``Comparison.config``, the manifest's
+        ``config``; JSON types).
+    demos : dict
+        The demos every policy is fitted on, by task.
+    store : UnitStore or None
+        The store in ``config.output``, checked against this plan (None without an output
+        folder).
+    manifest : dict or None
+        What the store records of this plan (:func:`~se3ds_gym.evaluation.unit_store.run_manifest`).
+    """
+
+    config: ComparisonConfig
+    settings: EvalSettings
+    units: tuple[Unit, ...]
+    record: dict
+    demos: dict[str, list[Demonstration]]
+    store: UnitStore | None = None
+    manifest: dict | None = None
+
+    @property
+    def keys(self) -> list[UnitKey]:
+        """The units' keys, in result order."""
+        return [u.key for u in self.units]
+
+
+def _record(
+    config: ComparisonConfig, goal_policies: tuple[str, ...], film_tasks: tuple[str, ...]
 ) -> dict:
     return {
         "sources": [
             {"task": s.name, "env_id": s.env_id, "origin": s.origin, "n_demos": len(s.demos)}
-            for s in sources
+            for s in config.sources
         ],
         "policies": [
-            {"name": p.name, "target": p.target, "params": dict(p.params)} for p in policies
+            {"name": p.name, "target": p.target, "params": dict(p.params)} for p in config.policies
         ],
-        "scenarios": list(scenarios),
-        "seeds": list(seeds),
-        "modes": list(modes),
-        "scenario_config": vars(config or ScenarioConfig()),
-        "tolerances": vars(tolerances or Tolerances()),
-        "sim_demos": sim_demos,
-        "push": None if "sim" not in modes else push.describe(),
-        "cost_sizes": [int(n) for n in cost_sizes],
-        "threads": int(threads),
-        "new_goal": new_goal,
-        "filmstrip": film,
+        "scenarios": list(config.scenarios),
+        "seeds": list(config.seeds),
+        "modes": list(config.modes),
+        "scenario_config": vars(config.scenario_config),
+        "tolerances": vars(config.tolerances),
+        "sim_demos": config.sim_demos,
+        "push": None if "sim" not in config.modes else config.push.describe(),
+        "cost_sizes": list(config.cost_sizes),
+        "threads": config.threads,
+        "new_goal": (
+            {"tasks": list(config.new_goal_tasks), "policies": list(goal_policies)}
+            if NEW_GOAL_SCENARIO in config.scenarios
+            else None
+        ),
+        "filmstrip": (
+            {**config.filmstrip.describe(), "tasks": list(film_tasks)} if film_tasks else None
+        ),
     }
 
 
-def _stderr(message: str) -> None:
-    print(f"se3ds-eval: {message}", file=sys.stderr, flush=True)
+def plan_comparison(config: ComparisonConfig) -> ComparisonPlan:
+    """The units of a comparison, and what is stored with them; no fit, no file written.
+
+    With ``config.output``, the folder must be held and checked
+    (:func:`~se3ds_gym.evaluation.config.claim_output_folder`); the plan is then checked
+    against it (read only): the units' files are free (``overwrite``), the stored run is
+    this one and its demos pass verification (``resume``).
+
+    Raises
+    ------
+    EvaluationError
+        Task or policy names that collide in the units' file names; the folder's stored run
+        is another one, or files se3ds-eval did not write are where the units go.
+    """
+    goal_policies: tuple[str, ...] = ()
+    if config.new_goal_tasks:
+        goal_policies = tuple(
+            p.name for p in config.policies if hasattr(p.load_class(), "with_attractor")
+        )
+    film_tasks: tuple[str, ...] = ()
+    if config.filmstrip is not None and "sim" in config.modes:
+        film_tasks = tuple(s.name for s in config.sources if s.env_id and renders(s.env_id))
+    settings = EvalSettings(
+        scenarios=config.scenarios,
+        modes=config.modes,
+        config=config.scenario_config,
+        tolerances=config.tolerances,
+        sim_demos=config.sim_demos,
+        push=config.push,
+        threads=config.threads,
+        new_goal_tasks=frozenset(config.new_goal_tasks),
+        goal_policies=frozenset(goal_policies),
+        film=config.filmstrip if film_tasks else None,
+        film_tasks=frozenset(film_tasks),
+        film_seed=config.seeds[0],
+    )
+    units = plan_units(
+        config.sources,
+        config.policies,
+        seeds=config.seeds,
+        settings=settings,
+        cost_sizes=config.cost_sizes,
+    )
+    record = _record(config, goal_policies, film_tasks)
+    demos = {s.name: list(s.demos) for s in config.sources}
+    store = manifest = None
+    if config.output is not None:
+        out = config.output
+        store = UnitStore(out.path)
+        manifest = run_manifest(
+            config=record, keys=[u.key for u in units], demos=demos, command=out.command
+        )
+        store.check_plan(manifest, resume=out.resume, overwrite=out.overwrite)
+    return ComparisonPlan(config, settings, tuple(units), record, demos, store, manifest)
+
+
+# ---------------------------------------------------------------------------- execute
+@dataclass(frozen=True, eq=False)
+class Execution:
+    """What running a plan's units produced (those stored before are in the store only).
+
+    Attributes
+    ----------
+    results : dict of UnitKey to UnitResult
+        The units this run finished.
+    failures : dict of UnitKey to UnitFailure
+        The units this run ran that raised (or whose worker died).
+    units_run : int
+    """
+
+    results: dict
+    failures: dict
+    units_run: int
 
 
 def _failure_of(unit: Unit, out) -> UnitFailure | None:
@@ -325,6 +431,164 @@ def _failure_of(unit: Unit, out) -> UnitFailure | None:
     if isinstance(out, BaseException):
         return UnitFailure(unit.key, f"{type(out).__name__}: {out}", "")
     return None
+
+
+def _usable(store: UnitStore, unit: Unit, log) -> bool:
+    """Whether the stored unit passes every check (if not, says it runs again)."""
+    if not store.is_stored(unit.key):
+        return False
+    try:
+        store.load(unit.key)
+    except StoredFileError as exc:
+        log(f"stored unit {unit.key} is not used ({exc}); running it again")
+        return False
+    return True
+
+
+def execute_plan(
+    plan: ComparisonPlan,
+    *,
+    executor: Executor | None = None,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> Execution:
+    """Run the plan's units (with a store: record the run, then each unit as it finishes).
+
+    With ``plan.store`` the folder must still be held (the plan's checks stand); the units
+    stored there that pass verification are not run again (``log`` says which are).
+
+    Parameters
+    ----------
+    plan : ComparisonPlan
+    executor : Executor, optional
+        Where the units run (default: :class:`SerialExecutor`, in this process). The results
+        do not depend on it, nor on the order in which the units finish.
+    progress : bool
+        Show the units' progress on stderr (:class:`UnitProgress`).
+    log : callable, optional
+        ``log(message)`` for what the run does that the results do not show (a stored unit
+        run again); default: a line on stderr.
+
+    Raises
+    ------
+    EvaluationError
+        A file that cannot be written.
+    KeyboardInterrupt
+        Interrupted (also SIGTERM and SIGHUP under ``se3ds-eval``); the units finished so
+        far are stored.
+    """
+    log = _stderr if log is None else log
+    store, out = plan.store, plan.config.output
+    if store is not None:
+        store.start(
+            plan.manifest,
+            demos=plan.demos,
+            command=out.command,
+            resume=out.resume,
+            overwrite=out.overwrite,
+        )
+    t0 = time.perf_counter()
+    units = plan.units
+    todo = [u for u in units if store is None or not _usable(store, u, log)]
+    # The most expensive units first, so that none of them starts last (results keep the
+    # plan's order whatever the order of completion).
+    todo.sort(key=lambda u: -u.spec.cost)
+    shared = {name: Shared(d) for name, d in plan.demos.items()}
+    jobs = [(u, shared[u.key.task]) for u in todo]
+    executor = SerialExecutor() if executor is None else executor
+    bar = UnitProgress(len(units), done=len(units) - len(todo), enabled=progress)
+    results: dict = {}
+    failures: dict = {}
+    finished = (
+        executor.run(
+            run_unit,
+            jobs,
+            on_change=lambda: bar.running([str(todo[j].key) for j in executor.running()]),
+        )
+        if jobs
+        else iter(())  # everything stored: no worker, no cluster to start
+    )
+    n_run, complete = 0, False
+    try:
+        with watch_interrupts() as interrupted:
+            for i, out_ in finished:
+                if interrupted():
+                    # A Ctrl-C this process received did not stop the executor (the code it landed
+                    # in dropped it): store nothing more, a unit that ended with it may have failed
+                    # because of it.
+                    raise KeyboardInterrupt("interrupted")
+                unit = todo[i]
+                failure = _failure_of(unit, out_)
+                if failure is not None:
+                    failures[unit.key] = failure
+                    if store is not None:
+                        store.save_failure(failure)
+                else:
+                    results[unit.key] = out_
+                    if store is not None:
+                        store.save(out_)
+                n_run += 1
+                bar.finished(str(unit.key), failed=failure is not None)
+        complete = True
+    finally:
+        close = getattr(finished, "close", None)
+        if close is not None:
+            close()  # stops the workers now, not when the generator is collected
+        bar.close()
+        if store is not None:
+            try:
+                store.finish_run(
+                    wall_s=time.perf_counter() - t0, units_run=n_run, interrupted=not complete
+                )
+            except EvaluationError:
+                if complete:
+                    raise
+    return Execution(results, failures, n_run)
+
+
+# ---------------------------------------------------------------------------- assemble
+def assemble(plan: ComparisonPlan, execution: Execution) -> Comparison:
+    """The comparison of an executed plan, in the plan's order.
+
+    With a store, every unit is read back from it, verified (those stored by earlier runs
+    too); ``failures`` lists the units that are not stored or fail verification, ``runs``
+    the wall time of every run of the folder. Without one, the execution's results.
+    """
+    store = plan.store
+    if store is None:
+        keys = plan.keys
+        return assemble_comparison(
+            [execution.results[k] for k in keys if k in execution.results],
+            demos=plan.demos,
+            config=plan.record,
+            failures=[execution.failures[k] for k in keys if k in execution.failures],
+        )
+    done, stored_failures = stored_units(store)
+    return assemble_comparison(
+        done, demos=plan.demos, config=plan.record, failures=stored_failures, runs=store.runs()
+    )
+
+
+# ---------------------------------------------------------------------------- all three
+def run_config(
+    config: ComparisonConfig,
+    *,
+    executor: Executor | None = None,
+    progress: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> Comparison:
+    """Plan, execute and assemble a comparison; with ``config.output``, hold its folder all
+    along (:func:`~se3ds_gym.evaluation.config.claim_output_folder`, from before the folder is
+    checked until the comparison is read back).
+
+    See :func:`execute_plan` for ``executor``, ``progress`` and ``log``, and
+    :func:`run_comparison` for what is returned and raised.
+    """
+    with ExitStack() as stack:
+        if config.output is not None:
+            stack.enter_context(claim_output_folder(config.output))
+        plan = plan_comparison(config)
+        return assemble(plan, execute_plan(plan, executor=executor, progress=progress, log=log))
 
 
 def run_comparison(
@@ -353,57 +617,21 @@ def run_comparison(
 
     The work is a set of independent units (:mod:`se3ds_gym.evaluation.units`), one per task,
     policy and seed, plus one per cost size and policy; ``executor`` runs them. The results
-    do not depend on the executor, nor on the order in which the units finish.
+    do not depend on the executor, nor on the order in which the units finish. This is
+    :func:`run_config` of the :class:`~se3ds_gym.evaluation.ComparisonConfig` of these
+    arguments (which checks them; see it for ``sources`` to ``filmstrip``: ``config`` is its
+    ``scenario_config``, and ``out_dir``, ``resume``, ``overwrite`` and ``command`` its
+    ``output``).
 
     Parameters
     ----------
-    sources : sequence of TaskSource
-    policies : sequence of PolicySpec
-        Already checked (:func:`se3ds_gym.evaluation.check_policies`).
-    scenarios : sequence of str
-        ``new-goal`` needs the ``sim`` mode and a source whose env has place goals
-        (:func:`places_hand`); it runs on those sources only.
-    seeds : sequence of int
-        One fit per seed (the estimator's own seed parameter is set to it), evaluated with the
-        scenario draws of that seed.
-    modes : sequence of {"offline", "sim"}
-        ``sim`` runs only for sources with an ``env_id``.
-    config : ScenarioConfig, optional
-    tolerances : Tolerances, optional
-    sim_demos : int, optional
-        In simulation, evaluate only the first ``sim_demos`` demos of each task (all offline).
-    push : SimPush, optional
-        How the simulated ``perturbed`` scenario pushes the hand (default ``WrenchPush()``;
-        or ``CommandedPush()``).
-    cost_sizes : sequence of int
-        Total sample counts of the cost-against-data-size sweep: every policy is also fitted
-        on the first task's demos resampled to each total (fit time and parameter count only).
-    progress : bool
-        Show the units' progress on stderr (:class:`UnitProgress`).
-    executor : Executor, optional
-        Where the units run (default: :class:`SerialExecutor`, in this process).
-    threads : int
-        torch / numba / BLAS threads of each unit.
     out_dir : str or Path, optional
         Store every finished unit in ``out_dir / "units"`` as it completes
         (:class:`UnitStore`); the comparison is then read back from there, every unit
         verified. The folder is locked while the run uses it, and must be empty unless
-        ``resume`` or ``overwrite``.
-    resume : bool
-        With ``out_dir``: keep the units already stored there (the stored run must have the
-        same configuration, thread count and package version) and run only the others, and
-        those whose stored files fail verification (``log`` says which).
-    command : str, optional
-        The command line, recorded with the run.
-    overwrite : bool
-        With ``out_dir``: replace the run stored there; files se3ds-eval did not write are
-        kept, and the run is refused if one is where it writes.
-    log : callable, optional
-        ``log(message)`` for what the run does that the results do not show (a stored unit
-        run again); default: a line on stderr.
-    filmstrip : Filmstrip, optional
-        Render a filmstrip of one simulated episode of each unit of the first seed, on the
-        sources whose env renders (:func:`renders`); default: none.
+        ``resume`` or ``overwrite`` (:class:`~se3ds_gym.evaluation.OutputFolder`).
+    progress, executor, log
+        See :func:`execute_plan`.
 
     Returns
     -------
@@ -419,173 +647,25 @@ def run_comparison(
     KeyboardInterrupt
         Interrupted; the units finished so far are stored.
     """
-    scenarios = check_scenarios(scenarios)
-    modes = check_modes(modes)
-    if HELDOUT_SCENARIO in scenarios and "offline" not in modes:
-        raise EvaluationError(
-            f"the {HELDOUT_SCENARIO!r} scenario runs offline only; add the 'offline' mode"
-        )
-    if not sources:
-        raise EvaluationError("no task to evaluate")
-    if "sim" in modes and not any(s.env_id for s in sources):
-        raise EvaluationError("mode 'sim' needs at least one env task (--env)")
-    if sim_demos is not None and sim_demos < 1:
-        raise EvaluationError(f"sim_demos must be >= 1, got {sim_demos}")
-    push = WrenchPush() if push is None else check_push(push)
-    seeds = [int(s) for s in seeds]
-    if not seeds or any(s < 0 for s in seeds):
-        raise EvaluationError(f"seeds must be non-empty integers >= 0, got {seeds}")
-    new_goal_tasks: list[str] = []
-    goal_policies: list[str] = []
-    if NEW_GOAL_SCENARIO in scenarios:
-        if "sim" not in modes:
-            raise EvaluationError(
-                f"the {NEW_GOAL_SCENARIO!r} scenario runs in simulation only; add the 'sim' mode"
-            )
-        new_goal_tasks = [s.name for s in sources if s.env_id and places_hand(s.env_id)]
-        if not new_goal_tasks:
-            raise EvaluationError(
-                f"the {NEW_GOAL_SCENARIO!r} scenario needs an env whose goals say where the "
-                "hand ends (se3ds_gym/BookShelvingGoal-v0, se3ds_gym/PlateMovingGoal-v0); none "
-                "of the envs given is one"
-            )
-        goal_policies = [p.name for p in policies if hasattr(p.load_class(), "with_attractor")]
-    film_tasks: list[str] = []
-    if filmstrip is not None and "sim" in modes:
-        film_tasks = [s.name for s in sources if s.env_id and renders(s.env_id)]
     if (resume or overwrite) and out_dir is None:
         raise EvaluationError("resume and overwrite need the output folder of the run (out_dir)")
-    if resume and overwrite:
-        raise EvaluationError("resume continues the stored run, overwrite replaces it: not both")
-    log = _stderr if log is None else log
-    settings = EvalSettings(
-        scenarios=scenarios,
-        modes=modes,
-        config=config or ScenarioConfig(),
-        tolerances=tolerances or Tolerances(),
-        sim_demos=sim_demos,
-        push=push,
-        threads=threads,
-        new_goal_tasks=frozenset(new_goal_tasks),
-        goal_policies=frozenset(goal_policies),
-        film=filmstrip if film_tasks else None,
-        film_tasks=frozenset(film_tasks),
-        film_seed=seeds[0],
-    )
-    units = plan_units(sources, policies, seeds=seeds, settings=settings, cost_sizes=cost_sizes)
-    run_config = _config(
+    checked = ComparisonConfig(
         sources,
         policies,
         scenarios,
-        seeds,
-        modes,
-        config,
-        tolerances,
-        sim_demos,
-        push,
-        cost_sizes,
-        threads,
-        (
-            {"tasks": new_goal_tasks, "policies": goal_policies}
-            if NEW_GOAL_SCENARIO in scenarios
-            else None
+        seeds=seeds,
+        modes=modes,
+        scenario_config=ScenarioConfig() if config is None else config,
+        tolerances=tolerances,
+        sim_demos=sim_demos,
+        push=WrenchPush() if push is None else push,
+        cost_sizes=cost_sizes,
+        threads=threads,
+        filmstrip=filmstrip,
+        output=(
+            None
+            if out_dir is None
+            else OutputFolder(out_dir, resume=resume, overwrite=overwrite, command=command)
         ),
-        {**filmstrip.describe(), "tasks": film_tasks} if film_tasks else None,
     )
-    demos = {s.name: list(s.demos) for s in sources}
-    with ExitStack() as stack:
-        store = None
-        if out_dir is not None:
-            stack.enter_context(hold_output_folder(out_dir, command=command))
-            store = UnitStore(out_dir)
-            store.start(
-                config=run_config,
-                keys=[u.key for u in units],
-                demos=demos,
-                command=command,
-                resume=resume,
-                overwrite=overwrite,
-            )
-        return _execute(units, demos, run_config, store, executor, progress, log)
-
-
-def _usable(store: UnitStore, unit: Unit, log) -> bool:
-    """Whether the stored unit passes every check (if not, says it runs again)."""
-    if not store.is_stored(unit.key):
-        return False
-    try:
-        store.load(unit.key)
-    except StoredFileError as exc:
-        log(f"stored unit {unit.key} is not used ({exc}); running it again")
-        return False
-    return True
-
-
-def _execute(units, demos, run_config, store, executor, progress, log) -> Comparison:
-    t0 = time.perf_counter()
-    todo = [u for u in units if store is None or not _usable(store, u, log)]
-    # The most expensive units first, so that none of them starts last (results keep the
-    # plan's order whatever the order of completion).
-    todo.sort(key=lambda u: -u.spec.cost)
-    shared = {name: Shared(d) for name, d in demos.items()}
-    jobs = [(u, shared[u.key.task]) for u in todo]
-    executor = SerialExecutor() if executor is None else executor
-    bar = UnitProgress(len(units), done=len(units) - len(todo), enabled=progress)
-    results: dict = {}
-    failures: dict = {}
-    finished = (
-        executor.run(
-            run_unit,
-            jobs,
-            on_change=lambda: bar.running([str(todo[j].key) for j in executor.running()]),
-        )
-        if jobs
-        else iter(())  # everything stored: no worker, no cluster to start
-    )
-    n_run, complete = 0, False
-    try:
-        with watch_interrupts() as interrupted:
-            for i, out in finished:
-                if interrupted():
-                    # A Ctrl-C this process received did not stop the executor (the code it landed
-                    # in dropped it): store nothing more, a unit that ended with it may have failed
-                    # because of it.
-                    raise KeyboardInterrupt("interrupted")
-                unit = todo[i]
-                failure = _failure_of(unit, out)
-                if failure is not None:
-                    failures[unit.key] = failure
-                    if store is not None:
-                        store.save_failure(failure)
-                else:
-                    results[unit.key] = out
-                    if store is not None:
-                        store.save(out)
-                n_run += 1
-                bar.finished(str(unit.key), failed=failure is not None)
-        complete = True
-    finally:
-        close = getattr(finished, "close", None)
-        if close is not None:
-            close()  # stops the workers now, not when the generator is collected
-        bar.close()
-        if store is not None:
-            try:
-                store.finish_run(
-                    wall_s=time.perf_counter() - t0, units_run=n_run, interrupted=not complete
-                )
-            except EvaluationError:
-                if complete:
-                    raise
-    if store is None:
-        done = [results[u.key] for u in units if u.key in results]
-        return assemble_comparison(
-            done,
-            demos=demos,
-            config=run_config,
-            failures=[failures[u.key] for u in units if u.key in failures],
-        )
-    done, stored_failures = stored_units(store)
-    return assemble_comparison(
-        done, demos=demos, config=run_config, failures=stored_failures, runs=store.runs()
-    )
+    return run_config(checked, executor=executor, progress=progress, log=log)

@@ -82,6 +82,7 @@ __all__ = [
     "UnitStore",
     "assemble_comparison",
     "load_comparison",
+    "run_manifest",
     "stored_command",
 ]
 
@@ -185,25 +186,22 @@ class UnitStore:
         records each, and refuses to replace a file se3ds-eval did not write."""
         return self._files.writer()
 
-    def _unit_files(self, keys: Sequence[UnitKey] | None) -> list[str]:
-        names = ["demos.npz"]
-        for k in keys or ():
-            names += [f"{k.id}.json", f"{k.id}.npz", f"{k.id}.error.json"]
-        return names
+    @staticmethod
+    def _unit_files(keys: Sequence[UnitKey]) -> list[str]:
+        return [f"{k.id}{suffix}" for k in keys for suffix in (".json", ".npz", ".error.json")]
 
     def _has_manifest(self) -> bool:
         units = lstat(self.folder)
         return units is not None and stat.S_ISDIR(units.st_mode) and bool(lstat(self.manifest_path))
 
-    def check_folder(
-        self, *, resume: bool, overwrite: bool = False, keys: Sequence[UnitKey] | None = None
-    ) -> None:
+    def check_folder(self, *, resume: bool, overwrite: bool = False) -> None:
         """Check that a run may write into the folder (``resume``: continue the stored run, or
         rewrite its report); writes nothing.
 
         A new run needs an empty folder, or ``overwrite``: then it may replace the files of the
-        earlier run, and no file se3ds-eval did not write may be where it writes. A resumed run
-        needs the stored run, and the report's files must be its own.
+        earlier run, and no file se3ds-eval did not write may be where it writes (the report,
+        ``units/demos.npz``; the units' files are the plan's: :meth:`check_plan`). A resumed
+        run needs the stored run, and the report's files must be its own.
 
         Raises
         ------
@@ -252,7 +250,7 @@ class UnitStore:
             )
         record = {} if manifest is None else manifest["files"]
         blockers = OwnedFiles(self.out, record, lambda: None).in_the_way(
-            self._unit_files(keys), report_only=False
+            ["demos.npz"], report_only=False
         )
         if blockers:
             raise EvaluationError(
@@ -268,47 +266,73 @@ class UnitStore:
         self._manifest = None
 
     # ------------------------------------------------------------------ the plan
+    def check_plan(self, manifest: dict, *, resume: bool, overwrite: bool = False) -> None:
+        """Check, after :meth:`check_folder`, what needs the plan; writes nothing.
+
+        ``manifest`` is the plan's (:func:`run_manifest`). With ``overwrite``: no file
+        se3ds-eval did not write is where the plan's units are stored. With ``resume``: the
+        stored run is this one (same configuration, thread count included, units, demos and
+        package version), and its demos pass verification.
+
+        Raises
+        ------
+        EvaluationError
+            The message says what is in the way, or what differs.
+        """
+        if overwrite:
+            record = self.load_manifest()["files"] if self._has_manifest() else {}
+            keys = [UnitKey.from_json(d) for d in manifest["units"]]
+            blockers = OwnedFiles(self.out, record, lambda: None).unit_files_in_the_way(
+                self._unit_files(keys)
+            )
+            if blockers:
+                raise EvaluationError(
+                    f"--overwrite would replace files se3ds-eval did not write (or that "
+                    f"changed since) in {self.out}: {listing(blockers)}; they are kept: move "
+                    "them away or choose another --out"
+                )
+        if not resume:
+            return
+        old = self.load_manifest()
+        for field, what in (
+            ("config", "configuration"),
+            ("units", "units"),
+            ("demos_sha256", "demonstrations"),
+            ("package_version", "package version"),
+        ):
+            if old[field] != manifest[field]:
+                diff = ""
+                if field == "config":
+                    keys_ = sorted(
+                        k
+                        for k in manifest["config"]
+                        if old["config"].get(k) != manifest["config"].get(k)
+                    )
+                    diff = f" (differs in: {', '.join(keys_)})"
+                elif field == "package_version":
+                    diff = f" (se3ds-gym {old[field]}; this is {manifest[field]})"
+                raise EvaluationError(
+                    f"--resume: {self.folder} holds a run with other {what}{diff}; give the "
+                    "same arguments as the stored run (with the same se3ds-gym), or a new "
+                    "--out without --resume"
+                )
+        self.load_demos()
+
     def start(
         self,
+        manifest: dict,
         *,
-        config: dict,
-        keys: Sequence[UnitKey],
         demos: dict[str, list[Demonstration]],
         command: str | None,
         resume: bool,
         overwrite: bool = False,
     ) -> None:
-        """Record a new run, or check that a resumed one is the stored run; either way record
-        this run's start (:meth:`finish_run` records its wall time).
+        """Record a new run, or this run of the stored one (:meth:`finish_run` records its
+        wall time); the folder and the plan are checked (:meth:`check_folder`,
+        :meth:`check_plan` on this store, under the folder's lock).
 
-        A new run needs an empty folder, or ``overwrite`` (see :meth:`check_folder`). A
-        resumed run must have the same configuration (thread count included), units, demos
-        and package version as the stored one.
-
-        Raises
-        ------
-        EvaluationError
-            The folder is not free for a new run; ``resume`` without a stored run, or with a
-            different one (the message says what differs).
+        ``overwrite`` deletes the files of the earlier run first (only those).
         """
-        from se3ds_gym import __version__
-
-        config = json.loads(json.dumps(config))
-        arrays, meta = _demos_arrays(demos), _demos_meta(demos)
-        manifest = {
-            "format": STORE_FORMAT[0],
-            "version": STORE_FORMAT[1],
-            "package_version": __version__,
-            "command": command,
-            "config": config,
-            "config_sha256": sha256(canonical_json(config)),
-            "units": [k.to_json() for k in keys],
-            "demos": meta,
-            "demos_sha256": demos_digest(arrays, meta),
-            "files": {},
-            "runs": [],
-        }
-        self.check_folder(resume=resume, overwrite=overwrite, keys=keys)
         run = {
             "command": command,
             "resume": resume,
@@ -318,30 +342,6 @@ class UnitStore:
             "interrupted": False,
         }
         if resume:
-            old = self.load_manifest()
-            for field, what in (
-                ("config", "configuration"),
-                ("units", "units"),
-                ("demos_sha256", "demonstrations"),
-                ("package_version", "package version"),
-            ):
-                if old[field] != manifest[field]:
-                    diff = ""
-                    if field == "config":
-                        keys_ = sorted(
-                            k
-                            for k in manifest["config"]
-                            if old["config"].get(k) != manifest["config"].get(k)
-                        )
-                        diff = f" (differs in: {', '.join(keys_)})"
-                    elif field == "package_version":
-                        diff = f" (se3ds-gym {old[field]}; this is {manifest[field]})"
-                    raise EvaluationError(
-                        f"--resume: {self.folder} holds a run with other {what}{diff}; give the "
-                        "same arguments as the stored run (with the same se3ds-gym), or a new "
-                        "--out without --resume"
-                    )
-            self.load_demos()
             self._manifest["runs"].append(run)
             self._save_manifest()
             return
@@ -350,10 +350,11 @@ class UnitStore:
         if not self.out.is_dir():  # --out itself may be a link the user made; nothing in it is
             raise EvaluationError(f"output folder {self.out} is not a folder")
         real_dir(self.folder, create=True)
+        manifest = json.loads(json.dumps(manifest))
         self._manifest = manifest
         manifest["runs"].append(run)
         self._save_manifest()
-        self._files.write({self.demos_path: npz_bytes(arrays)})
+        self._files.write({self.demos_path: npz_bytes(_demos_arrays(demos))})
         self._shapes = {
             task: [DemoShape(d.n_samples, d.pos_unit) for d in ds] for task, ds in demos.items()
         }
@@ -570,6 +571,36 @@ class UnitStore:
                 continue
             out.append(UnitFailure(key, error, tb))
         return out
+
+
+def run_manifest(
+    *,
+    config: dict,
+    keys: Sequence[UnitKey],
+    demos: dict[str, list[Demonstration]],
+    command: str | None,
+) -> dict:
+    """The manifest of a run of these units (no run recorded yet; reads and writes nothing).
+
+    ``config``: the run's configuration as stored (JSON types); ``demos``: by task.
+    """
+    from se3ds_gym import __version__
+
+    config = json.loads(json.dumps(config))
+    arrays, meta = _demos_arrays(demos), _demos_meta(demos)
+    return {
+        "format": STORE_FORMAT[0],
+        "version": STORE_FORMAT[1],
+        "package_version": __version__,
+        "command": command,
+        "config": config,
+        "config_sha256": sha256(canonical_json(config)),
+        "units": [k.to_json() for k in keys],
+        "demos": meta,
+        "demos_sha256": demos_digest(arrays, meta),
+        "files": {},
+        "runs": [],
+    }
 
 
 def assemble_comparison(

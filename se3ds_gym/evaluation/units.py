@@ -125,7 +125,7 @@ class EvalSettings:
     Attributes
     ----------
     scenarios, modes : tuple of str
-        Already checked.
+        Already checked, as every value here (:class:`~se3ds_gym.evaluation.ComparisonConfig`).
     config : ScenarioConfig
     tolerances : Tolerances
     sim_demos : int or None
@@ -158,10 +158,6 @@ class EvalSettings:
     film: Filmstrip | None = None
     film_tasks: frozenset[str] = frozenset()
     film_seed: int | None = None
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.threads, int) and self.threads >= 1):
-            raise EvaluationError(f"threads per unit must be an integer >= 1, got {self.threads}")
 
 
 @dataclass(frozen=True, eq=False)
