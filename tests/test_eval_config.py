@@ -29,6 +29,7 @@ from se3ds_gym.evaluation import (
     WrenchPush,
     check_policies,
     claim_output_folder,
+    execute_plan,
     plan_comparison,
     run_comparison,
     run_config,
@@ -127,7 +128,6 @@ def test_the_objects_the_config_holds_check_their_own_values(folder, capsys, tmp
 
 
 def test_settings_that_do_not_go_together(sources, specs):
-    env_less = sources
     for kwargs, error, message in (
         ({"scenarios": ["sideways"]}, UnknownNameError, "unknown scenario"),
         ({"modes": ["real"]}, UnknownNameError, "unknown mode.*'real'"),
@@ -137,7 +137,7 @@ def test_settings_that_do_not_go_together(sources, specs):
     ):
         kwargs = {"scenarios": ["initial"], **kwargs}
         with pytest.raises(error, match=message):
-            ComparisonConfig(env_less, specs, **kwargs)
+            ComparisonConfig(sources, specs, **kwargs)  # no env: RoboTasks9-like
     with pytest.raises(EvaluationError, match="no task to evaluate"):
         ComparisonConfig([], specs, ["initial"])
     with pytest.raises(EvaluationError, match="same task name"):
@@ -255,3 +255,19 @@ def test_the_command_line_holds_the_folder_until_the_report_is_written(
         ("write_report", True),
     ]
     assert not (out / LOCK_NAME).exists()
+
+
+def test_the_steps_refuse_a_folder_that_is_not_claimed_for_the_run(sources, specs, tmp_path):
+    out = tmp_path / "o"
+    config = ComparisonConfig(sources, specs, ["initial"], output=OutputFolder(out))
+    CountingDS.n_fits = 0
+    with pytest.raises(EvaluationError, match="plan_comparison needs the output folder"):
+        plan_comparison(config)
+    with claim_output_folder(OutputFolder(out, overwrite=True)):  # checked for another run
+        with pytest.raises(EvaluationError, match="claimed for this run"):
+            plan_comparison(config)
+    with claim_output_folder(config.output):
+        plan = plan_comparison(config)
+    with pytest.raises(EvaluationError, match="execute_plan needs the output folder"):
+        execute_plan(plan)
+    assert not list(out.iterdir()) and CountingDS.n_fits == 0

@@ -69,6 +69,7 @@ _EXPORTS = {
     "config": (
         "ComparisonConfig",
         "OutputFolder",
+        "check_claimed",
         "check_modes",
         "claim_output_folder",
     ),

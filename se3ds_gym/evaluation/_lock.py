@@ -7,9 +7,9 @@ the file, so that a second run can say who is using the folder. On release the f
 removed (while still locked; a run that opened the old file in between sees that it is no
 longer the one at the path and opens again).
 
-The lock is re-entrant within a process (the command line takes it before loading any data,
-and :func:`~se3ds_gym.evaluation.run_comparison` takes it again). It is advisory: it keeps
-se3ds-eval runs apart, not other programs.
+The lock is re-entrant within a process (a caller that holds a folder can run a comparison
+into it, which takes it again). It is advisory: it keeps se3ds-eval runs apart, not other
+programs.
 """
 
 from __future__ import annotations

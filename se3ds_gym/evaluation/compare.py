@@ -31,7 +31,12 @@ from se3ds_gym.evaluation._film import Filmstrip
 from se3ds_gym.evaluation._interrupts import watch_interrupts
 from se3ds_gym.evaluation._pushes import SimPush, WrenchPush
 from se3ds_gym.evaluation._scoring import Tolerances
-from se3ds_gym.evaluation.config import ComparisonConfig, OutputFolder, claim_output_folder
+from se3ds_gym.evaluation.config import (
+    ComparisonConfig,
+    OutputFolder,
+    check_claimed,
+    claim_output_folder,
+)
 from se3ds_gym.evaluation.errors import EvaluationError, UnknownNameError
 from se3ds_gym.evaluation.executors import Executor, SerialExecutor, Shared
 from se3ds_gym.evaluation.progress import UnitProgress
@@ -353,7 +358,7 @@ def _record(
 def plan_comparison(config: ComparisonConfig) -> ComparisonPlan:
     """The units of a comparison, and what is stored with them; no fit, no file written.
 
-    With ``config.output``, the folder must be held and checked
+    With ``config.output``, the folder must be claimed for it
     (:func:`~se3ds_gym.evaluation.config.claim_output_folder`); the plan is then checked
     against it (read only): the units' files are free (``overwrite``), the stored run is
     this one and its demos pass verification (``resume``).
@@ -361,8 +366,9 @@ def plan_comparison(config: ComparisonConfig) -> ComparisonPlan:
     Raises
     ------
     EvaluationError
-        Task or policy names that collide in the units' file names; the folder's stored run
-        is another one, or files se3ds-eval did not write are where the units go.
+        Task or policy names that collide in the units' file names; the output folder not
+        claimed, its stored run another one, or files se3ds-eval did not write where the
+        units go.
     """
     goal_policies: tuple[str, ...] = ()
     if config.new_goal_tasks:
@@ -398,6 +404,7 @@ def plan_comparison(config: ComparisonConfig) -> ComparisonPlan:
     store = manifest = None
     if config.output is not None:
         out = config.output
+        check_claimed(out, "plan_comparison")
         store = UnitStore(out.path)
         manifest = run_manifest(
             config=record, keys=[u.key for u in units], demos=demos, command=out.command
@@ -454,7 +461,7 @@ def execute_plan(
 ) -> Execution:
     """Run the plan's units (with a store: record the run, then each unit as it finishes).
 
-    With ``plan.store`` the folder must still be held (the plan's checks stand); the units
+    With ``plan.store`` the folder must still be claimed (the plan's checks stand); the units
     stored there that pass verification are not run again (``log`` says which are).
 
     Parameters
@@ -472,20 +479,21 @@ def execute_plan(
     Raises
     ------
     EvaluationError
-        A file that cannot be written.
+        The output folder no longer claimed; a file that cannot be written.
     KeyboardInterrupt
         Interrupted (also SIGTERM and SIGHUP under ``se3ds-eval``); the units finished so
         far are stored.
     """
     log = _stderr if log is None else log
-    store, out = plan.store, plan.config.output
+    store, output = plan.store, plan.config.output
     if store is not None:
+        check_claimed(output, "execute_plan")
         store.start(
             plan.manifest,
             demos=plan.demos,
-            command=out.command,
-            resume=out.resume,
-            overwrite=out.overwrite,
+            command=output.command,
+            resume=output.resume,
+            overwrite=output.overwrite,
         )
     t0 = time.perf_counter()
     units = plan.units
@@ -511,22 +519,22 @@ def execute_plan(
     n_run, complete = 0, False
     try:
         with watch_interrupts() as interrupted:
-            for i, out_ in finished:
+            for i, out in finished:
                 if interrupted():
                     # A Ctrl-C this process received did not stop the executor (the code it landed
                     # in dropped it): store nothing more, a unit that ended with it may have failed
                     # because of it.
                     raise KeyboardInterrupt("interrupted")
                 unit = todo[i]
-                failure = _failure_of(unit, out_)
+                failure = _failure_of(unit, out)
                 if failure is not None:
                     failures[unit.key] = failure
                     if store is not None:
                         store.save_failure(failure)
                 else:
-                    results[unit.key] = out_
+                    results[unit.key] = out
                     if store is not None:
-                        store.save(out_)
+                        store.save(out)
                 n_run += 1
                 bar.finished(str(unit.key), failed=failure is not None)
         complete = True

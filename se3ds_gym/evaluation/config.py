@@ -13,6 +13,9 @@ This module loads nothing heavy: the command line makes an :class:`OutputFolder`
 
 from __future__ import annotations
 
+import numbers
+import os
+import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -36,7 +39,17 @@ if TYPE_CHECKING:
     from se3ds_gym.evaluation._scoring import Tolerances
     from se3ds_gym.evaluation.compare import TaskSource
 
-__all__ = ["ComparisonConfig", "OutputFolder", "check_modes", "claim_output_folder"]
+__all__ = [
+    "ComparisonConfig",
+    "OutputFolder",
+    "check_claimed",
+    "check_modes",
+    "claim_output_folder",
+]
+
+#: Output folders this process holds and checked (real path -> (resume, overwrite)).
+_claimed: dict[str, tuple[bool, bool]] = {}
+_guard = threading.Lock()
 
 
 def check_modes(modes: Sequence[str]) -> tuple[str, ...]:
@@ -108,7 +121,36 @@ def claim_output_folder(output: OutputFolder) -> Iterator[Path]:
         from se3ds_gym.evaluation.unit_store import UnitStore
 
         UnitStore(path).check_folder(resume=output.resume, overwrite=output.overwrite)
-        yield path
+        key = os.path.realpath(path)
+        with _guard:
+            outer = _claimed.get(key)
+            _claimed[key] = (output.resume, output.overwrite)
+        try:
+            yield path
+        finally:
+            with _guard:
+                if outer is None:
+                    del _claimed[key]
+                else:
+                    _claimed[key] = outer
+
+
+def check_claimed(output: OutputFolder, step: str) -> None:
+    """Raise unless this process holds ``output``, checked for its ``resume`` and
+    ``overwrite`` (:func:`claim_output_folder`): a step that relies on the folder's checks.
+
+    Raises
+    ------
+    EvaluationError
+        Not claimed, or claimed for another kind of run.
+    """
+    with _guard:
+        claimed = _claimed.get(os.path.realpath(output.path))
+    if claimed != (output.resume, output.overwrite):
+        raise EvaluationError(
+            f"{step} needs the output folder {output.path} claimed for this run: call it "
+            "inside claim_output_folder(config.output) (run_config does)"
+        )
 
 
 def _int_at_least(name: str, value, minimum: int) -> None:
@@ -238,8 +280,10 @@ class ComparisonConfig:
         bad = [s for s in seeds if s < 0]
         if bad:
             raise BadValueError("seeds", f": expected integers >= 0, got {bad}")
-        if self.sim_demos is not None and not (
-            isinstance(self.sim_demos, int) and self.sim_demos >= 1
+        if self.sim_demos is not None and (
+            isinstance(self.sim_demos, bool)
+            or not isinstance(self.sim_demos, numbers.Integral)
+            or self.sim_demos < 1
         ):
             raise BadValueError("sim_demos", f": expected an integer >= 1, got {self.sim_demos}")
         _int_at_least("threads", self.threads, 1)
