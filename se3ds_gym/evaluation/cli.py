@@ -304,18 +304,20 @@ def _comparison_config(args, output: OutputFolder) -> ComparisonConfig:
             push = WrenchPush(max_duration_s=duration)
         else:
             push = CommandedPush(0.3 if args.push_duration is None else args.push_duration)
+        scenario_config = ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at)
+        filmstrip = Filmstrip(frames=args.filmstrip) if args.filmstrip else None
         return ComparisonConfig(
-            _sources(args),
+            _sources(args),  # the slow part last: the objects above check themselves at once
             specs,
             args.scenarios,
             seeds=args.seeds,
             modes=args.modes or (["offline", "sim"] if args.env else ["offline"]),
-            scenario_config=ScenarioConfig(args.pos_offset, args.angle_offset, args.perturb_at),
+            scenario_config=scenario_config,
             sim_demos=args.sim_demos,
             push=push,
             cost_sizes=args.cost_sizes,
             threads=args.threads,
-            filmstrip=Filmstrip(frames=args.filmstrip) if args.filmstrip else None,
+            filmstrip=filmstrip,
             output=output,
         )
     except BadValueError as exc:
