@@ -2,7 +2,8 @@
 #   make eval   - the main job: compare the policies on the shipped default datasets
 #   make eval-new-goal - the policies moved to the goals the goal envs draw
 #   make test   - install everything into .venv and run the test suite
-# Both create .venv on first use. torch is installed first at 2.13.0 (a CPU build that this
+#   make docs   - the API reference (docs/), its examples run as doctests
+# Each creates .venv on first use. torch is installed first at 2.13.0 (a CPU build that this
 # project's requirement range accepts), so pip does not pull a multi-GB CUDA build.
 
 PYTHON ?= python3
@@ -21,19 +22,27 @@ PARALLEL := --workers $(WORKERS) $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS
 EVAL_FLAGS ?=
 ROBOTASKS9 ?= ../shared/data/robotasks9
 
-.PHONY: install test lint eval eval-new-goal eval-robotasks9 bench clean
+.PHONY: install test docs lint eval eval-new-goal eval-robotasks9 bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install "$(TORCH_SPEC)"
-	$(PY) -m pip install -e ".[dev]"
+	$(PY) -m pip install -e ".[dev,docs]"
 	touch $@
 
 install: $(VENV)/.installed
 
 test: install
 	$(PY) -m pytest
+
+# The API reference (docs/): HTML in docs/_build/html, then the docstrings' examples run as
+# doctests. A warning or a failing example fails the target; -E rereads every source, so that
+# warnings of unchanged files are not hidden by the previous build.
+SPHINX := $(PY) -m sphinx -E -W --keep-going
+docs: install
+	$(SPHINX) -b html docs docs/_build/html
+	$(SPHINX) -b doctest docs docs/_build/doctest
 
 # The main job: SE(3) LPV-DS (the paper's model), CLFSE3DS (follows non-monotone demos) and NODE on
 # the four shipped sim datasets, the paper's three scenarios offline and in sim, and new-goal in

@@ -142,7 +142,7 @@ class NODEPolicy(BaseEstimator):
         ``(W, b)`` of each linear layer, float32, ``W`` of shape (out, in).
     n_params_ : int
         Number of trainable parameters.
-    loss_curve_ : ndarray, shape (n_iter_,)
+    loss_curve_ : ndarray, shape ``(n_iter_,)``
         Minibatch loss of each iteration.
     eval_iters_, eval_losses_ : ndarray, shape (M,)
         The selection loss (see ``select``) before training (iteration 0) and every
@@ -162,6 +162,19 @@ class NODEPolicy(BaseEstimator):
         Position unit of the demos (and of ``predict``'s input and output).
     frame_ : str
         Frame of the demos.
+
+    Examples
+    --------
+    A short fit (20 iterations; the default preset runs 2000) on the demos shipped for
+    ``se3ds_gym/Pouring-v0``:
+
+    >>> from baselines import NODEPolicy
+    >>> from se3ds_gym.envs import load_default_demos
+    >>> demos = load_default_demos("se3ds_gym/Pouring-v0")
+    >>> node = NODEPolicy(n_iter=20, random_state=0, progress=False).fit(demos)
+    >>> lin_vel, ang_vel = node.predict(demos[0].pos, demos[0].quat)  # m/s, rad/s
+    >>> lin_vel.shape, ang_vel.shape, node.n_iter_
+    ((76, 3), (76, 3), 20)
     """
 
     def __init__(

@@ -102,6 +102,21 @@ class SE3LPVDS(GatedLPVDS):
         Median time step of the demos, s.
     pos_bounds_ : ndarray, shape (2, 3)
     pos_unit_, frame_ : str
+
+    Examples
+    --------
+    Fit on the demos shipped for ``se3ds_gym/Pouring-v0`` (m, world frame) and check the
+    certificate:
+
+    >>> from policies import SE3LPVDS, check_stability
+    >>> from se3ds_gym.envs import load_default_demos
+    >>> demos = load_default_demos("se3ds_gym/Pouring-v0")
+    >>> model = SE3LPVDS().fit(demos)  # raw demos: fit smooths and aligns them itself
+    >>> v, omega = model.predict(demos[0].pos[0], demos[0].quat[0])  # m/s, rad/s
+    >>> v.shape, omega.shape, model.gamma(demos[0].pos, demos[0].quat).shape[0]
+    ((3,), (3,), 76)
+    >>> check_stability(model).passed
+    True
     """
 
     _HAS_POS = True

@@ -77,6 +77,24 @@ class Demonstration:
     DataFormatError
         Wrong shapes, non-finite values, N < 2, non-increasing timestamps, non-unit quaternions
         or an unknown unit. The message names the field and what was expected.
+
+    Examples
+    --------
+    A sign flip inside a demo is removed and reported:
+
+    >>> import warnings
+    >>> import numpy as np
+    >>> from se3ds_gym import Demonstration, DemonstrationWarning
+    >>> t = np.arange(3) * 0.05  # s
+    >>> pos = np.zeros((3, 3))  # m
+    >>> quat = np.array([[1.0, 0, 0, 0], [-1.0, 0, 0, 0], [1.0, 0, 0, 0]])  # wxyz
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("ignore", DemonstrationWarning)
+    ...     demo = Demonstration(t, pos, quat, pos_unit="m")
+    >>> demo.quat[:, 0]
+    array([1., 1., 1.])
+    >>> len(demo.corrections)
+    1
     """
 
     t: np.ndarray

@@ -119,6 +119,19 @@ def dtw_distance(traj_ref, traj):
     ----------
     traj_ref : array_like, shape (N, D)
     traj : array_like, shape (M, D)
+
+    Examples
+    --------
+    A path traversed at another speed is at distance zero; a shifted one is not:
+
+    >>> import numpy as np
+    >>> from se3ds_gym import dtw_distance
+    >>> a = np.linspace([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], 11)  # (11, 3)
+    >>> b = np.repeat(a, 2, axis=0)  # (22, 3): each sample twice
+    >>> dtw_distance(a, b)
+    0.0
+    >>> round(dtw_distance(a, a + [0.0, 0.1, 0.0]), 6)  # 11 matched pairs, 0.1 apart
+    1.1
     """
     a = _check_traj(traj_ref, "traj_ref")
     b = _check_traj(traj, "traj")

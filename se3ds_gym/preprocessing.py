@@ -1,11 +1,16 @@
 """Composable preprocessing steps for demonstrations.
 
 Each step takes demonstrations and returns new ones, so a pipeline is visible in the calling
-code, e.g.::
+code, e.g. (on the demos shipped for ``se3ds_gym/Pouring-v0``):
 
-    demos = [smooth_savgol(d) for d in demos]
-    demos = align_attractors([trim_stationary(d) for d in demos])
-    demos = [with_velocities(d) for d in demos]
+>>> from se3ds_gym import align_attractors, smooth_savgol, trim_stationary, with_velocities
+>>> from se3ds_gym.envs import load_default_demos
+>>> demos = load_default_demos("se3ds_gym/Pouring-v0")
+>>> demos = [smooth_savgol(d) for d in demos]
+>>> demos = align_attractors([trim_stationary(d) for d in demos])
+>>> demos = [with_velocities(d) for d in demos]
+>>> len(demos), demos[0].twist.shape[1]  # twist [v (m/s), omega (rad/s)] per sample
+(6, 6)
 
 The estimators' ``fit`` runs exactly one of these pipelines, :func:`se3ds_gym.prepare_demos`
 (smoothing and alignment as the estimator's hyperparameters say), and nothing else.

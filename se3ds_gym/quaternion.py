@@ -42,6 +42,18 @@ def quat_multiply(q1, q2):
     -------
     ndarray, shape (..., 4)
         Rotation ``q2`` followed by ``q1`` when both act on vectors in the same frame.
+
+    Examples
+    --------
+    Two quarter turns about the world x axis make a half turn:
+
+    >>> import numpy as np
+    >>> from se3ds_gym import quat_from_rotvec, quat_multiply, rotation_angle
+    >>> q_x90 = quat_from_rotvec([np.pi / 2, 0.0, 0.0])  # wxyz
+    >>> q_x90.round(4)
+    array([0.7071, 0.7071, 0.    , 0.    ])
+    >>> round(float(np.degrees(rotation_angle(quat_multiply(q_x90, q_x90)))), 6)
+    180.0
     """
     q1 = real_array(q1, "q1")
     q2 = real_array(q2, "q2")
@@ -111,7 +123,16 @@ def quat_make_continuous(q, axis: int = -2):
 
 
 def quat_wxyz_from_xyzw(q_xyzw):
-    """Reorder x, y, z, w (scipy, robosuite, MuJoCo's ``mju`` helpers excepted) to w, x, y, z."""
+    """Reorder x, y, z, w (scipy, robosuite, MuJoCo's ``mju`` helpers excepted) to w, x, y, z.
+
+    Examples
+    --------
+    >>> from scipy.spatial.transform import Rotation
+    >>> from se3ds_gym import quat_wxyz_from_xyzw
+    >>> q_xyzw = Rotation.from_euler("z", 90, degrees=True).as_quat()  # scipy: x, y, z, w
+    >>> quat_wxyz_from_xyzw(q_xyzw).round(4)
+    array([0.7071, 0.    , 0.    , 0.7071])
+    """
     q = real_array(q_xyzw, "q_xyzw")
     return q[..., [3, 0, 1, 2]]
 

@@ -116,6 +116,24 @@ def rollout(
     displacement : Displacement, optional
         A push of each member's state at a given sample (the ``perturbed`` scenario). A single
         start pose counts as a batch of one.
+
+    Examples
+    --------
+    Any object with ``predict`` rolls out, here a constant twist:
+
+    >>> import numpy as np
+    >>> from se3ds_gym import rollout, rotation_angle
+    >>> class Constant:
+    ...     def predict(self, pos, quat):  # 0.1 m/s along x, 0.5 rad/s about z
+    ...         n = len(pos)
+    ...         return np.tile([0.1, 0.0, 0.0], (n, 1)), np.tile([0.0, 0.0, 0.5], (n, 1))
+    >>> r = rollout(Constant(), [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], dt=0.1, n_steps=11)
+    >>> r.pos.shape, r.quat.shape  # (B, n_steps, 3), (B, n_steps, 4)
+    ((1, 11, 3), (1, 11, 4))
+    >>> r.pos[0, -1].round(6)  # after 1 s, m
+    array([0.1, 0. , 0. ])
+    >>> round(float(rotation_angle(r.quat[0, -1])), 6)  # rad
+    0.5
     """
     if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a finite number > 0, got {dt!r}")

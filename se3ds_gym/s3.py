@@ -79,6 +79,20 @@ def s3_log(p, q):
 
     ``|log_p(q)| = s3_distance(p, q)`` and ``log_p(q) . p = 0``. Exactly zero for ``q == p``;
     finite for antipodal points (see the module docstring).
+
+    Examples
+    --------
+    :func:`s3_exp` takes the tangent vector back; its norm is half the rotation angle:
+
+    >>> import numpy as np
+    >>> from se3ds_gym import quat_from_rotvec, s3_exp, s3_log
+    >>> p = np.array([1.0, 0.0, 0.0, 0.0])
+    >>> q = quat_from_rotvec([[0.0, 0.0, 0.5], [0.3, 0.0, 0.0]])  # (2, 4) wxyz
+    >>> v = s3_log(p, q)  # (2, 4), tangent at p
+    >>> np.linalg.norm(v, axis=-1).round(6)
+    array([0.25, 0.15])
+    >>> bool(np.allclose(s3_exp(p, v), q))
+    True
     """
     p = real_array(p, "p")
     q = real_array(q, "q")

@@ -217,6 +217,29 @@ class CLFSE3DS(BaseEstimator):
     pos_unit_, frame_ : str
     certificate_ : CertificateReport or None
     n_params_ : int
+
+    Examples
+    --------
+    Fit on the demos shipped for ``se3ds_gym/PlateMoving-v0`` (m, world frame), then move the
+    fitted policy to a goal 2 cm further along x (re-certified):
+
+    >>> import numpy as np
+    >>> from policies import CLFSE3DS
+    >>> from se3ds_gym.envs import load_default_demos
+    >>> demos = load_default_demos("se3ds_gym/PlateMoving-v0")
+    >>> model = CLFSE3DS().fit(demos)
+    >>> v, omega = model.predict(demos[0].pos[0], demos[0].quat[0])  # m/s, rad/s
+    >>> v.shape, omega.shape
+    ((3,), (3,))
+    >>> model.certificate_.convergence_time_s > 0
+    True
+    >>> goal_pos = model.attractor_pos_ + [0.02, 0.0, 0.0]
+    >>> moved = model.with_attractor(goal_pos, model.attractor_quat_)
+    >>> bool(np.allclose(moved.attractor_pos_, goal_pos))
+    True
+    >>> v, omega = moved.predict(goal_pos, model.attractor_quat_)  # at rest at the new goal
+    >>> float(np.abs(np.concatenate([v, omega])).max()) < 1e-9
+    True
     """
 
     _HAS_POS = True

@@ -26,6 +26,19 @@ name                    what
 ``collect_demos``       expert demonstrations of an id (``datasets``)
 ``load_default_demos``  the shipped demos of an id; ``default_dataset_path`` its file
 ======================  ==========================================================
+
+Example: an episode step with a twist ``[v (m/s), omega (rad/s)]``, world frame:
+
+>>> import gymnasium as gym
+>>> import se3ds_gym
+>>> env = gym.make("se3ds_gym/Pouring-v0")
+>>> obs, info = env.reset(seed=0)
+>>> obs["eef_pos"].shape, obs["eef_quat"].shape  # m, wxyz; world frame
+((3,), (4,))
+>>> obs, reward, terminated, truncated, info = env.step([0.02, 0.0, 0.0, 0.0, 0.0, 0.3])
+>>> env.unwrapped.dt, info["is_success"], info["action_clipped"]
+(0.05, False, False)
+>>> env.close()
 """
 
 from __future__ import annotations

@@ -66,14 +66,14 @@ class BookShelvingEnv(TwistPandaEnv):
 
     Observation (``Dict``, float64)
 
-    =========  ===========================================  ==============
-    key        meaning                                      Type (Unit)
-    =========  ===========================================  ==============
-    eef_pos    grip-site position, world frame              (3,) (m)
-    eef_quat   grip-site orientation, world, w x y z        (4,) (-)
-    book_pos   book centre, world frame                     (3,) (m)
-    book_quat  book orientation, world, w x y z (z: height) (4,) (-)
-    =========  ===========================================  ==============
+    =========  ============================================  ==============
+    key        meaning                                       Type (Unit)
+    =========  ============================================  ==============
+    eef_pos    grip-site position, world frame               (3,) (m)
+    eef_quat   grip-site orientation, world, w x y z         (4,) (-)
+    book_pos   book centre, world frame                      (3,) (m)
+    book_quat  book orientation, world, w x y z (z: height)  (4,) (-)
+    =========  ============================================  ==============
 
     Action: ``Box(6,)`` twist ``[v (m/s), omega (rad/s)]``, world frame, bounds 0.25 m/s and
     1.5 rad/s per component (clipped; see :class:`TwistPandaEnv`).

@@ -349,6 +349,28 @@ class TwistPandaEnv(SimAccessMixin, TaskHooks, gym.Env):
         return obs, info
 
     def step(self, action):
+        """Advance one control step of :attr:`dt` s with a commanded twist.
+
+        Parameters
+        ----------
+        action : array_like, shape (6,)
+            Twist ``[v (m/s), omega (rad/s)]`` of the grip site, world frame; clipped to the
+            action space's bounds. NaN or another shape raises ``ValueError``.
+
+        Returns
+        -------
+        observation : dict
+            The observation (the class docstring's table).
+        reward : float
+            1.0 on success, else 0.0.
+        terminated : bool
+            Whether the task succeeded.
+        truncated : bool
+            Always False here; the registered ids add a time limit.
+        info : dict
+            ``is_success``, the task's measures, ``action_clipped`` and
+            ``reference_clamped``.
+        """
         self._lifecycle.check_step()
         a = check_array(action, "action (twist [v (m/s), omega (rad/s)])", (6,))
         clipped = np.clip(a, self.action_space.low, self.action_space.high)

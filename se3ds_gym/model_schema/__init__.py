@@ -37,44 +37,60 @@ admits ``+inf``) and never NaN unless ``nan=True``. A schema that uses a dimensi
 defines is refused when it is built. :data:`POSITION`, :data:`DURATION` and :data:`POS_UNIT` are
 the shared rows of positions (demo units), durations (s) and the position unit.
 
-Example: a kind with a nested SE(3) LPV-DS prior (``policies.SE3LPVDS.file_schema()``)::
+Example: a kind with a nested SE(3) LPV-DS prior (``policies.SE3LPVDS.file_schema()``), and a
+file of it without the prior:
 
-    import math
-    from policies import SE3LPVDS
-    from se3ds_gym.model_file import load_model_file
-    from se3ds_gym.model_schema import (
-        DURATION, POS_UNIT, POSITION, Choice, Component, Field, Int, Member, PositiveDefinite,
-        Real, Rule, Schema, UnitNorm,
-    )
-
-    TOY = Schema(
-        members=(
-            Member("attractor_quat", (4,), constraints=(UnitNorm(),)),
-            Member("samples", ("m", 6), POSITION),
-            Member("P", ("n_terms", 3, 3), Real(ge=-1e6, le=1e6),
-                   constraints=(PositiveDefinite(semi=True),)),
-            Member("wide", ("m", 8), when=lambda meta: meta["prior"] == "wide"),
-        ),
-        fields=(
-            Field("n_terms", Int(ge=0, le=64), dim="n_terms"),
-            Field("band", Real(gt=0.0, lt=math.pi / 2)),
-            Field("time_scale", DURATION),
-            Field("dt", DURATION),
-            Field("pos_unit", POS_UNIT),
-            Field("prior", Choice(("plain", "wide"))),
-        ),
-        dims={"m": Int(ge=1, le=100_000)},
-        components=(Component("prior_", "prior_model", SE3LPVDS.file_schema(), optional=True),),
-        rules=(Rule(lambda c: None if c.meta["dt"] <= c.meta["time_scale"]
-                    else f"{c.field_label('dt')} must be <= time_scale"),),
-    )
-    arrays, meta, _ = load_model_file(path, kind="Toy", versions=(1,),
-                                      members=TOY.member_names())
-    checked = TOY.check(arrays, meta, path)  # ModelFileError naming what is wrong
-    checked.arrays["samples"], checked.meta["band"], checked.dims["m"]
-    prior = checked.parts["prior_model"]  # a CheckedFile, or None
-    if prior is not None:
-        prior = SE3LPVDS.from_checked(prior)
+>>> import math
+>>> import tempfile
+>>> from pathlib import Path
+>>> import numpy as np
+>>> from policies import SE3LPVDS
+>>> from se3ds_gym.errors import ModelFileError
+>>> from se3ds_gym.model_file import load_model_file, save_model_file
+>>> from se3ds_gym.model_schema import (
+...     DURATION, POS_UNIT, POSITION, Choice, Component, Field, Int, Member, PositiveDefinite,
+...     Real, Rule, Schema, UnitNorm,
+... )
+>>> TOY = Schema(
+...     members=(
+...         Member("attractor_quat", (4,), constraints=(UnitNorm(),)),
+...         Member("samples", ("m", 6), POSITION),
+...         Member("P", ("n_terms", 3, 3), Real(ge=-1e6, le=1e6),
+...                constraints=(PositiveDefinite(semi=True),)),
+...         Member("wide", ("m", 8), when=lambda meta: meta["prior"] == "wide"),
+...     ),
+...     fields=(
+...         Field("n_terms", Int(ge=0, le=64), dim="n_terms"),
+...         Field("band", Real(gt=0.0, lt=math.pi / 2)),
+...         Field("time_scale", DURATION),
+...         Field("dt", DURATION),
+...         Field("pos_unit", POS_UNIT),
+...         Field("prior", Choice(("plain", "wide"))),
+...     ),
+...     dims={"m": Int(ge=1, le=100_000)},
+...     components=(Component("prior_", "prior_model", SE3LPVDS.file_schema(), optional=True),),
+...     rules=(Rule(lambda c: None if c.meta["dt"] <= c.meta["time_scale"]
+...                 else f"{c.field_label('dt')} must be <= time_scale"),),
+... )
+>>> path = save_model_file(
+...     Path(tempfile.mkdtemp()) / "toy.npz", kind="Toy", version=1,
+...     arrays={"attractor_quat": [1.0, 0.0, 0.0, 0.0], "samples": np.zeros((5, 6)),
+...             "P": np.eye(3)[None]},
+...     meta={"n_terms": 1, "band": 0.5, "time_scale": 2.0, "dt": 0.05, "pos_unit": "m",
+...           "prior": "plain", "prior_model": None},
+... )
+>>> arrays, meta, _ = load_model_file(path, kind="Toy", versions=(1,),
+...                                   members=TOY.member_names())
+>>> checked = TOY.check(arrays, meta, path)  # ModelFileError naming what is wrong
+>>> checked.arrays["samples"].shape, checked.meta["band"], checked.dims["m"]
+((5, 6), 0.5, 5)
+>>> prior = checked.parts["prior_model"]  # a CheckedFile, or None
+>>> prior = None if prior is None else SE3LPVDS.from_checked(prior)
+>>> try:
+...     TOY.check(arrays, {**meta, "band": 2.0}, path)
+... except ModelFileError as exc:
+...     print(str(exc).replace(str(path), "toy.npz"))
+toy.npz: header field 'band' must be a finite number in (0, 1.5708), got 2.0
 
 After the schema, a loader builds the model (from the :class:`CheckedFile` only) and calls
 :func:`check_finite_predictions` on it. A custom domain or constraint is any object with the
