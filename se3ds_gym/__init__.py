@@ -1,11 +1,11 @@
 """se3ds-gym: SE(3) pose demonstrations, their math, metrics, and twist-controlled envs.
 
 Public names are re-exported here; conventions (wxyz quaternions, world-frame twists
-``[v, omega]``, units in names) are listed in the README. Importing the package registers the
-Gymnasium ids of the simulated tasks and does nothing else: robosuite and MuJoCo load on
-``gym.make``; the metrics, the preprocessing and preparation, the HDF5 functions and
-:class:`NotFittedError` load their modules (numba, scipy.signal, h5py, scikit-learn) on
-first use.
+``[v, omega]``, units in names) are listed on the API reference's front page. Importing the
+package registers the Gymnasium ids of the simulated tasks and does nothing else: robosuite
+and MuJoCo load on ``gym.make``; the metrics, the preprocessing and preparation, the HDF5
+functions and :class:`NotFittedError` load their modules (numba, scipy.signal, h5py,
+scikit-learn) on first use.
 """
 
 import importlib

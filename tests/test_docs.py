@@ -23,14 +23,9 @@ def _pages() -> str:
 
 
 def documented_modules() -> set[str]:
-    """Modules documented with their members."""
+    """Modules documented with their members (the names in their ``__all__``)."""
     pages = re.findall(r"^\.\. automodule:: (\S+)\n((?:   :.*\n)*)", _pages(), flags=re.M)
     return {name for name, options in pages if ":no-members:" not in options}
-
-
-def documented_objects() -> set[str]:
-    """Names documented one by one (``.. autoclass:: package.Name``)."""
-    return set(re.findall(r"^\.\. auto(?:class|exception|function|data):: (\S+)$", _pages(), re.M))
 
 
 def test_pages_name_real_modules():
@@ -42,14 +37,17 @@ def test_pages_name_real_modules():
 
 @pytest.mark.parametrize("package", PACKAGES)
 def test_every_public_name_is_documented(package):
-    modules, objects = documented_modules(), documented_objects()
+    documented = set()  # ids of the objects that some documented module lists in __all__
+    for module_name in documented_modules():
+        module = importlib.import_module(module_name)
+        documented.update(id(getattr(module, name)) for name in module.__all__)
     pkg = importlib.import_module(package)
     missing = []
     for name in pkg.__all__:
-        defined_in = getattr(getattr(pkg, name), "__module__", None)
+        obj = getattr(pkg, name)
+        defined_in = getattr(obj, "__module__", None)
         if not isinstance(defined_in, str) or not defined_in.startswith(package.split(".")[0]):
             continue  # data (ids, tables, presets): documented with the module's text
-        if package in modules or defined_in in modules or f"{package}.{name}" in objects:
-            continue
-        missing.append(f"{name} ({defined_in})")
+        if id(obj) not in documented:
+            missing.append(f"{name} ({defined_in})")
     assert not missing, f"{package}: not in docs/api/*.rst: {missing}"

@@ -27,6 +27,11 @@ name                    what
 ``load_default_demos``  the shipped demos of an id; ``default_dataset_path`` its file
 ======================  ==========================================================
 
+Every id also runs as a vector env: ``gym.make_vec(id, num_envs=N, vectorization_mode="sync"``
+or ``"async")``, sub-env ``i`` seeded with ``seed + i``, autoreset on the next step; close async
+envs (each sub-env is a worker process). Rendering is offscreen: headless with EGL, chosen when
+``MUJOCO_GL`` is unset and there is no display; set ``MUJOCO_GL=osmesa`` where EGL is missing.
+
 Example: an episode step with a twist ``[v (m/s), omega (rad/s)]``, world frame:
 
 >>> import gymnasium as gym

@@ -6,7 +6,7 @@ equality constraints, contact exclusions, assets) and merged into the model XML 
 compiled. It can be stepped on its own with robosuite's absolute OSC action (the benchmarks do
 that); :class:`se3ds_gym.envs.twist_env.TwistPandaEnv` wraps it.
 
-Physics settings that differ from robosuite's defaults (each measured, see the README):
+Physics settings that differ from robosuite's defaults (each measured, see BENCHMARKS.md):
 
 - ``opt.density = opt.viscosity = 0`` (robosuite: air, 1.2 kg/m^3). The Panda model in
   robosuite 1.5.2 has placeholder link inertias (0.1 kg m^2 for links of 0.5-4 kg), so

@@ -17,7 +17,30 @@ key                what
 and desired goals (any leading shape, broadcast against each other) and give what ``step``
 returns for them, so that stored transitions can be relabelled with other goals (hindsight
 experience replay). ``info`` is not used (achieved goals carry everything the rules need), so
-any value is accepted for it.
+any value is accepted for it:
+
+>>> import gymnasium as gym
+>>> import numpy as np
+>>> import se3ds_gym
+>>> env = gym.make("se3ds_gym/BoxOpeningGoal-v0")  # reward_type="dense": minus the distance
+>>> u = env.unwrapped  # compute_reward & co. are on the env itself
+>>> obs, info = env.reset(seed=0)
+>>> obs["observation"].shape, obs["achieved_goal"].shape, obs["desired_goal"].shape  # lid, rad
+((11,), (1,), (1,))
+>>> _ = env.action_space.seed(0)
+>>> achieved, rewards = [], []
+>>> for _ in range(20):  # a stored rollout: its achieved goals and the rewards step returned
+...     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+...     achieved.append(obs["achieved_goal"])
+...     rewards.append(reward)
+>>> achieved = np.array(achieved)  # (T, 1)
+>>> bool(np.array_equal(u.compute_reward(achieved, obs["desired_goal"], None), rewards))
+True
+>>> rng = np.random.default_rng(0)  # hindsight ("future"): a later step's achieved goal
+>>> goals = achieved[[rng.integers(t, len(achieved)) for t in range(len(achieved))]]
+>>> u.compute_reward(achieved, goals, None).shape, u.compute_terminated(achieved, goals, None).dtype
+((20,), dtype('bool'))
+>>> env.close()
 
 Rewards (``reward_type``): ``"sparse"`` gives 1.0 on success and 0.0 otherwise (the plain ids'
 reward; Fetch's sparse reward is this minus one); ``"dense"`` gives minus the distance from the
