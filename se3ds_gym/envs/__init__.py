@@ -26,6 +26,24 @@ name                    what
 ``collect_demos``       expert demonstrations of an id (``datasets``)
 ``load_default_demos``  the shipped demos of an id; ``default_dataset_path`` its file
 ======================  ==========================================================
+
+Every id also runs as a vector env: ``gym.make_vec(id, num_envs=N, vectorization_mode="sync"``
+or ``"async")``, sub-env ``i`` seeded with ``seed + i``, autoreset on the next step; close async
+envs (each sub-env is a worker process). Rendering is offscreen: headless with EGL, chosen when
+``MUJOCO_GL`` is unset and there is no display; set ``MUJOCO_GL=osmesa`` where EGL is missing.
+
+Example: an episode step with a twist ``[v (m/s), omega (rad/s)]``, world frame:
+
+>>> import gymnasium as gym
+>>> import se3ds_gym
+>>> env = gym.make("se3ds_gym/Pouring-v0")
+>>> obs, info = env.reset(seed=0)
+>>> obs["eef_pos"].shape, obs["eef_quat"].shape  # m, wxyz; world frame
+((3,), (4,))
+>>> obs, reward, terminated, truncated, info = env.step([0.02, 0.0, 0.0, 0.0, 0.0, 0.3])
+>>> env.unwrapped.dt, info["is_success"], info["action_clipped"]
+(0.05, False, False)
+>>> env.close()
 """
 
 from __future__ import annotations
