@@ -200,7 +200,19 @@ def test_the_schema_declares_every_member_the_file_holds(saved):
     assert own - set(arrays) == {"move_delta", "move_rotvec"}
     prior = {"prior_" + k for k in SE3LPVDS.file_schema().member_names()}
     assert schema.member_names() == own | prior
-    assert set(arrays) == schema.member_names() - {"move_delta", "move_rotvec"}
+    moves = {"move_delta", "move_rotvec", "prior_move_delta", "prior_move_rotvec"}
+    assert set(arrays) == schema.member_names() - moves
+
+
+def test_a_file_whose_prior_flow_is_moved_is_refused(saved, tmp_path):
+    """The prior flow is never moved (a CLFSE3DS moves through its own warp): a file that says
+    it is, with the prior's move members, is refused naming the field."""
+    meta, arrays = _members(saved)
+    meta["meta"]["prior"]["moved"] = True
+    arrays["prior_move_delta"] = np.zeros(3)
+    arrays["prior_move_rotvec"] = np.zeros(3)
+    path = _write(tmp_path / "moved_prior.npz", meta, arrays)
+    _refused(path, r"'prior\.moved'.* must be false")
 
 
 def test_a_model_with_quadratic_lyapunov_functions_round_trips(demos, tmp_path, probe):

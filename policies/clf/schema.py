@@ -381,8 +381,8 @@ class _Attractor(NamedTuple):
 
 
 def _prior_flow(c: CheckedFile) -> str | None:
-    """The prior flow: no convergence horizon (the CLF correction bounds the whole policy's
-    time), the model's unit and frame, and the goal the regression was fitted for."""
+    """The prior flow: not moved, no convergence horizon (the CLF correction bounds the whole
+    policy's time), the model's unit and frame, and the goal the regression was fitted for."""
     prior = c.parts["prior"]
     if prior is None:
         return None
@@ -391,6 +391,11 @@ def _prior_flow(c: CheckedFile) -> str | None:
         return (
             f"{prior.field_label('params')} must have convergence_horizon = null (the prior "
             f"flow has none), got {horizon!r}"
+        )
+    if prior.meta.get("moved", False):
+        return (
+            f"{prior.field_label('moved')} must be false (a CLFSE3DS moves through its own "
+            "members 'move_delta', 'move_rotvec', never through its prior flow's)"
         )
     for name in ("pos_unit", "frame"):
         if prior.meta[name] != c.meta[name]:
