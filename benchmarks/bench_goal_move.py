@@ -30,8 +30,9 @@ demos' step):
 systems re-centred on the new goal with the gates kept (``A_k (p - p')``, the chart at ``q'``,
 the floor recomputed), which keeps the LMI proof as it is but changes the field everywhere.
 
-(b) The cost, on openbox: one fit's time against ``with_attractor``'s (median of 5 moves), and
-``predict`` of the moved model against the fitted one's, interleaved in one process: one state
+(b) The cost, on openbox: one fit's time (a process's second fit: the first compiles the
+kernels) against ``with_attractor``'s (median of 5 moves), and ``predict`` of the moved model
+against the fitted one's, interleaved in one process: one state
 (best of 7 repeats of 300 calls, at a demo start) and a batch of 5e4 states (best of 3 calls,
 uniform in the demos' box scaled by 2); ratios moved / fitted, median over 7 rounds. For
 SE3LPVDS also a batch of 5e4 states inside the warp's support, where every state is warped.
@@ -236,6 +237,7 @@ def cost(kinds, data) -> None:
     print("(b) cost on openbox (fit once; with_attractor median of 5; predict interleaved)")
     rng = np.random.default_rng(0)
     for kind in [k for k in kinds if k != "recentred"]:
+        fit(kind, demos)  # the first fit of a process compiles the kernels
         model, fit_s = fit(kind, demos)
         targets = goals(model, 0.2, 20.0, 5, seed=3)
         times = []

@@ -224,7 +224,7 @@ def guarantee(
     Raises
     ------
     ValueError
-        A rate out of range, or a bound beyond the horizon.
+        A rate out of range, a rate that bounds no finite time, or a bound beyond the horizon.
     """
     rates = np.asarray(rates, dtype=float)
     if rates.shape != (N_LEVELS,) or not np.all(np.isfinite(rates)):
@@ -235,6 +235,11 @@ def guarantee(
             f"{rates.min():.4g}..{rates.max():.4g}"
         )
     n = convergence_steps(rates, log_v_tol, log_v_max, dt)
+    if not math.isfinite(n):
+        raise ValueError(
+            "rates: they bound no finite time to converge (a rate so small that its step's "
+            "decay rounds to 0)"
+        )
     if n * dt > horizon_s * (1.0 + 1e-9):
         raise ValueError(
             f"rates: they bound the time to converge by {n * dt:.4g} s, beyond the horizon "

@@ -37,7 +37,7 @@ from se3ds_gym.evaluation.scenarios import (
 
 if TYPE_CHECKING:
     from se3ds_gym.evaluation._scoring import Tolerances
-    from se3ds_gym.evaluation.compare import TaskSource
+    from se3ds_gym.evaluation.sources import TaskSource
 
 __all__ = [
     "ComparisonConfig",
@@ -238,7 +238,7 @@ class ComparisonConfig:
         # (Here, not at the top: the command line imports this module before it takes the
         # output folder's lock, and these load scipy and the envs' registry.)
         from se3ds_gym.evaluation._scoring import Tolerances
-        from se3ds_gym.evaluation.compare import places_hand
+        from se3ds_gym.evaluation.sources import places_hand
 
         def put(name, value):
             object.__setattr__(self, name, value)
