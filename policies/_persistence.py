@@ -300,6 +300,21 @@ class ModelFileMixin:
             meta[MOVE_FIELD.name] = True
         return meta
 
+    def file_contents(self) -> tuple[dict[str, np.ndarray], dict]:
+        """What :meth:`save` writes: the arrays and the header's meta, for a model nested in
+        another model's file (as :class:`policies.CLFSE3DS` holds its prior flow); read back
+        with :meth:`from_arrays`.
+
+        Returns
+        -------
+        arrays : dict of str to ndarray
+            The members, by name.
+        meta : dict
+            The header's meta (JSON-serialisable).
+        """
+        self._check_fitted()
+        return self._arrays(), self._meta()
+
     def save(self, path) -> Path:
         """Write the fitted model to a versioned, code-free ``.npz`` model file.
 

@@ -206,8 +206,8 @@ class DecoupledSE3DS(BaseEstimator):
         meta = {}
         parts = (("position", self.position_model_), ("orientation", self.orientation_model_))
         for name, m in parts:
-            arrays.update({f"{name}/{k}": v for k, v in m._arrays().items()})
-            meta[name] = m._meta()
+            part_arrays, meta[name] = m.file_contents()
+            arrays.update({f"{name}/{k}": v for k, v in part_arrays.items()})
         return save_model_file(
             path, kind="DecoupledSE3DS", version=FILE_VERSION, arrays=arrays, meta=meta
         )

@@ -67,8 +67,8 @@ def save_clf(model, path):
         arrays["spacing"] = np.where(np.isinf(model.spacing_), -1.0, model.spacing_)
     prior_meta = None
     if model.flow_ is not None:
-        arrays.update({PREFIX + k: v for k, v in model.flow_._arrays().items()})
-        prior_meta = model.flow_._meta()
+        flow_arrays, prior_meta = model.flow_.file_contents()
+        arrays.update({PREFIX + k: v for k, v in flow_arrays.items()})
     arrays["rates"] = model.guarantee_.rates
     if model.move_ is not None:
         arrays["move_delta"] = model.move_.delta
