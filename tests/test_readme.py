@@ -59,3 +59,27 @@ def test_readme_relative_links_resolve():
     assert "docs/index.rst" in local
     missing = [link for link in local if not (ROOT / link).exists()]
     assert not missing, f"README links to missing files: {missing}"
+
+
+def _anchors(markdown: str) -> set[str]:
+    """GitHub's anchors of a Markdown file's headings (lower case, punctuation but ``-`` and
+    ``_`` dropped, spaces as ``-``)."""
+    out = set()
+    for heading in re.findall(r"^#+ (.+)$", markdown, flags=re.M):
+        slug = re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+        out.add(slug)
+    return out
+
+
+@pytest.mark.parametrize("doc", ["README.md", "CONTRIBUTING.md", "BENCHMARKS.md"])
+def test_section_links_resolve(doc):
+    """Every ``[...](#section)`` and ``[...](FILE.md#section)`` link names a heading there."""
+    text = (ROOT / doc).read_text()
+    broken = []
+    for target, anchor in re.findall(r"\]\(([\w./-]*)#([^)\s]+)\)", text):
+        if "://" in target:
+            continue
+        other = (ROOT / doc).parent / target if target else ROOT / doc
+        if not other.is_file() or anchor not in _anchors(other.read_text()):
+            broken.append(f"{target}#{anchor}")
+    assert not broken, f"{doc}: links to missing sections: {broken}"
