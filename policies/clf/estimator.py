@@ -404,7 +404,7 @@ class CLFSE3DS(BaseEstimator):
         reg = None
         rp, rq = p, q
         if move is not None:
-            rp, rq = _kernel.warp_poses(geo, move, scalars.w, p, q)
+            rp, rq = _kernel.warp_poses(move, scalars.w, p, q)
             reg = (rp, rq, move.frame)
         prior = None
         if self.flow_ is not None:

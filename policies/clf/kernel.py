@@ -34,6 +34,7 @@ __all__ = [
     "WideTree",
     "evaluate",
     "lyapunov",
+    "pack_warp",
     "warp_poses",
 ]
 
@@ -111,6 +112,9 @@ class Move(NamedTuple):
     delta: np.ndarray
     rotvec: np.ndarray
     radius: float
+    #: The warp for the compiled kernel (:func:`pack_warp`), one array so that a call on one
+    #: state unboxes little.
+    packed: np.ndarray
 
 
 class Scalars(NamedTuple):
@@ -600,19 +604,30 @@ def _lyapunov(pos, quat, geo, lyap, sp, sq, out):  # pragma: no cover - compiled
         )  # fmt: skip
 
 
+def pack_warp(goal: Geometry, delta, rotvec, radius: float) -> np.ndarray:
+    """:attr:`Move.packed` (26,): the new goal's ``p_att`` (3), ``q_att`` (4) and tangent basis
+    (12, row major 4 x 3), ``delta`` (3), ``rotvec`` (3) and the radius."""
+    return np.ascontiguousarray(
+        np.concatenate([goal.p_att, goal.q_att, goal.basis.ravel(), delta, rotvec, [radius]]),
+        dtype=np.float64,
+    )
+
+
 @numba.njit(cache=True)
-def _warp(pos, quat, geo, move, w, rpos, rquat):  # pragma: no cover - compiled
+def _warp(pos, quat, mv, w, rpos, rquat):  # pragma: no cover - compiled
     x = np.empty(3)
-    d0, d1, d2 = move.delta[0], move.delta[1], move.delta[2]
-    t0, t1, t2 = move.rotvec[0], move.rotvec[1], move.rotvec[2]
+    q_att = mv[3:7].copy()
+    basis = mv[7:19].copy().reshape((4, 3))
+    d0, d1, d2 = mv[19], mv[20], mv[21]
+    t0, t1, t2 = mv[22], mv[23], mv[24]
     th = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-    inv = 0.5 / (move.radius * move.radius)
+    inv = 0.5 / (mv[25] * mv[25])
     for i in range(pos.shape[0]):
         q0, q1, q2, q3 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
-        _chart(q0, q1, q2, q3, geo.q_att, geo.basis, x)
+        _chart(q0, q1, q2, q3, q_att, basis, x)
         d2s = 0.0
         for j in range(3):
-            e = pos[i, j] - geo.p_att[j]
+            e = pos[i, j] - mv[j]
             d2s += e * e + w * w * x[j] * x[j]
         b = math.exp(-d2s * inv)
         rpos[i, 0] = pos[i, 0] - b * d0
@@ -629,14 +644,14 @@ def _warp(pos, quat, geo, move, w, rpos, rquat):  # pragma: no cover - compiled
         rquat[i, 3] = r0 * q3 + r1 * q2 - r2 * q1 + r3 * q0
 
 
-def warp_poses(geo, move, w, pos, quat):
+def warp_poses(move, w, pos, quat):
     """The poses (B, 3), (B, 4) at which a moved model evaluates its regression: with
-    ``b = exp(-d^2 / (2 radius^2))``, ``d`` the distance in ``z`` to the new goal ``geo``, the
+    ``b = exp(-d^2 / (2 radius^2))``, ``d`` the distance in ``z`` to the new goal, the
     position moved by ``-b delta`` and the orientation turned by ``Exp(-b rotvec)`` (world
     frame): at the new goal exactly into the regression's frame, far from it not at all."""
     rpos = np.empty_like(pos)
     rquat = np.empty_like(quat)
-    _warp(pos, quat, geo, move, float(w), rpos, rquat)
+    _warp(pos, quat, move.packed, float(w), rpos, rquat)
     return rpos, rquat
 
 

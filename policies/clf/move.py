@@ -49,7 +49,7 @@ from policies._chart import (
     angular_velocity_from_chart_velocity,
     quat_from_chart,
 )
-from policies.clf.kernel import Geometry, Move
+from policies.clf.kernel import Geometry, Move, pack_warp
 from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply, rotvec_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
 
@@ -101,12 +101,11 @@ def kernel_move(p_att, q_att, move: GoalMove, samples, extent: float) -> Move:
     demos' (the radius is at least :data:`MIN_REACH` of it, for samples that crowd the goal)."""
     p0, q0 = learned_goal(p_att, q_att, move)
     reach = float(np.quantile(np.linalg.norm(samples, axis=1), REACH_QUANTILE))
-    return Move(
-        geometry(p0, q0),
-        np.ascontiguousarray(move.delta, dtype=float),
-        np.ascontiguousarray(move.rotvec, dtype=float),
-        WARP_RADIUS * max(reach, MIN_REACH * extent),
-    )
+    delta = np.ascontiguousarray(move.delta, dtype=float)
+    rotvec = np.ascontiguousarray(move.rotvec, dtype=float)
+    radius = WARP_RADIUS * max(reach, MIN_REACH * extent)
+    packed = pack_warp(geometry(p_att, q_att), delta, rotvec, radius)
+    return Move(geometry(p0, q0), delta, rotvec, radius, packed)
 
 
 def sample_motion(model):
