@@ -485,10 +485,19 @@ def _moved_state(
         den = 1.0 - (gx * rx + gy * ry + gz * rz)
         lam = (gx * ox + gy * oy + gz * oz) / den
         ox, oy, oz = ox + lam * rx, oy + lam * ry, oz + lam * rz
-        # one step: W_q must fall by at least MOVE_STEP_SHARE of the fitted step's fall
-        n0, n1, n2, n3 = _rotate(h * ox, h * oy, h * oz, q0, q1, q2, q3)
-        c1 = n0 * mv[3] + n1 * mv[4] + n2 * mv[5] + n3 * mv[6]
-        if b_q > 0.0 or _beta(math.sqrt(max(1.0 - c1 * c1, 0.0)), mv[37], mv[38])[0] > 0.0:
+        # one step: W_q must fall by at least MOVE_STEP_SHARE of the fitted step's fall. A
+        # step turns by |h omega|, and sin of the half angle to q' is 1/2-Lipschitz in the
+        # angle: from d_q - |h omega| / 2 beyond r1_q the next orientation is outside the
+        # support too (no check; the slack covers rounding)
+        n0, n1, n2, n3 = q0, q1, q2, q3
+        near = b_q > 0.0
+        if near or math.sqrt(max(1.0 - c * c, 0.0)) - 0.5 * h * math.sqrt(
+            ox * ox + oy * oy + oz * oz
+        ) < mv[38] * (1.0 + 1e-9) + 1e-12:
+            n0, n1, n2, n3 = _rotate(h * ox, h * oy, h * oz, q0, q1, q2, q3)
+            c1 = n0 * mv[3] + n1 * mv[4] + n2 * mv[5] + n3 * mv[6]
+            near = near or _beta(math.sqrt(max(1.0 - c1 * c1, 0.0)), mv[37], mv[38])[0] > 0.0
+        if near:
             z0, z1, z2, z3 = quat_w[i, 0], quat_w[i, 1], quat_w[i, 2], quat_w[i, 3]
             x0, x1, x2 = _chart_at(q_att, basis_att, z0, z1, z2, z3)
             v0 = _quad(p_quat, x0, x1, x2)

@@ -154,6 +154,63 @@ def test_the_moved_twist_is_the_independent_computation(cls, moved, rng):
     np.testing.assert_allclose(m.gamma(pos, quat), gamma_reference(m, pz, qz), atol=1e-9)
 
 
+def _half_angle_sine(q, goal):
+    return np.sqrt(np.maximum(1.0 - (q @ goal) ** 2, 0.0))
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(
+    st.tuples(*[st.floats(-1, 1)] * 4).filter(lambda v: np.linalg.norm(v) > 1e-3),
+    st.tuples(*[st.floats(-1, 1)] * 3),
+    st.floats(0.0, np.pi),
+    st.tuples(*[st.floats(-50, 50)] * 3),
+    st.floats(1e-4, 0.2),
+    st.booleans(),
+)
+def test_one_step_turns_the_half_angle_sine_by_at_most_half_the_step(g, axis, angle, w, h, flip):
+    """The bound behind the kernel's shortcut (no orientation check where one step cannot reach
+    the warp's support): ``d(Exp(h omega) q) >= d(q) - h |omega| / 2`` with ``d`` the sine of half
+    the angle to the goal, on both covers, from the goal to the antipode."""
+    goal = np.asarray(g) / np.linalg.norm(g)
+    a = np.asarray(axis)
+    a = a / np.linalg.norm(a) if np.linalg.norm(a) > 1e-9 else np.array([1.0, 0.0, 0.0])
+    q = quat_multiply(quat_from_rotvec(angle * a), goal)
+    q = -q if flip else q
+    omega = np.asarray(w)
+    after = quat_multiply(quat_from_rotvec(h * omega), q)
+    step = 0.5 * h * np.linalg.norm(omega)
+    assert _half_angle_sine(after, goal) >= _half_angle_sine(q, goal) - step - 1e-12
+
+
+@pytest.mark.parametrize("cls", (SE3LPVDS, QuaternionDS))
+def test_a_step_into_the_orientation_support_from_outside_it_is_checked(cls, moved, rng):
+    """Orientations just outside the warp's orientation support whose Euler step enters it
+    (within ``h |omega| / 2`` of its edge, where the kernel may not skip the check): the twist
+    is the independent computation's (which checks every such step)."""
+    m = moved[cls]
+    w = m.warp_
+    n = 3000
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    pos = w.goal_pos + rng.normal(size=(n, 3)) * _extent(m)
+    pa = np.ones((n, 3))
+    for _ in range(3):  # the band one step wide at the twist there
+        d = w.quat_outer + rng.uniform(0.0, 1.0, n) * (0.5 * w.step * np.linalg.norm(pa, axis=1))
+        angle = 2 * np.arcsin(np.minimum(d, 1.0))
+        quat = quat_multiply(quat_from_rotvec(angle[:, None] * axis), w.goal_quat)
+        _, pa = moved_twist(m, pos, quat)
+    assert np.all(weights(w, pos, quat)[1] == 0)
+    enters = weights(w, pos, quat_multiply(quat_from_rotvec(w.step * pa), quat))[1] > 0
+    assert enters.sum() >= 100, enters.sum()
+    lin, ang = m.predict(pos[enters], quat[enters])
+    rl, ra, which = checked_twist(m, pos[enters], quat[enters])
+    sure = which[:, 1] != -2
+    assert sure.mean() > 0.9
+    # (the reference's Jacobian is by finite differences, least accurate at the band's edge)
+    np.testing.assert_allclose(ang[sure], ra[sure], rtol=1e-4, atol=1e-4 * (1 + np.abs(ra).max()))
+    np.testing.assert_allclose(lin[sure], rl[sure], rtol=1e-4, atol=1e-4 * (1 + np.abs(rl).max()))
+
+
 @pytest.mark.parametrize("cls", CLASSES)
 def test_the_one_step_check_corrects_a_coarse_step_as_described(cls):
     # the shipped BoxOpening demos (h / T = 1 %): the pullback's Euler step does not always
