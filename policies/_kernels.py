@@ -491,9 +491,11 @@ def _moved_state(
         # support too (no check; the slack covers rounding)
         n0, n1, n2, n3 = q0, q1, q2, q3
         near = b_q > 0.0
-        if near or math.sqrt(max(1.0 - c * c, 0.0)) - 0.5 * h * math.sqrt(
-            ox * ox + oy * oy + oz * oz
-        ) < mv[38] * (1.0 + 1e-9) + 1e-12:
+        if (
+            near
+            or math.sqrt(max(1.0 - c * c, 0.0)) - 0.5 * h * math.sqrt(ox * ox + oy * oy + oz * oz)
+            < mv[38] * (1.0 + 1e-9) + 1e-12
+        ):
             n0, n1, n2, n3 = _rotate(h * ox, h * oy, h * oz, q0, q1, q2, q3)
             c1 = n0 * mv[3] + n1 * mv[4] + n2 * mv[5] + n3 * mv[6]
             near = near or _beta(math.sqrt(max(1.0 - c1 * c1, 0.0)), mv[37], mv[38])[0] > 0.0
