@@ -7,6 +7,7 @@ clones the project with ``shared/`` next to it). ``SE3DS_ROBOTASKS9`` overrides 
 from __future__ import annotations
 
 import os
+import signal
 from collections import Counter, OrderedDict
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,6 +23,12 @@ ROBOTASKS9_DIR = Path(
     os.environ.get("SE3DS_ROBOTASKS9", ROOT.parent / "shared" / "data" / "robotasks9")
 )
 SHARED_TASKS = ("openbox", "bottle2shelf", "platestandingtolying", "pouring")
+
+# The Ctrl-C tests need Ctrl-C live in this process and in the processes it starts. A shell
+# without job control starts a background command (`pytest ... &`) with SIGINT ignored, which
+# children inherit: there Python's own handler is put back (a terminal's Ctrl-C does the same).
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # Seeded, reproducible property tests; the "ci" profile is the default.
 settings.register_profile("ci", max_examples=200, derandomize=True, deadline=None)
