@@ -1,8 +1,9 @@
 """The comparison: fit every policy on the same demos of every task and evaluate them all.
 
-Sources of tasks are RoboTasks9 folders (offline only) and registered se3-gym envs with their
-shipped demos or a given HDF5 file (offline and in simulation); the ``*_sources`` helpers check
-the names, folders and env ids they are given. A :class:`~se3ds_gym.evaluation.ComparisonConfig`
+Sources of tasks are RoboTasks9 folders (offline only) and registered se3ds-gym envs with their
+shipped demos or a given HDF5 file (offline and in simulation): :mod:`se3ds_gym.evaluation.sources`
+(re-exported here), whose ``*_sources`` helpers check the names, folders and env ids they are
+given. A :class:`~se3ds_gym.evaluation.ComparisonConfig`
 checks every other value once, when it is made. Then the comparison runs in three steps, which
 :func:`run_config` (and :func:`run_comparison`, its keyword form) chains while it holds the
 output folder:
