@@ -331,6 +331,12 @@ def test_mutated_model_files(model_files, name):
     paths = [("meta", *p) for p in field_paths(header0["meta"])]
     work = valid.parent / f"mutated_{name}.npz"
     rng = np.random.default_rng(0)
+    # The bound is on what a file makes the loader allocate, not on one-time work: a process's
+    # first load of a kind imports its modules and compiles (or reads from numba's cache) the
+    # kernels its checks run, 184 MiB for CLFSE3DS in a fresh checkout.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        kind.cls.load(valid)
 
     @FUZZ
     @given(edits=st.lists(model_edits(names, paths), max_size=3), damage=byte_damage())
