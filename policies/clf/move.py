@@ -41,16 +41,15 @@ velocities are the regression's targets plus the prior flow there), with the sam
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from policies._chart import (
     angular_velocity_from_chart_velocity,
     quat_from_chart,
 )
+from policies._move import GoalMove, goal_move, learned_goal
 from policies.clf.kernel import Geometry, Move, pack_warp
-from se3ds_gym.quaternion import matrix_from_quat, quat_from_rotvec, quat_multiply, rotvec_from_quat
+from se3ds_gym.quaternion import matrix_from_quat
 from se3ds_gym.s3 import s3_tangent_basis
 
 __all__ = ["MIN_REACH", "REACH_QUANTILE", "WARP_RADIUS", "GoalMove", "goal_move", "kernel_move"]
@@ -62,37 +61,10 @@ REACH_QUANTILE = 0.9
 MIN_REACH = 0.01
 
 
-class GoalMove(NamedTuple):
-    """A model's move from the goal its regression was learned for.
-
-    Attributes
-    ----------
-    delta : ndarray, shape (3,)
-        Translation of the goal, demo units, world frame.
-    rotvec : ndarray, shape (3,)
-        World-frame rotation vector (rad) taking the learned goal orientation to the new one.
-    """
-
-    delta: np.ndarray
-    rotvec: np.ndarray
-
-
 def geometry(p_att, q_att) -> Geometry:
     """The kernel's :class:`~policies.clf.kernel.Geometry` of a goal."""
     c = np.ascontiguousarray
     return Geometry(c(p_att), c(q_att), c(s3_tangent_basis(q_att)), c(matrix_from_quat(q_att)))
-
-
-def goal_move(p_learned, q_learned, p_new, q_new) -> GoalMove:
-    """The move from the learned goal to ``(p_new, q_new)`` (``q_new = Exp(rotvec) q_learned``,
-    the shorter rotation)."""
-    r = quat_multiply(q_new, np.array([q_learned[0], *(-np.asarray(q_learned[1:]))]))
-    return GoalMove(np.asarray(p_new, float) - p_learned, rotvec_from_quat(r))
-
-
-def learned_goal(p_att, q_att, move: GoalMove):
-    """The goal the regression was learned for, from the model's goal and its move."""
-    return p_att - move.delta, quat_multiply(quat_from_rotvec(-move.rotvec), q_att)
 
 
 def kernel_move(p_att, q_att, move: GoalMove, samples, extent: float) -> Move:
